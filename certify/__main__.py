@@ -1,0 +1,7 @@
+"""`python -m certify ...` entry point."""
+
+import sys
+
+from certify.cli import main
+
+sys.exit(main())

@@ -1,0 +1,158 @@
+"""Training losses for neural RCCMs (robust) and CCMs (plain), built from assembled LMI blocks.
+
+`L_PD(A)` penalises the failure of `A - margin I` to be positive semidefinite, per sample:
+- `lpd_exact`: the sum of `ReLU(margin - lambda_i(A))` over the eigenvalues of the symmetric part
+  (`torch.linalg.eigvalsh`, whose backward uses eigenvectors only and stays finite at repeated
+  eigenvalues). It is zero exactly when `A >= margin I`.
+- `lpd_random`: the paper's estimator, the mean over K random unit vectors `v` of
+  `ReLU(margin - v^T A v)`. It is blind to violations that live in a thin cone of directions.
+
+Matrices are batched `(B, d, d)`, per-sample losses `(B,)`; `rccm_loss` / `ccm_loss` return batch
+means, each term separately, in a `LossTerms`. Block names follow `rccm_verify.lmi.RCCMBlocks`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "LossTerms",
+    "Estimator",
+    "lpd_exact",
+    "lpd_random",
+    "random_unit_vectors",
+    "frobenius_sum",
+    "lpd",
+    "rccm_loss",
+    "ccm_loss",
+]
+
+Estimator = Literal["exact", "random"]
+
+
+def _sym(A: Tensor) -> Tensor:
+    return 0.5 * (A + A.transpose(-1, -2))
+
+
+def lpd_exact(A: Tensor, margin: float = 0.0) -> Tensor:
+    """Exact `L_PD`: `sum_i ReLU(margin - lambda_i(sym(A)))`, `A (B, d, d)` -> `(B,)`."""
+    eig = torch.linalg.eigvalsh(_sym(A))
+    return torch.relu(margin - eig).sum(dim=-1)
+
+
+def random_unit_vectors(
+    num: int, dim: int, *, generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+) -> Tensor:
+    """`num` directions uniform on the unit sphere of R^dim, shape `(num, dim)`."""
+    v = torch.randn(num, dim, generator=generator, dtype=dtype, device=device)
+    return v / v.norm(dim=-1, keepdim=True)
+
+
+def lpd_random(
+    A: Tensor, margin: float = 0.0, *, num_dirs: int = 1024,
+    generator: torch.Generator | None = None, directions: Tensor | None = None,
+) -> Tensor:
+    """Paper's `L_PD`: mean over unit `v` of `ReLU(margin - v^T A v)`, `A (B, d, d)` -> `(B,)`.
+
+    `directions (K, d)` may be given; otherwise `num_dirs` are drawn from `generator`. The same
+    directions are used for every sample of the batch, as in the paper.
+    """
+    if directions is None:
+        directions = random_unit_vectors(
+            num_dirs, A.shape[-1], generator=generator, dtype=A.dtype, device=A.device
+        )
+    quad = torch.einsum("bij,ki,kj->bk", A, directions, directions)
+    return torch.relu(margin - quad).mean(dim=-1)
+
+
+def frobenius_sum(C: Tensor | None) -> Tensor | None:
+    """`sum_i ||C_i||_F` for stacked blocks `C (B, k, d, d)` -> `(B,)`; `None` passes through."""
+    if C is None:
+        return None
+    return C.flatten(start_dim=2).norm(dim=-1).sum(dim=-1)
+
+
+def lpd(
+    A: Tensor, margin: float, estimator: Estimator, *, num_dirs: int = 1024,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Dispatch to `lpd_exact` or `lpd_random`; `(B, d, d)` -> `(B,)`."""
+    if estimator == "exact":
+        return lpd_exact(A, margin)
+    if estimator == "random":
+        return lpd_random(A, margin, num_dirs=num_dirs, generator=generator)
+    raise ValueError(f"unknown L_PD estimator {estimator!r} (expected 'exact' or 'random')")
+
+
+@dataclass(frozen=True)
+class LossTerms:
+    """Batch-mean loss terms (scalar tensors, differentiable) and their sum `total`."""
+
+    total: Tensor
+    terms: dict[str, Tensor]
+
+    def as_floats(self) -> dict[str, float]:
+        """Every term and the total as Python floats, for logging."""
+        out = {name: float(value.detach()) for name, value in self.terms.items()}
+        out["total"] = float(self.total.detach())
+        return out
+
+
+def _metric_upper(W: Tensor, m_low: float, margin: float, estimator: Estimator, **kw: Any) -> Tensor:
+    """`L_PD((1/m_low) I - W)`: the metric bound `M = W^-1 >= m_low I`."""
+    eye = torch.eye(W.shape[-1], dtype=W.dtype, device=W.device)
+    return lpd(eye / m_low - W, margin, estimator, **kw)
+
+
+def _collect(per_sample: dict[str, Tensor | None]) -> LossTerms:
+    terms = {k: v.mean() for k, v in per_sample.items() if v is not None}
+    total = torch.stack(list(terms.values())).sum()
+    return LossTerms(total=total, terms=terms)
+
+
+def rccm_loss(
+    blocks: Any, alpha: Tensor, *, m_low: float, alpha_low: float, margin: float,
+    estimator: Estimator = "exact", num_dirs: int = 1024,
+    generator: torch.Generator | None = None,
+) -> LossTerms:
+    """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha`.
+
+    `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + sum_i ||C2_i||_F + sum_j ||C3_j||_F
+         + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`,
+    every `L_PD` with the strictness `margin`. `blocks` has `R1, R2, C1, C2, C3, W` as in
+    `RCCMBlocks`; `alpha` is a scalar tensor.
+    """
+    kw = {"num_dirs": num_dirs, "generator": generator}
+    per_sample = {
+        "R1": lpd(-blocks.R1, margin, estimator, **kw),
+        "R2": lpd(blocks.R2, margin, estimator, **kw),
+        "C1": lpd(-blocks.C1, margin, estimator, **kw),
+        "C2": frobenius_sum(blocks.C2),
+        "C3": frobenius_sum(getattr(blocks, "C3", None)),
+        "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
+    }
+    terms = _collect(per_sample)
+    alpha_term = torch.relu(alpha - alpha_low).reshape(())
+    return LossTerms(total=terms.total + alpha_term, terms={**terms.terms, "alpha": alpha_term})
+
+
+def ccm_loss(
+    blocks: Any, *, m_low: float, margin: float, estimator: Estimator = "exact",
+    num_dirs: int = 1024, generator: torch.Generator | None = None,
+) -> LossTerms:
+    """CCM loss (blocks assembled with `robust=False`), terms `Ccm, C1, C2, W_upper`.
+
+    `L = L_PD(-Ccm) + L_PD(-C1) + sum_i ||C2_i||_F + L_PD((1/m_low) I - W)`.
+    """
+    kw = {"num_dirs": num_dirs, "generator": generator}
+    return _collect({
+        "Ccm": lpd(-blocks.Ccm, margin, estimator, **kw),
+        "C1": lpd(-blocks.C1, margin, estimator, **kw),
+        "C2": frobenius_sum(blocks.C2),
+        "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
+    })

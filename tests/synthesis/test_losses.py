@@ -1,0 +1,195 @@
+"""Tests of synthesis.losses and synthesis.validation on hand-built matrices (float64)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from synthesis.losses import (
+    ccm_loss, frobenius_sum, lpd_exact, lpd_random, random_unit_vectors, rccm_loss,
+)
+from synthesis.validation import condition_fractions, condition_holds
+
+Q, M_IN, P = 9, 4, 6  # quadrotor dimensions: q, m, p
+M_LOW, M_UP, ALPHA_LOW, MARGIN = 0.1, 10.0, 0.7, 0.05
+
+
+def _rotated(eigs: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Symmetric matrices `Q diag(eigs) Q^T` with random orthogonal Q; eigs `(B, d)`."""
+    B, d = eigs.shape
+    Qm, _ = torch.linalg.qr(torch.randn(B, d, d, generator=gen))
+    return Qm @ torch.diag_embed(eigs) @ Qm.transpose(-1, -2)
+
+
+def _good_blocks(B: int = 8, seed: int = 0) -> SimpleNamespace:
+    """Blocks meeting every condition with slack larger than MARGIN."""
+    g = torch.Generator().manual_seed(seed)
+    u = lambda d, lo, hi: lo + (hi - lo) * torch.rand(B, d, generator=g)  # noqa: E731
+    return SimpleNamespace(
+        Ccm=_rotated(-u(Q, 0.2, 5.0), g),
+        R1=_rotated(-u(Q + P, 0.2, 5.0), g),
+        R2=_rotated(u(Q + P, 0.2, 5.0), g),
+        C1=_rotated(-u(Q - M_IN, 0.2, 5.0), g),
+        C2=torch.zeros(B, M_IN, Q - M_IN, Q - M_IN),
+        C3=torch.zeros(B, P, Q - M_IN, Q - M_IN),
+        W=_rotated(u(Q, 1.0 / M_UP + 0.01, 1.0 / M_LOW - 1.0), g),
+    )
+
+
+def _rccm(blocks: SimpleNamespace, alpha: float = 0.5, **kw) -> dict[str, float]:
+    return rccm_loss(blocks, torch.tensor(alpha), m_low=M_LOW, alpha_low=ALPHA_LOW,
+                     margin=MARGIN, **kw).as_floats()
+
+
+def test_lpd_exact_matches_closed_form_eigenvalues() -> None:
+    g = torch.Generator().manual_seed(1)
+    eigs = torch.randn(16, 7, generator=g)
+    A = _rotated(eigs, g)
+    expected = torch.relu(0.3 - eigs).sum(-1)  # closed form from the construction
+    # A is built by 3 float64 matmuls: eigenvalues are exact to ~1e-14; 1e-10 is ample.
+    torch.testing.assert_close(lpd_exact(A, 0.3), expected, atol=1e-10, rtol=0)
+
+
+def test_lpd_exact_gradient_matches_finite_difference() -> None:
+    g = torch.Generator().manual_seed(2)
+    A = _rotated(torch.tensor([[-1.0, -0.3, 0.4, 2.0]]), g).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a: lpd_exact(a, 0.1), (A,))
+
+
+def test_lpd_random_matches_quadrature_in_2d() -> None:
+    """Mean of ReLU(margin - v^T A v) over the circle, by quadrature, vs 2e5 random directions."""
+    d1, d2, margin = -1.0, 2.0, 0.1
+    A = torch.diag(torch.tensor([d1, d2]))[None]
+    theta = torch.linspace(0, 2 * math.pi, 200001)[:-1]
+    expected = torch.relu(margin - d1 * theta.cos() ** 2 - d2 * theta.sin() ** 2).mean()
+    g = torch.Generator().manual_seed(3)
+    K = 200_000
+    got = lpd_random(A, margin, num_dirs=K, generator=g)[0]
+    # Monte-Carlo std error <= max|f| / sqrt(K) = 1.1 / 447 ~ 2.5e-3; allow 4 sigma.
+    assert abs(float(got) - float(expected)) < 1e-2
+
+
+def test_random_unit_vectors_are_unit() -> None:
+    v = random_unit_vectors(100, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    torch.testing.assert_close(v.norm(dim=-1), torch.ones(100), atol=1e-12, rtol=0)
+
+
+def test_exact_and_random_agree_in_sign() -> None:
+    """Clearly PD -> both zero; a violation of a sizeable cone -> both positive."""
+    g = torch.Generator().manual_seed(4)
+    good = _rotated(0.5 + torch.rand(32, 6, generator=g), g)
+    bad_eigs = torch.rand(32, 6, generator=g) + 0.5
+    bad_eigs[:, 0] = -1.0 - torch.rand(32, generator=g)  # eigenvalue well below zero
+    bad = _rotated(bad_eigs, g)
+    for A, positive in ((good, False), (bad, True)):
+        exact = lpd_exact(A, 0.1)
+        rand = lpd_random(A, 0.1, num_dirs=4096, generator=g)
+        assert torch.equal(exact > 0, torch.full((32,), positive))
+        assert torch.equal(rand > 0, exact > 0)
+
+
+def test_random_estimator_is_blind_to_a_thin_violation() -> None:
+    """The failure mode of issue 3: eigenvalues +0.2 .. -100 of a contraction block."""
+    eigs = torch.cat([torch.tensor([0.2]), -torch.logspace(0, 2, 8)])[None]  # of Ccm
+    A = -_rotated(eigs, torch.Generator().manual_seed(5))  # L_PD argument is -Ccm
+    assert float(lpd_exact(A)) == pytest.approx(0.2, abs=1e-10)
+    assert float(lpd_random(A, num_dirs=1024, generator=torch.Generator().manual_seed(6))) == 0.0
+
+
+def test_frobenius_sum_matches_explicit_norms() -> None:
+    C = torch.randn(3, 4, 5, 5)
+    expected = sum(torch.linalg.matrix_norm(C[:, i], ord="fro") for i in range(4))
+    torch.testing.assert_close(frobenius_sum(C), expected, atol=1e-12, rtol=0)
+    assert frobenius_sum(None) is None
+
+
+@pytest.mark.parametrize("estimator", ["exact", "random"])
+def test_rccm_loss_zero_when_every_condition_holds_with_margin(estimator: str) -> None:
+    terms = _rccm(_good_blocks(), estimator=estimator, num_dirs=512,
+                  generator=torch.Generator().manual_seed(0))
+    assert set(terms) == {"R1", "R2", "C1", "C2", "C3", "W_upper", "alpha", "total"}
+    assert all(v == 0.0 for v in terms.values()), terms
+
+
+def _violate(name: str) -> tuple[SimpleNamespace, float]:
+    """Good blocks with exactly one condition broken at sample 0; alpha returned too."""
+    b, alpha = _good_blocks(), 0.5
+    eye = lambda d: torch.eye(d)  # noqa: E731
+    if name == "R1":
+        b.R1[0] += 6.0 * eye(Q + P)[0:1].T @ eye(Q + P)[0:1]
+    elif name == "R2":
+        b.R2[0] -= 6.0 * eye(Q + P)
+    elif name == "C1":
+        b.C1[0] = -b.C1[0]
+    elif name == "C2":
+        b.C2[0, 1, 0, 2] = 0.3
+    elif name == "C3":
+        b.C3[0, 4, 1, 1] = -0.3
+    elif name == "W_upper":
+        b.W[0] = 2.0 / M_LOW * eye(Q)
+    elif name == "alpha":
+        alpha = ALPHA_LOW + 0.25
+    return b, alpha
+
+
+@pytest.mark.parametrize("name", ["R1", "R2", "C1", "C2", "C3", "W_upper", "alpha"])
+def test_rccm_loss_positive_only_on_the_violated_term(name: str) -> None:
+    blocks, alpha = _violate(name)
+    terms = _rccm(blocks, alpha)
+    assert terms[name] > 0 and terms["total"] == pytest.approx(terms[name])
+    assert all(v == 0.0 for k, v in terms.items() if k not in (name, "total")), terms
+    if name == "alpha":
+        assert terms[name] == pytest.approx(0.25)
+    if name == "C2":  # one entry 0.3 in one of 8 samples: mean Frobenius sum 0.3 / 8
+        assert terms[name] == pytest.approx(0.3 / 8)
+
+
+def test_margin_is_enforced() -> None:
+    """A block with eigenvalue -0.01 holds strictly but not with margin 0.05."""
+    b = _good_blocks()
+    b.C1 = _rotated(torch.full((8, Q - M_IN), -0.01), torch.Generator().manual_seed(7))
+    terms = _rccm(b)
+    # each of 5 eigenvalues contributes margin - 0.01 = 0.04
+    assert terms["C1"] == pytest.approx(5 * 0.04, abs=1e-10)
+
+
+def test_ccm_loss_terms() -> None:
+    b = _good_blocks()
+    terms = ccm_loss(b, m_low=M_LOW, margin=MARGIN).as_floats()
+    assert set(terms) == {"Ccm", "C1", "C2", "W_upper", "total"}
+    assert all(v == 0.0 for v in terms.values())
+    b.Ccm[3] = -b.Ccm[3]
+    terms = ccm_loss(b, m_low=M_LOW, margin=MARGIN).as_floats()
+    assert terms["Ccm"] > 0 and terms["total"] == pytest.approx(terms["Ccm"])
+
+
+def test_unknown_estimator_raises() -> None:
+    with pytest.raises(ValueError, match="estimator"):
+        _rccm(_good_blocks(), estimator="sometimes")
+
+
+def test_condition_fractions_count_violators() -> None:
+    b = _good_blocks()
+    b.R2[0] -= 6.0 * torch.eye(Q + P)  # breaks R2 at one sample of 8
+    b.Ccm[1] = -b.Ccm[1]  # breaks Ccm at another (not part of the robust `all`)
+    b.W[2] = 2.0 / M_LOW * torch.eye(Q)
+    frac = condition_fractions(b, m_low=M_LOW, m_up=M_UP, robust=True)
+    assert frac == {"Ccm": 7 / 8, "C1": 1.0, "W_upper": 7 / 8, "W_lower": 1.0,
+                    "R1": 1.0, "R2": 7 / 8, "all": 6 / 8}
+    holds = condition_holds(b, m_low=M_LOW, m_up=M_UP, robust=False)
+    assert holds["all"].tolist() == [True, False, False] + [True] * 5
+
+
+def test_metric_lower_bound_by_construction_counts_as_held_in_float32() -> None:
+    g = torch.Generator().manual_seed(8)
+    theta = torch.randn(64, Q, Q, generator=g).float()
+    theta[:, 0] = 0.0  # Theta singular: W has eigenvalue exactly 1/m_up in exact arithmetic
+    b = SimpleNamespace(**{k: v.float() for k, v in vars(_good_blocks(B=64)).items()})
+    b.W = theta.transpose(-1, -2) @ theta + torch.eye(Q, dtype=torch.float32) / M_UP
+    frac = condition_fractions(b, m_low=1e-3, m_up=M_UP, robust=False)
+    assert frac["W_lower"] == 1.0
+    b.W = b.W - 1e-3 * torch.eye(Q)  # now genuinely below the bound
+    assert condition_fractions(b, m_low=1e-3, m_up=M_UP, robust=False)["W_lower"] == 0.0

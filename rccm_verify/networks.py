@@ -1,0 +1,255 @@
+"""Neural networks of the RCCM method: an MLP described by a plain spec, the dual metric and
+the controller.
+
+Conventions: batch first; `x (B, n)` states; an MLP maps `(B, in_features)` to
+`(B, out_rows, out_cols)` by a row-major reshape of its last layer (`out[:, i * out_cols + j]`
+is entry `(i, j)`). Specs are frozen dataclasses recorded in checkpoints, so other
+architectures load without code changes.
+
+- `DualMetric`: `W(x) = Theta(x)^T Theta(x) + (1/m_up) I_q`, `Theta (B, q, q)`, so
+  `W >= (1/m_up) I` for every parameter value.
+- `Controller`: `u = K1(x, x*) tanh(K2(x, x*) eps(x, x*)) + u*` with `K1 (B, m, H)`,
+  `K2 (B, H, q)`; `eps(x, x) = 0` gives `u(x, x, u*) = u*` exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, NamedTuple, Protocol
+
+import torch
+from torch import Tensor, nn
+
+from rccm_verify.errors import ConfigError, InputError
+
+__all__ = [
+    "ACTIVATIONS",
+    "MLPSpec",
+    "MLP",
+    "DualMetric",
+    "Controller",
+    "QuadrotorSpecs",
+    "default_quadrotor_specs",
+    "select_inputs",
+]
+
+ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
+    "tanh": torch.tanh,
+    "relu": torch.relu,
+    "softplus": nn.functional.softplus,
+}
+
+
+def _positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
+
+
+@dataclass(frozen=True)
+class MLPSpec:
+    """Architecture of one MLP.
+
+    `in_indices`: state entries fed to the net; `paired=True` feeds
+    `cat(x[:, in_indices], x_star[:, in_indices])` (controller nets). `hidden`: widths of the
+    hidden layers (`()` is a single affine map). Output `(out_rows, out_cols)`, row-major.
+    """
+
+    in_indices: tuple[int, ...]
+    hidden: tuple[int, ...]
+    out_rows: int
+    out_cols: int
+    out_bias: bool = True
+    activation: str = "tanh"
+    paired: bool = False
+
+    def __post_init__(self) -> None:
+        idx = self.in_indices
+        if not isinstance(idx, tuple) or not idx:
+            raise ConfigError("in_indices: expected a non-empty list of state indices")
+        if any(not isinstance(i, int) or isinstance(i, bool) or i < 0 for i in idx):
+            raise ConfigError(f"in_indices: expected non-negative integers, got {list(idx)}")
+        if len(set(idx)) != len(idx):
+            raise ConfigError(f"in_indices: repeated index in {list(idx)}")
+        if not isinstance(self.hidden, tuple) or not all(_positive_int(h) for h in self.hidden):
+            raise ConfigError(f"hidden: expected positive layer widths, got {self.hidden!r}")
+        for name in ("out_rows", "out_cols"):
+            if not _positive_int(getattr(self, name)):
+                raise ConfigError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
+        for name in ("out_bias", "paired"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name}: expected true or false, got {getattr(self, name)!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(
+                f"activation: unknown {self.activation!r} (allowed: {', '.join(ACTIVATIONS)})"
+            )
+
+    @property
+    def in_features(self) -> int:
+        """Width of the network input: `len(in_indices)`, doubled when `paired`."""
+        return len(self.in_indices) * (2 if self.paired else 1)
+
+    @property
+    def out_features(self) -> int:
+        return self.out_rows * self.out_cols
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (lists for tuples), the inverse of `from_dict`."""
+        out = dataclasses.asdict(self)
+        out["in_indices"] = list(self.in_indices)
+        out["hidden"] = list(self.hidden)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, where: str = "") -> MLPSpec:
+        """Build from a plain dict; `ConfigError` naming the field on any problem."""
+        from rccm_verify.config import dataclass_from_dict
+
+        return dataclass_from_dict(cls, data, where=where)
+
+
+def select_inputs(spec: MLPSpec, x: Tensor, x_star: Tensor | None = None) -> Tensor:
+    """Network input `(B, in_features)` from states `x (B, n)` (and `x_star (B, n)` if paired)."""
+    idx = spec.in_indices
+    if x.ndim != 2 or max(idx) >= x.shape[1]:
+        raise InputError(f"expected states of shape (B, n>{max(idx)}), got {tuple(x.shape)}")
+    contiguous = list(idx) == list(range(idx[0], idx[0] + len(idx)))
+    pick = (lambda z: z[:, idx[0] : idx[0] + len(idx)]) if contiguous else (lambda z: z[:, list(idx)])
+    if not spec.paired:
+        return pick(x)
+    if x_star is None or x_star.shape != x.shape:
+        got = None if x_star is None else tuple(x_star.shape)
+        raise InputError(f"paired network needs x_star of shape {tuple(x.shape)}, got {got}")
+    return torch.cat([pick(x), pick(x_star)], dim=1)
+
+
+class MLP(nn.Module):
+    """`layers`: `len(hidden) + 1` `nn.Linear`; activation after every layer but the last.
+
+    `forward(z (B, in_features)) -> (B, out_rows, out_cols)` (row-major reshape).
+    """
+
+    def __init__(self, spec: MLPSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        widths = (spec.in_features, *spec.hidden, spec.out_features)
+        last = len(widths) - 2
+        self.layers = nn.ModuleList(
+            nn.Linear(widths[i], widths[i + 1], bias=(i < last or spec.out_bias))
+            for i in range(last + 1)
+        )
+        self._act = ACTIVATIONS[spec.activation]
+
+    def forward(self, z: Tensor) -> Tensor:
+        if z.ndim != 2 or z.shape[1] != self.spec.in_features:
+            raise InputError(
+                f"MLP expects input (B, {self.spec.in_features}), got {tuple(z.shape)}"
+            )
+        for layer in self.layers[:-1]:
+            z = self._act(layer(z))
+        z = self.layers[-1](z)
+        return z.reshape(z.shape[0], self.spec.out_rows, self.spec.out_cols)
+
+
+class DualMetric(nn.Module):
+    """`forward(x (B, n)) -> W (B, q, q) = Theta^T Theta + (1/m_up) I_q`, `Theta = theta(x[:, in])`.
+
+    W is symmetrised explicitly, so it is exactly symmetric in floating point.
+    """
+
+    def __init__(self, spec: MLPSpec, q: int, m_up: float) -> None:
+        super().__init__()
+        if not _positive_int(q):
+            raise ConfigError(f"q: expected a positive integer, got {q!r}")
+        if (spec.out_rows, spec.out_cols) != (q, q):
+            raise ConfigError(
+                f"metric: Theta must be {q} x {q}, spec gives {spec.out_rows} x {spec.out_cols}"
+            )
+        if spec.paired:
+            raise ConfigError("metric: the metric network cannot be paired (it depends on x only)")
+        m_up = float(m_up)
+        if not (0.0 < m_up < float("inf")):
+            raise ConfigError(f"m_up: expected a positive finite number, got {m_up!r}")
+        self.spec, self.q, self.m_up = spec, q, m_up
+        self.theta = MLP(spec)
+
+    def forward(self, x: Tensor) -> Tensor:
+        theta = self.theta(select_inputs(self.spec, x))
+        gram = theta.transpose(-1, -2) @ theta
+        eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
+        return 0.5 * (gram + gram.transpose(-1, -2)) + eye / self.m_up
+
+
+class _HasEps(Protocol):
+    n: int
+    q: int
+    m: int
+
+    def eps(self, x: Tensor, x_star: Tensor) -> Tensor: ...
+
+
+class Controller(nn.Module):
+    """`forward(x (B,n), x_star (B,n), u_star (B,m)) -> u (B,m) = K1 tanh(K2 eps) + u*`.
+
+    `k1` outputs `K1 (B, m, H)`, `k2` outputs `K2 (B, H, q)`; `eps = system.eps(x, x_star)`.
+    """
+
+    def __init__(self, spec_k1: MLPSpec, spec_k2: MLPSpec, system: _HasEps) -> None:
+        super().__init__()
+        m, q, n = system.m, system.q, system.n
+        if spec_k1.out_rows != m:
+            raise ConfigError(f"controller: K1 must have m = {m} rows, spec gives {spec_k1.out_rows}")
+        if spec_k2.out_cols != q:
+            raise ConfigError(f"controller: K2 must have q = {q} columns, spec gives {spec_k2.out_cols}")
+        if spec_k1.out_cols != spec_k2.out_rows:
+            raise ConfigError(
+                f"controller: K1 columns ({spec_k1.out_cols}) must equal K2 rows ({spec_k2.out_rows})"
+            )
+        for name, spec in (("k1", spec_k1), ("k2", spec_k2)):
+            if max(spec.in_indices) >= n:
+                raise ConfigError(f"controller: {name} in_indices exceed the state dimension {n}")
+        self.system = system
+        self.k1 = MLP(spec_k1)
+        self.k2 = MLP(spec_k2)
+
+    @property
+    def hidden_dim(self) -> int:
+        """`H`, the inner dimension of `K1 (m, H) K2 (H, q)`."""
+        return self.k1.spec.out_cols
+
+    def gains(self, x: Tensor, x_star: Tensor) -> tuple[Tensor, Tensor]:
+        """`(K1 (B, m, H), K2 (B, H, q))` at `(x, x_star)`."""
+        k1 = self.k1(select_inputs(self.k1.spec, x, x_star))
+        k2 = self.k2(select_inputs(self.k2.spec, x, x_star))
+        return k1, k2
+
+    def forward(self, x: Tensor, x_star: Tensor, u_star: Tensor) -> Tensor:
+        if u_star.ndim != 2 or u_star.shape != (x.shape[0], self.system.m):
+            raise InputError(
+                f"u_star must have shape ({x.shape[0]}, {self.system.m}), got {tuple(u_star.shape)}"
+            )
+        k1, k2 = self.gains(x, x_star)
+        err = self.system.eps(x, x_star)
+        inner = torch.tanh((k2 @ err.unsqueeze(-1)))
+        return (k1 @ inner).squeeze(-1) + u_star
+
+
+class QuadrotorSpecs(NamedTuple):
+    metric: MLPSpec
+    k1: MLPSpec
+    k2: MLPSpec
+
+
+# Quadrotor dimensions (state [p, v, vec(R)], intrinsic [p, v, omega], u = [thrust/m, omega_B]).
+_QUAD_N, _QUAD_Q, _QUAD_M = 15, 9, 4
+_QUAD_VEL_ROT = tuple(range(3, 15))  # x[3:15]: velocity and rotation (translation invariance)
+
+
+def default_quadrotor_specs(hidden: tuple[int, ...] = (128, 128)) -> QuadrotorSpecs:
+    """The paper's shapes: W on `x[3:15]` (q x q); `K1 (m, 3n)`, `K2 (3n, q)`, paired on x[3:15]."""
+    hidden = tuple(hidden)
+    width = 3 * _QUAD_N
+    return QuadrotorSpecs(
+        metric=MLPSpec(_QUAD_VEL_ROT, hidden, _QUAD_Q, _QUAD_Q),
+        k1=MLPSpec(_QUAD_VEL_ROT, hidden, _QUAD_M, width, paired=True),
+        k2=MLPSpec(_QUAD_VEL_ROT, hidden, width, _QUAD_Q, paired=True),
+    )

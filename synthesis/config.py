@@ -1,0 +1,193 @@
+"""`TrainConfig`: the frozen, nested configuration of one training run, with its defaults.
+
+Defaults are the paper's hyperparameters and the public reference implementation's sampling
+domain (issue 3). Precedence is CLI > TOML file > defaults (`load_train_config`); unknown keys,
+wrong types and invalid values raise `ConfigError` naming the dotted key. TOML has no null, so an
+optional value (`loss.margin`) is given by leaving its key out; the resolved config (every value
+filled in, `TrainConfig.to_dict`) is what runs record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Literal, Mapping
+
+from rccm_verify.config import dataclass_from_dict, dataclass_to_dict, load_toml, merge_overrides
+from rccm_verify.domain import QuadrotorDomain, default_domain
+from rccm_verify.errors import ConfigError
+from rccm_verify.system import make_system
+
+__all__ = [
+    "SystemConfig", "NetConfig", "ModelConfig", "RCCMConfig", "LossConfig", "DataConfig",
+    "OptimConfig", "RuntimeConfig", "TrainConfig", "load_train_config",
+]
+
+_VEL_ROT = tuple(range(3, 15))  # quadrotor x[3:15]: velocity and vec(R) (translation invariance)
+
+
+def _positive(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (value > 0 and math.isfinite(value)):
+            raise ConfigError(f"{name} must be positive and finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SystemConfig:
+    """Which system to train on: `make_system(name, params)`. Missing params take the system's
+    defaults, filled in here (and validated: bad params are a `ConfigError`)."""
+
+    name: str = "quadrotor"
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", make_system(self.name, self.params).params_dict())
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """One MLP: state entries it reads, hidden widths, activation (output shape is implied)."""
+
+    in_indices: tuple[int, ...] = _VEL_ROT
+    hidden: tuple[int, ...] = (128, 128)
+    activation: str = "tanh"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Networks: dual metric `Theta (q, q)`; controller `K1 (m, width)`, `K2 (width, q)`."""
+
+    metric: NetConfig = field(default_factory=NetConfig)
+    k1: NetConfig = field(default_factory=NetConfig)
+    k2: NetConfig = field(default_factory=NetConfig)
+    width: int = 45  # H = 3 n for the quadrotor (n = 15)
+
+    def __post_init__(self) -> None:
+        _positive(self, "width")
+
+
+@dataclass(frozen=True)
+class RCCMConfig:
+    """Certificate scalars: `lam` fixed; `alpha = softplus(.)`, `mu = softplus(.)` learned from
+    `alpha_init`, `mu_init`; metric bounds `m_low I <= M <= m_up I`; `robust = false`: plain CCM."""
+
+    robust: bool = True
+    lam: float = 0.5
+    m_low: float = 0.1
+    m_up: float = 10.0
+    alpha_low: float = 0.7
+    alpha_init: float = 1.0
+    mu_init: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive(self, "lam", "m_low", "m_up", "alpha_low", "alpha_init", "mu_init")
+        if self.m_low >= self.m_up:
+            raise ConfigError(f"m_low ({self.m_low}) must be below m_up ({self.m_up})")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """`L_PD` estimator ("exact" eigenvalues or the paper's "random" directions), number of
+    random directions, strictness margin (`None`: `0.1 * rccm.lam`, filled in by `TrainConfig`)."""
+
+    estimator: Literal["exact", "random"] = "exact"
+    num_dirs: int = 1024
+    margin: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive(self, "num_dirs")
+        if self.margin is not None and not (self.margin >= 0 and math.isfinite(self.margin)):
+            raise ConfigError(f"margin must be non-negative and finite, got {self.margin!r}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Sizes of the training and validation sets (drawn with different seeds) and batches."""
+
+    n_train: int = 131072
+    n_val: int = 32768
+    batch_size: int = 1024
+    val_batch_size: int = 4096
+
+    def __post_init__(self) -> None:
+        _positive(self, "n_train", "n_val", "batch_size", "val_batch_size")
+        if self.batch_size > self.n_train:
+            raise ConfigError(f"batch_size ({self.batch_size}) exceeds n_train ({self.n_train})")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with learning rate `lr`, multiplied by `lr_gamma` every `lr_step_epochs` epochs;
+    optional gradient-norm clipping (`grad_clip`, leave out for none)."""
+
+    epochs: int = 30
+    lr: float = 1e-3
+    lr_step_epochs: int = 10
+    lr_gamma: float = 0.1
+    grad_clip: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive(self, "epochs", "lr", "lr_step_epochs", "lr_gamma")
+        if self.grad_clip is not None:
+            _positive(self, "grad_clip")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Device, torch CPU threads, model selection on validation ("val_loss": lowest total loss;
+    "val_all": highest fraction of points meeting every condition, ties by loss)."""
+
+    device: Literal["cpu", "cuda"] = "cpu"
+    threads: int = 1
+    select_on: Literal["val_loss", "val_all"] = "val_loss"
+
+    def __post_init__(self) -> None:
+        _positive(self, "threads")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run needs; `seed` seeds initialisation, data and shuffling."""
+
+    seed: int = 0
+    system: SystemConfig = field(default_factory=SystemConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    rccm: RCCMConfig = field(default_factory=RCCMConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    domain: QuadrotorDomain = field(default_factory=default_domain)
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ConfigError(f"seed must be non-negative, got {self.seed}")
+        if self.loss.margin is None:  # resolve the documented default once, here
+            resolved = dataclasses.replace(self.loss, margin=0.1 * self.rccm.lam)
+            object.__setattr__(self, "loss", resolved)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config as plain data (lists for tuples), loadable by `from_dict`."""
+        return dataclass_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """From plain data; `ConfigError` naming the dotted key on any problem.
+
+        Domain boxes left out of `data["domain"]` keep their defaults (box by box).
+        """
+        if isinstance(data, Mapping) and isinstance(data.get("domain"), Mapping):
+            domain = merge_overrides(default_domain().to_dict(), data["domain"])
+            data = {**data, "domain": domain}
+        return dataclass_from_dict(cls, data)
+
+
+def load_train_config(
+    path: str | os.PathLike[str] | None, overrides: Mapping[str, Any] | None = None
+) -> TrainConfig:
+    """Defaults < TOML file at `path` (if given) < `overrides` (dotted keys, None skipped)."""
+    data = load_toml(path) if path is not None else {}
+    return TrainConfig.from_dict(merge_overrides(data, overrides or {}))

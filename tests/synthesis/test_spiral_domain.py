@@ -1,0 +1,86 @@
+"""The spiral benchmark's ranges (synthesis.spiral_domain) and the spiral config's domain."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from synthesis.config import load_train_config
+from synthesis.spiral_domain import (
+    injected_disturbance, spiral_position, spiral_ranges, spiral_reference, ude_estimate,
+)
+
+CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
+T = np.linspace(0.0, 15.0, 15001)
+# The benchmark's start (issue 6): the reference implementation's seed-0 state on the spiral.
+X0 = [0.3863079741, 3.2131033879, 0.5524491868, 0.5703016352, 0.1193267318, 2.8436908762,
+      0.9994058032, -0.0163160997, 0.0303615765, 0.0266893223, 0.9237259548, -0.3821230699,
+      -0.0218110182, 0.3827063435, 0.9236125455]
+
+
+def _points(f_hat: np.ndarray | None) -> tuple[torch.Tensor, ...]:
+    ref = spiral_reference(T, f_hat)
+    x_star = np.concatenate([ref["p"], ref["v"], ref["R"].reshape(-1, 9)], axis=1)
+    u_star = np.concatenate([ref["thrust"][:, None], ref["omega"]], axis=1)
+    w = injected_disturbance(T)
+    return tuple(torch.from_numpy(a) for a in (x_star, u_star, w))
+
+
+def test_nominal_thrust_range_matches_closed_form() -> None:
+    """|p'' - g_I| = sqrt(9 + g^2 - 6 g sin t): extremes g - 3 and g + 3 at sin t = +-1."""
+    rng = spiral_ranges(dt=1e-3)["nominal"]["thrust"]
+    # rounded to 4 decimals; the grid hits sin t = +-1 within dt^2 / 2 in t
+    assert rng["min"][0] == pytest.approx(9.81 - 3.0, abs=1e-4)
+    assert rng["max"][0] == pytest.approx(9.81 + 3.0, abs=1e-4)
+
+
+def test_reference_satisfies_the_dynamics() -> None:
+    """v*' (analytic) = g_I + (thrust/m) R* e3 + f_hat, and R*' = R* hat(omega) (central FD)."""
+    f_hat = ude_estimate(T)
+    ref = spiral_reference(T, f_hat)
+    _, v, acc = spiral_position(T)
+    thrust_vec = ref["thrust"][:, None] * ref["R"][:, :, 2]
+    # a float64 identity: only rounding, ~1e-14
+    np.testing.assert_allclose(acc, np.array([0, 0, -9.81]) + thrust_vec + f_hat, atol=1e-12)
+    dt = T[1] - T[0]
+    R_dot = (ref["R"][2:] - ref["R"][:-2]) / (2 * dt)
+    om = ref["omega"][1:-1]
+    hat = np.zeros((om.shape[0], 3, 3))
+    hat[:, 0, 1], hat[:, 0, 2], hat[:, 1, 2] = -om[:, 2], om[:, 1], -om[:, 0]
+    hat -= hat.transpose(0, 2, 1)
+    # both sides are second-order FD of the same smooth R*: error ~ dt^2 |R'''| ~ 1e-6
+    np.testing.assert_allclose(R_dot, ref["R"][1:-1] @ hat, atol=1e-5)
+
+
+def test_numerical_body_rates_match_the_planners_closed_form() -> None:
+    planner = pytest.importorskip("rccm_verify.planner")
+    t = torch.from_numpy(T)
+    plan = planner.plan(planner.Spiral()(t))
+    ref = spiral_reference(T)
+    np.testing.assert_allclose(plan.u_star[:, 0].numpy(), ref["thrust"], atol=1e-12)
+    np.testing.assert_allclose(plan.x_star[:, 6:].numpy(), ref["R"].reshape(-1, 9), atol=1e-12)
+    # np.gradient is second order: error ~ dt^2 |omega''| / 6 ~ 1e-7; 1e-5 leaves room
+    np.testing.assert_allclose(plan.u_star[:, 1:].numpy(), ref["omega"], atol=1e-5)
+
+
+def test_ude_estimate_follows_the_first_order_filter() -> None:
+    """For a constant f_d the filter is f_d (1 - exp(-0.5 t)); check the ODE residual instead."""
+    f_hat = ude_estimate(T)
+    f_dot = np.gradient(f_hat, T, axis=0, edge_order=2)
+    residual = f_dot - 0.5 * (injected_disturbance(T)[:, :3] - f_hat)
+    assert np.abs(residual).max() < 1e-5  # FD error of a smooth signal at dt = 1e-3
+
+
+@pytest.mark.parametrize("case", ["nominal", "ude"])
+def test_spiral_domain_contains_the_benchmark(case: str) -> None:
+    x_star, u_star, w = _points(None if case == "nominal" else ude_estimate(T))
+    spiral = load_train_config(CONFIGS / "quadrotor_rccm_spiral.toml").domain
+    assert bool(spiral.contains(x_star, x_star, u_star, w).all())
+    x0 = torch.tensor(X0, dtype=torch.float64)[None]
+    assert bool(spiral.contains(x0, x_star[:1], u_star[:1], w[:1]).all())
+    paper = load_train_config(CONFIGS / "quadrotor_rccm.toml").domain
+    inside = paper.contains(x_star, x_star, u_star, w).double().mean()
+    assert float(inside) < 0.5  # the published domain misses most of the spiral (issue 9)

@@ -1,0 +1,242 @@
+"""Rate-controlled quadrotor on R^6 x SO(3) as a `ControlAffineSystem` (registered "quadrotor").
+
+State `x = [p (3), v (3), vec(R) (9, row-major)] (B, 15)`, `R` body to inertial, thrust along
+`R e3`; input `u = [thrust/m, omega_B (3)]`; disturbance `w = [f_d/m (3), omega_d (3)]`;
+gravity `g_I = (0, 0, -gravity)`. Dynamics `pdot = v`, `vdot = g_I + (u_0) R e3 + f_d/m`,
+`Rdot = R hat(omega_B + omega_d)`.
+Tangent basis `S = diag(I6, c S_r)`, `S_r = [vec(R hat e1), vec(R hat e2), vec(R hat e3)]`, with
+`c = 1/sqrt(2)` ("unit", `S^T S = I`) or `c = 1` ("paper", `S_r^T S_r = 2 I`); `E`, `E_w` carry
+`s_rot = 1/c` in their rotation rows so that `B = S E`, `B_w = S E_w`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from rccm_verify.so3 import attitude_error, hat, is_rotation, project_to_rotation
+from rccm_verify.system import (
+    ControlAffineSystem,
+    StateError,
+    SystemParamsError,
+    _row_list,
+    register_system,
+)
+
+__all__ = ["POS", "VEL", "ROT", "QuadrotorParams", "Quadrotor", "state_from", "split_state"]
+
+POS = slice(0, 3)
+VEL = slice(3, 6)
+ROT = slice(6, 15)
+TANGENT_SCALES = ("unit", "paper")
+
+
+def _positive(field: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SystemParamsError(f"QuadrotorParams.{field} must be a number, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise SystemParamsError(f"QuadrotorParams.{field} must be finite and > 0, got {value!r}")
+    return float(value)
+
+
+def _weights(field: str, value: Any, size: int) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != size:
+        raise SystemParamsError(f"QuadrotorParams.{field} must be {size} numbers, got {value!r}")
+    return tuple(_positive(f"{field}[{i}]", v) for i, v in enumerate(value))
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical parameters, output weights `z = [diag(Q) p; diag(Rw) u]` and tangent convention.
+
+    Validated at construction: `SystemParamsError` (a `ValueError`) naming the field.
+    """
+
+    mass: float = 1.0
+    gravity: float = 9.81
+    Q: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    Rw: tuple[float, float, float, float] = (0.1, 0.5, 0.5, 0.5)
+    tangent_scale: str = "unit"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mass", _positive("mass", self.mass))
+        object.__setattr__(self, "gravity", _positive("gravity", self.gravity))
+        object.__setattr__(self, "Q", _weights("Q", self.Q, 3))
+        object.__setattr__(self, "Rw", _weights("Rw", self.Rw, 4))
+        if self.tangent_scale not in TANGENT_SCALES:
+            raise SystemParamsError(
+                f"QuadrotorParams.tangent_scale must be one of {TANGENT_SCALES}, "
+                f"got {self.tangent_scale!r}"
+            )
+
+
+def state_from(p: Tensor, v: Tensor, R: Tensor) -> Tensor:
+    """`p (*B, 3), v (*B, 3), R (*B, 3, 3)` -> `x (*B, 15)` (R stored row-major)."""
+    return torch.cat((p, v, R.flatten(-2)), -1)
+
+
+def split_state(x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """`x (*B, 15)` -> `(p (*B, 3), v (*B, 3), R (*B, 3, 3))`."""
+    return x[..., POS], x[..., VEL], x[..., ROT].unflatten(-1, (3, 3))
+
+
+def _blocks(rows: list[list[Tensor]]) -> Tensor:
+    """Assemble a batched block matrix from `(*B, r_i, c_j)` blocks (functional, vmap-safe)."""
+    return torch.cat([torch.cat(row, -1) for row in rows], -2)
+
+
+class Quadrotor(ControlAffineSystem):
+    """The quadrotor; `n = 15, q = 9, m = 4, p = 6, l = 7`, constraint `h` with 6 entries."""
+
+    name = "quadrotor"
+    n, q, m, p, l = 15, 9, 4, 6, 7  # noqa: E741
+
+    def __init__(self, params: QuadrotorParams | None = None) -> None:
+        self.params = params if params is not None else QuadrotorParams()
+        unit = self.params.tangent_scale == "unit"
+        self.s_rot = math.sqrt(2.0) if unit else 1.0  # rotation rows of E, E_w
+        self.basis_scale = 1.0 / math.sqrt(2.0) if unit else 1.0  # multiplies S_r in S
+
+    def __repr__(self) -> str:
+        return f"Quadrotor({self.params!r})"
+
+    # -- helpers -------------------------------------------------------------------------
+    @staticmethod
+    def _zeros(x: Tensor, rows: int, cols: int) -> Tensor:
+        return x.new_zeros(x.shape[:-1] + (rows, cols))
+
+    @staticmethod
+    def _eye(x: Tensor, k: int, scale: float = 1.0) -> Tensor:
+        eye = scale * torch.eye(k, dtype=x.dtype, device=x.device)
+        return eye.expand(x.shape[:-1] + (k, k))
+
+    @staticmethod
+    def S_r(x: Tensor) -> Tensor:
+        """Unscaled rotation basis `[vec(R hat e1), vec(R hat e2), vec(R hat e3)]` `(*B, 9, 3)`."""
+        R = split_state(x)[2]
+        G = hat(torch.eye(3, dtype=x.dtype, device=x.device))  # (3, 3, 3): hat(e_i)
+        return (R.unsqueeze(-3) @ G).flatten(-2).transpose(-1, -2)
+
+    # -- dynamics ------------------------------------------------------------------------
+    def f(self, x: Tensor) -> Tensor:
+        """`[v; g_I; 0]` `(B, 15)`."""
+        v = x[..., VEL]
+        g_I = x.new_tensor((0.0, 0.0, -self.params.gravity)).expand_as(v)
+        return torch.cat((v, g_I, torch.zeros_like(x[..., ROT])), -1)
+
+    def B(self, x: Tensor) -> Tensor:
+        """`[[0, 0], [R e3, 0], [0, S_r]]` `(B, 15, 4)`."""
+        Re3 = x[..., ROT].unflatten(-1, (3, 3))[..., :, 2:3]
+        z = self._zeros
+        return _blocks([[z(x, 3, 1), z(x, 3, 3)], [Re3, z(x, 3, 3)], [z(x, 9, 1), self.S_r(x)]])
+
+    def B_w(self, x: Tensor) -> Tensor:
+        """`[[0, 0], [I3, 0], [0, S_r]]` `(B, 15, 6)`."""
+        z = self._zeros
+        return _blocks(
+            [[z(x, 3, 3), z(x, 3, 3)], [self._eye(x, 3), z(x, 3, 3)], [z(x, 9, 3), self.S_r(x)]]
+        )
+
+    # -- output --------------------------------------------------------------------------
+    def g(self, x: Tensor, u: Tensor) -> Tensor:
+        """`z = [diag(Q) p; diag(Rw) u]` `(B, 7)`."""
+        Q, Rw = x.new_tensor(self.params.Q), u.new_tensor(self.params.Rw)
+        return torch.cat((Q * x[..., POS], Rw * u), -1)
+
+    def C(self, x: Tensor, u: Tensor) -> Tensor:
+        """`dg/dx = [[diag(Q), 0], [0, 0]]` `(B, 7, 15)`."""
+        Q = torch.diag(x.new_tensor(self.params.Q)).expand(x.shape[:-1] + (3, 3))
+        return _blocks([[Q, self._zeros(x, 3, 12)], [self._zeros(x, 4, 15)]])
+
+    def D(self, x: Tensor, u: Tensor) -> Tensor:
+        """`dg/du = [[0], [diag(Rw)]]` `(B, 7, 4)`."""
+        Rw = torch.diag(x.new_tensor(self.params.Rw)).expand(x.shape[:-1] + (4, 4))
+        return torch.cat((self._zeros(x, 3, 4), Rw), -2)
+
+    # -- tangent structure ---------------------------------------------------------------
+    def S(self, x: Tensor) -> Tensor:
+        """`diag(I6, c S_r)` `(B, 15, 9)` with `c = 1/sqrt(2)` (unit) or 1 (paper)."""
+        z = self._zeros
+        return _blocks(
+            [[self._eye(x, 6), z(x, 6, 3)], [z(x, 9, 6), self.basis_scale * self.S_r(x)]]
+        )
+
+    def E(self, x: Tensor) -> Tensor:
+        """`[[0, 0], [R e3, 0], [0, s_rot I3]]` `(B, 9, 4)`."""
+        Re3 = x[..., ROT].unflatten(-1, (3, 3))[..., :, 2:3]
+        z = self._zeros
+        return _blocks(
+            [[z(x, 3, 1), z(x, 3, 3)], [Re3, z(x, 3, 3)], [z(x, 3, 1), self._eye(x, 3, self.s_rot)]]
+        )
+
+    def E_w(self, x: Tensor) -> Tensor:
+        """`[[0, 0], [I3, 0], [0, s_rot I3]]` `(B, 9, 6)`."""
+        z = self._zeros
+        return _blocks(
+            [[z(x, 3, 6)], [self._eye(x, 3), z(x, 3, 3)], [z(x, 3, 3), self._eye(x, 3, self.s_rot)]]
+        )
+
+    def E_perp(self, x: Tensor) -> Tensor:
+        """`[[I3, 0], [0, [R e1, R e2]], [0, 0]]` `(B, 9, 5)`; orthonormal, `E_perp^T E = 0`."""
+        Re12 = x[..., ROT].unflatten(-1, (3, 3))[..., :, 0:2]
+        z = self._zeros
+        return _blocks(
+            [[self._eye(x, 3), z(x, 3, 2)], [z(x, 3, 3), Re12], [z(x, 3, 3), z(x, 3, 2)]]
+        )
+
+    def h(self, x: Tensor) -> Tensor:
+        """Upper triangle of `R^T R - I`, entries (00, 01, 02, 11, 12, 22), `(B, 6)`."""
+        R = split_state(x)[2]
+        M = R.transpose(-1, -2) @ R - self._eye(x, 3)
+        i, j = torch.triu_indices(3, 3, device=x.device)
+        return M[..., i, j]
+
+    def eps(self, x: Tensor, x_star: Tensor) -> Tensor:
+        """`[p - p*, v - v*, 0.5 vee(R*^T R - R^T R*)]` `(B, 9)`."""
+        p, v, R = split_state(x)
+        p_s, v_s, R_s = split_state(x_star)
+        return torch.cat((p - p_s, v - v_s, attitude_error(R, R_s)), -1)
+
+    def project(self, x: Tensor) -> Tensor:
+        """Replace `R` by its nearest rotation (SVD); `p`, `v` unchanged. `(B, 15)`."""
+        p, v, R = split_state(x)
+        return state_from(p, v, project_to_rotation(R))
+
+    def check_state(self, x: Tensor, tol: float = 1e-6) -> None:
+        """Raise `StateError` (a `ValueError`) for a bad shape, non-finite or non-rotation rows."""
+        self._check_shape(x)
+        finite = torch.isfinite(x).all(-1)
+        rot = is_rotation(split_state(x)[2], tol) | ~finite
+        if bool((~finite | ~rot).any()):
+            parts = []
+            if bool((~finite).any()):
+                parts.append(f"non-finite entries in rows {_row_list(~finite)}")
+            if bool((~rot).any()):
+                parts.append(f"R not a rotation (tol={tol:g}) in rows {_row_list(~rot)}")
+            raise StateError(f"invalid quadrotor state: {'; '.join(parts)}")
+
+    def params_dict(self) -> dict[str, Any]:
+        """`{"mass", "gravity", "Q", "Rw", "tangent_scale"}` with lists for the weights."""
+        out: dict[str, Any] = {}
+        for fl in fields(self.params):
+            value = getattr(self.params, fl.name)
+            out[fl.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+
+def _from_params(params: Mapping[str, Any]) -> Quadrotor:
+    known = {fl.name for fl in fields(QuadrotorParams)}
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise SystemParamsError(
+            f"unknown quadrotor parameter {unknown[0]!r} (known: {', '.join(sorted(known))})"
+        )
+    return Quadrotor(QuadrotorParams(**params))
+
+
+register_system("quadrotor", _from_params)

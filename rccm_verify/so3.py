@@ -105,7 +105,8 @@ def log(R: Tensor) -> Tensor:
     small = (s2 < _SMALL) & (c > 0)
     near_pi = c < _NEAR_PI_COS
     generic = ~(small | near_pi)
-    # near 0: theta/sin(theta) = asin(s)/s as a series in s^2 (coefficients (2k)!/(4^k k!^2 (2k+1))).
+    # near 0: theta/sin(theta) = asin(s)/s, a series in s^2 with coefficients
+    # (2k)! / (4^k k!^2 (2k+1)).
     asin_coeffs = (1.0, 1 / 6, 3 / 40, 5 / 112, 35 / 1152, 63 / 2816, 231 / 13312, 143 / 10240)
     f_small = _poly(torch.where(small, s2, torch.zeros_like(s2)), asin_coeffs)
     # generic: theta / sin(theta) with both taken from (s, c); safe inputs elsewhere.
@@ -152,7 +153,7 @@ def right_jacobian(phi: Tensor) -> Tensor:
 
 
 def right_jacobian_inv(phi: Tensor) -> Tensor:
-    """`Jr(phi)^-1 (*B, 3, 3) = I + hat/2 + (1/t^2 - cot(t/2)/(2t)) hat^2`, valid for `|phi| < 2 pi`."""
+    """`Jr(phi)^-1 (*B, 3, 3) = I + hat/2 + (1/t^2 - cot(t/2)/(2t)) hat^2` for `|phi| < 2 pi`."""
     t2 = (phi * phi).sum(-1)
     small = t2 < _SMALL
     t = torch.sqrt(torch.where(small, torch.ones_like(t2), t2))

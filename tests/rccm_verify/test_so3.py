@@ -63,7 +63,8 @@ def test_exp_matches_scipy_and_is_orthonormal(gen: torch.Generator) -> None:
     R = so3.exp(phi)
     ref = torch.from_numpy(Rotation.from_rotvec(phi.numpy()).as_matrix())
     torch.testing.assert_close(R, ref, rtol=0, atol=TOL64)
-    torch.testing.assert_close(R.transpose(-1, -2) @ R, torch.eye(3).expand_as(R), rtol=0, atol=TOL64)
+    eye = torch.eye(3).expand_as(R)
+    torch.testing.assert_close(R.transpose(-1, -2) @ R, eye, rtol=0, atol=TOL64)
     torch.testing.assert_close(torch.linalg.det(R), torch.ones(len(R)), rtol=0, atol=TOL64)
 
 
@@ -144,7 +145,8 @@ def _mp_coefficients(phi: np.ndarray) -> tuple[list[float], list[float], list[fl
         exp_c = [mpmath.sin(t) / t, (1 - mpmath.cos(t)) / t**2]
         jr_c = [-(1 - mpmath.cos(t)) / t**2, (t - mpmath.sin(t)) / t**3]
         jri_c = [mpmath.mpf(1) / 2, 1 / t**2 - (1 + mpmath.cos(t)) / (2 * t * mpmath.sin(t))]
-        return tuple([float(c) for c in cs] for cs in (exp_c, jr_c, jri_c))  # type: ignore[return-value]
+        exp_f, jr_f, jri_f = ([float(c) for c in cs] for cs in (exp_c, jr_c, jri_c))
+        return exp_f, jr_f, jri_f
 
 
 def test_series_and_closed_forms_against_high_precision(gen: torch.Generator) -> None:
@@ -279,7 +281,8 @@ def test_attitude_error_closed_form(gen: torch.Generator) -> None:
     # R*^T R = exp(phi), whose antisymmetric part is sin|phi| hat(phi/|phi|).
     t = phi.norm(dim=-1, keepdim=True)
     torch.testing.assert_close(e, torch.sin(t) * phi / t, rtol=0, atol=TOL64)
-    torch.testing.assert_close(so3.attitude_error(R_star, R_star), torch.zeros(40, 3), rtol=0, atol=TOL64)
+    zero = so3.attitude_error(R_star, R_star)
+    torch.testing.assert_close(zero, torch.zeros(40, 3), rtol=0, atol=TOL64)
 
 
 def test_arbitrary_batch_shape_and_dtype(gen: torch.Generator) -> None:

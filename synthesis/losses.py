@@ -103,6 +103,16 @@ class LossTerms:
         return out
 
 
+def _lpd_r2(R2: Tensor, q: int, margin: float, estimator: Estimator, **kw: Any) -> Tensor:
+    """`L_PD(R2)`; for the exact estimator, R2's block-diagonal structure
+    `blockdiag(top (q, q), (alpha - mu) I_p)` is used: the spectrum is the union of the blocks'
+    spectra, so the value is identical and the eigendecompositions are smaller."""
+    off = R2[:, :q, q:]
+    if estimator != "exact" or q >= R2.shape[-1] or bool(off.detach().any()):
+        return lpd(R2, margin, estimator, **kw)
+    return lpd_exact(R2[:, :q, :q], margin) + lpd_exact(R2[:, q:, q:], margin)
+
+
 def _metric_upper(W: Tensor, m_low: float, margin: float, estimator: Estimator, **kw: Any) -> Tensor:
     """`L_PD((1/m_low) I - W)`: the metric bound `M = W^-1 >= m_low I`."""
     eye = torch.eye(W.shape[-1], dtype=W.dtype, device=W.device)
@@ -130,7 +140,7 @@ def rccm_loss(
     kw = {"num_dirs": num_dirs, "generator": generator}
     per_sample = {
         "R1": lpd(-blocks.R1, margin, estimator, **kw),
-        "R2": lpd(blocks.R2, margin, estimator, **kw),
+        "R2": _lpd_r2(blocks.R2, blocks.W.shape[-1], margin, estimator, **kw),
         "C1": lpd(-blocks.C1, margin, estimator, **kw),
         "C2": frobenius_sum(blocks.C2),
         "C3": frobenius_sum(getattr(blocks, "C3", None)),

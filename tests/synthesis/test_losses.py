@@ -193,3 +193,17 @@ def test_metric_lower_bound_by_construction_counts_as_held_in_float32() -> None:
     assert frac["W_lower"] == 1.0
     b.W = b.W - 1e-3 * torch.eye(Q)  # now genuinely below the bound
     assert condition_fractions(b, m_low=1e-3, m_up=M_UP, robust=False)["W_lower"] == 0.0
+
+
+def test_block_diagonal_r2_shortcut_equals_the_full_spectrum() -> None:
+    """rccm_loss splits R2 = blockdiag(top, (alpha - mu) I); compare with the full eigvalsh."""
+    b = _good_blocks()
+    g = torch.Generator().manual_seed(9)
+    top = _rotated(torch.randn(8, Q, generator=g), g)
+    corner = torch.diag_embed(torch.randn(8, 1, generator=g).expand(8, P))
+    b.R2 = torch.stack([torch.block_diag(top[i], corner[i]) for i in range(8)])
+    full = lpd_exact(b.R2, MARGIN).mean()
+    # same eigenvalues, different LAPACK calls: agree to float64 rounding
+    assert _rccm(b)["R2"] == pytest.approx(float(full), rel=1e-12, abs=1e-12)
+    b.R2[:, 0, Q] = b.R2[:, Q, 0] = 0.7  # not block diagonal any more: full spectrum used
+    assert _rccm(b)["R2"] == pytest.approx(float(lpd_exact(b.R2, MARGIN).mean()), rel=1e-12)

@@ -1,0 +1,116 @@
+"""Files of a training run folder, all written atomically (temp file + `os.replace`).
+
+    config.json    resolved TrainConfig (every value filled in)
+    metrics.jsonl  one JSON object per finished epoch
+    ckpt.pt        best-on-validation model (rccm_verify.checkpoint format)
+    last.pt        latest model, same format
+    state.pt       resumable training state: model, optimizer and scheduler state dicts,
+                   epoch, next step, running epoch sums, best score, history (plain data and
+                   tensors only, read back with `torch.load(weights_only=True)`)
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from rccm_verify.atomic import atomic_path, write_text_atomic
+from rccm_verify.checkpoint import save_checkpoint
+from rccm_verify.errors import CheckpointError
+from synthesis.config import TrainConfig
+from synthesis.model import RCCMModel
+
+__all__ = ["RunPaths", "STATE_FORMAT", "save_model", "save_state", "load_state",
+           "write_metrics", "write_config"]
+
+STATE_FORMAT = "rccm-verify-train-state"
+_STATE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    """The artifact paths inside a run folder `root`."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.jsonl"
+
+    @property
+    def best(self) -> Path:
+        return self.root / "ckpt.pt"
+
+    @property
+    def last(self) -> Path:
+        return self.root / "last.pt"
+
+    @property
+    def state(self) -> Path:
+        return self.root / "state.pt"
+
+
+def write_config(path: Path, cfg: TrainConfig) -> None:
+    write_text_atomic(path, json.dumps(cfg.to_dict(), indent=2) + "\n")
+
+
+def write_metrics(path: Path, history: list[dict[str, Any]]) -> None:
+    """Rewrite `metrics.jsonl` from the whole history (small), so it is never half-written."""
+    write_text_atomic(path, "".join(json.dumps(rec) + "\n" for rec in history))
+
+
+def save_model(path: Path, model: RCCMModel, system, cfg: TrainConfig,
+               history: list[dict[str, Any]], provenance: dict[str, Any]) -> None:
+    """A `rccm_verify.checkpoint` file of the model (networks in their training dtype)."""
+    save_checkpoint(
+        path, system=system, metric=model.metric, controller=model.controller,
+        scalars={"alpha": float(model.alpha.detach()), "mu": float(model.mu.detach()), "lam": cfg.rccm.lam,
+                 "m_low": cfg.rccm.m_low, "m_up": cfg.rccm.m_up},
+        domain=cfg.domain, config=cfg.to_dict(), seed=cfg.seed, robust=cfg.rccm.robust,
+        metrics_history=history, provenance=provenance,
+    )
+
+
+def save_state(path: Path, *, cfg: TrainConfig, model: RCCMModel,
+               optimizer: torch.optim.Optimizer, scheduler: Any, epoch: int, step: int,
+               sums: dict[str, float], best: float | None, best_epoch: int | None,
+               history: list[dict[str, Any]], elapsed_s: float) -> None:
+    """Everything needed to continue the run exactly where it stopped."""
+    data = {
+        "format": STATE_FORMAT, "version": _STATE_VERSION, "config": cfg.to_dict(),
+        "epoch": epoch, "step": step, "sums": dict(sums), "best": best, "best_epoch": best_epoch,
+        "history": list(history), "elapsed_s": elapsed_s,
+        "model": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(data, tmp)
+
+
+def load_state(path: Path) -> dict[str, Any]:
+    """Read `state.pt`; `CheckpointError` (one line) if it is missing, foreign or damaged."""
+    if not path.is_file():
+        raise CheckpointError(f"no resumable state in {path.parent} ({path.name} not found)")
+    try:
+        data = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for damaged files
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        raise CheckpointError(f"cannot load training state {path}: {first}") from None
+    if not isinstance(data, dict) or data.get("format") != STATE_FORMAT:
+        raise CheckpointError(f"{path} is not a training state of this package")
+    if data.get("version") != _STATE_VERSION:
+        raise CheckpointError(f"{path}: unknown training-state version {data.get('version')!r}")
+    missing = [k for k in ("config", "epoch", "step", "sums", "best", "best_epoch", "history",
+                           "model", "optimizer", "scheduler", "elapsed_s") if k not in data]
+    if missing:
+        raise CheckpointError(f"{path}: training state lacks {missing[0]!r}")
+    return data

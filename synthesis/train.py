@@ -1,0 +1,269 @@
+"""Training loop: joint training of the dual metric, the controller and `alpha`, `mu`.
+
+Float32 throughout (`TRAIN_DTYPE`). Randomness comes from one `seed` split into independent
+streams (`stream_seed`): network initialisation, training set, validation set (so the two sets
+never share points), the per-epoch shuffle and the random `L_PD` directions per step. The
+training set is drawn once and reshuffled every epoch; the last partial batch is dropped. Adam,
+StepLR (x `lr_gamma` every `lr_step_epochs` epochs). After every epoch the validation set is
+evaluated with exact eigenvalues (loss terms and the fraction of points meeting each condition),
+and `metrics.jsonl`, `last.pt`, `ckpt.pt` (best on validation) and `state.pt` are written (see
+`synthesis.run_files`). Ctrl-C stops after the current step and saves a resumable state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rccm_verify.domain import Samples
+from rccm_verify.errors import ConfigError, UserError
+from rccm_verify.lmi import RCCMBlocks, assemble
+from rccm_verify.system import make_system
+from synthesis.config import TrainConfig
+from synthesis.losses import LossTerms, ccm_loss, rccm_loss
+from synthesis.model import RCCMModel, build_model
+from synthesis.run_files import (
+    RunPaths, load_state, save_model, save_state, write_config, write_metrics,
+)
+from synthesis.validation import condition_holds
+
+__all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_loss",
+           "validate", "train"]
+
+TRAIN_DTYPE = torch.float32
+_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS = range(5)  # seed streams
+_MAY_CHANGE_ON_RESUME = ("optim.epochs", "runtime.device")
+
+
+def stream_seed(seed: int, *keys: int) -> int:
+    """An independent 63-bit seed for the stream `keys` of `seed` (numpy SeedSequence)."""
+    state = np.random.SeedSequence([seed, *keys]).generate_state(2, dtype=np.uint32)
+    return (int(state[0]) << 31) ^ int(state[1])
+
+
+def _generator(seed: int, *keys: int, device: str = "cpu") -> torch.Generator:
+    return torch.Generator(device=device).manual_seed(stream_seed(seed, *keys))
+
+
+def make_datasets(cfg: TrainConfig, device: str = "cpu") -> tuple[Samples, Samples]:
+    """Training and validation samples from `cfg.domain`, on independent seed streams."""
+    train_set = cfg.domain.sample(cfg.data.n_train, _generator(cfg.seed, _TRAIN), TRAIN_DTYPE, device)
+    val_set = cfg.domain.sample(cfg.data.n_val, _generator(cfg.seed, _VAL), TRAIN_DTYPE, device)
+    return train_set, val_set
+
+
+def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
+               estimator: str | None = None,
+               generator: torch.Generator | None = None) -> tuple[LossTerms, RCCMBlocks]:
+    """Assemble the blocks at `batch` and evaluate the (R)CCM loss (`cfg.loss`, or `estimator`)."""
+    r = cfg.rccm
+    blocks = assemble(system, model.metric, model.controller, batch.x, batch.x_star,
+                      batch.u_star, batch.w, r.lam, model.alpha, model.mu, robust=r.robust)
+    kw = {"m_low": r.m_low, "margin": cfg.loss.margin, "estimator": estimator or cfg.loss.estimator,
+          "num_dirs": cfg.loss.num_dirs, "generator": generator}
+    if r.robust:
+        return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low, **kw), blocks
+    return ccm_loss(blocks, **kw), blocks
+
+
+def validate(model: RCCMModel, system, val_set: Samples, cfg: TrainConfig) -> dict[str, Any]:
+    """Exact-eigenvalue loss terms (means) and fractions of points meeting each condition."""
+    n, sums, counts = val_set.x.shape[0], {}, {}
+    with torch.no_grad():
+        for start in range(0, n, cfg.data.val_batch_size):
+            chunk = Samples(*(t[start:start + cfg.data.val_batch_size] for t in val_set))
+            terms, blocks = batch_loss(model, system, chunk, cfg, estimator="exact")
+            size = chunk.x.shape[0]
+            for k, v in terms.as_floats().items():
+                sums[k] = sums.get(k, 0.0) + v * size
+            holds = condition_holds(blocks, m_low=cfg.rccm.m_low, m_up=cfg.rccm.m_up,
+                                    robust=cfg.rccm.robust)
+            for k, v in holds.items():
+                counts[k] = counts.get(k, 0) + int(v.sum())
+    return {"loss": {k: v / n for k, v in sums.items()}, "fraction": {k: c / n for k, c in counts.items()}}
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of `train`: run folder paths, the selected epoch (1-based) and the history."""
+
+    paths: RunPaths
+    best_epoch: int | None
+    history: list[dict[str, Any]]
+    elapsed_s: float
+
+
+def _score(cfg: TrainConfig, val: dict[str, Any]) -> list[float]:
+    """Lower is better, compared lexicographically."""
+    if cfg.runtime.select_on == "val_all":
+        return [-val["fraction"]["all"], val["loss"]["total"]]
+    return [val["loss"]["total"]]
+
+
+@contextlib.contextmanager
+def _deferred_sigint() -> Iterator[Callable[[], bool]]:
+    """While active, a first Ctrl-C only sets a flag (checked between steps); a second one
+    interrupts at once. Outside the main thread signals cannot be caught: a no-op there."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    hit = {"flag": False}
+
+    def handler(signum: int, frame: Any) -> None:
+        if hit["flag"]:
+            raise KeyboardInterrupt
+        hit["flag"] = True
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: hit["flag"]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _config_differences(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    keys = sorted(set(a) | set(b))
+    out = []
+    for k in keys:
+        path = f"{prefix}{k}"
+        if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+            out += _config_differences(a[k], b[k], path + ".")
+        elif a.get(k) != b.get(k) and path not in _MAY_CHANGE_ON_RESUME:
+            out.append(path)
+    return out
+
+
+def _prepare_run(cfg: TrainConfig, paths: RunPaths, resume: bool) -> dict[str, Any] | None:
+    if cfg.runtime.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("runtime.device = 'cuda' but no CUDA device is available")
+    if not resume:
+        if any(p.exists() for p in (paths.state, paths.best, paths.last, paths.metrics)):
+            raise UserError(f"{paths.root} already holds a run; pass --resume or another --out")
+        return None
+    state = load_state(paths.state)
+    diff = _config_differences(state["config"], cfg.to_dict())
+    if diff:
+        raise ConfigError(f"config differs from the run being resumed at {diff[0]!r}")
+    return state
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progress: bool = True,
+          on_step: Callable[[int, int], None] | None = None) -> TrainResult:
+    """Train per `cfg` into `out_dir` (or continue the run there with `resume`).
+
+    `on_step(epoch, step)` is called after each optimiser step (0-based epoch, steps done).
+    Ctrl-C (or a `KeyboardInterrupt` from `on_step`) saves `state.pt` and `last.pt`, then
+    re-raises; `train(..., resume=True)` continues bit-for-bit where it stopped.
+    """
+    paths = RunPaths(Path(out_dir))
+    state = _prepare_run(cfg, paths, resume)
+    torch.set_num_threads(cfg.runtime.threads)
+    device = cfg.runtime.device
+    system = make_system(cfg.system.name, cfg.system.params)
+    model = build_model(cfg, system, stream_seed(cfg.seed, _INIT), TRAIN_DTYPE).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg.optim.lr_step_epochs, cfg.optim.lr_gamma)
+    run = {"epoch": 0, "step": 0, "sums": {}, "best": None, "best_epoch": None, "history": [],
+           "elapsed_s": 0.0}
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        run.update({k: state[k] for k in run})
+    paths.root.mkdir(parents=True, exist_ok=True)
+    write_config(paths.config, cfg)
+    train_set, val_set = make_datasets(cfg, device)
+    started = time.perf_counter() - run["elapsed_s"]
+
+    def snapshot() -> None:
+        run["elapsed_s"] = time.perf_counter() - started
+        save_state(paths.state, cfg=cfg, model=model, optimizer=optimizer, scheduler=scheduler, **run)
+
+    try:
+        with _deferred_sigint() as interrupted:
+            while run["epoch"] < cfg.optim.epochs:
+                _train_epoch(cfg, model, system, optimizer, train_set, run, progress, on_step,
+                             interrupted)
+                _finish_epoch(cfg, model, system, scheduler, val_set, run, paths, started, progress)
+                snapshot()
+    except KeyboardInterrupt:
+        snapshot()
+        save_model(paths.last, model, system, cfg, run["history"], {"interrupted": True,
+                   "epoch": run["epoch"], "step": run["step"]})
+        raise
+    return TrainResult(paths, run["best_epoch"], run["history"], time.perf_counter() - started)
+
+
+def _train_epoch(cfg: TrainConfig, model: RCCMModel, system, optimizer, train_set: Samples,
+                 run: dict[str, Any], progress: bool, on_step, interrupted) -> None:
+    epoch, bs = run["epoch"], cfg.data.batch_size
+    n_batches = cfg.data.n_train // bs
+    perm = torch.randperm(cfg.data.n_train, generator=_generator(cfg.seed, _SHUFFLE, epoch))
+    bar = tqdm(total=n_batches, initial=run["step"], disable=not progress, leave=False,
+               desc=f"epoch {epoch + 1}/{cfg.optim.epochs}", unit="step")
+    with bar:
+        while run["step"] < n_batches:
+            idx = perm[run["step"] * bs:(run["step"] + 1) * bs].to(train_set.x.device)
+            gen = None
+            if cfg.loss.estimator == "random":
+                gen = _generator(cfg.seed, _DIRS, epoch, run["step"], device=cfg.runtime.device)
+            terms, _ = batch_loss(model, system, Samples(*(t[idx] for t in train_set)), cfg,
+                                  generator=gen)
+            if not torch.isfinite(terms.total):
+                raise RuntimeError(f"non-finite training loss at epoch {epoch + 1}, step {run['step']}")
+            optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if cfg.optim.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
+            optimizer.step()
+            for k, v in terms.as_floats().items():
+                run["sums"][k] = run["sums"].get(k, 0.0) + v
+            run["step"] += 1
+            bar.update()
+            bar.set_postfix(loss=f"{run['sums']['total'] / run['step']:.4g}")
+            if on_step is not None:
+                on_step(epoch, run["step"])
+            if interrupted():
+                raise KeyboardInterrupt
+
+
+def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set: Samples,
+                  run: dict[str, Any], paths: RunPaths, started: float, progress: bool) -> None:
+    """Validate, write the epoch's files, then advance `run` (mutated last, in one go, so an
+    interruption anywhere before leaves a state that simply redoes this function)."""
+    steps = max(run["step"], 1)
+    val = validate(model, system, val_set, cfg)
+    record = {"epoch": run["epoch"] + 1, "lr": scheduler.get_last_lr()[0],
+              "train": {k: v / steps for k, v in run["sums"].items()},
+              "val": val["loss"], "val_fraction": val["fraction"],
+              "alpha": float(model.alpha.detach()), "mu": float(model.mu.detach()),
+              "elapsed_s": time.perf_counter() - started}
+    history = [*run["history"], record]
+    provenance = {"epoch": record["epoch"], "selected_on": cfg.runtime.select_on}
+    save_model(paths.last, model, system, cfg, history, provenance)
+    score, best, best_epoch = _score(cfg, val), run["best"], run["best_epoch"]
+    if best is None or score < best:
+        best, best_epoch = score, record["epoch"]
+        save_model(paths.best, model, system, cfg, history, {**provenance, "score": score})
+    write_metrics(paths.metrics, history)
+    scheduler.step()
+    run.update(epoch=run["epoch"] + 1, step=0, sums={}, history=history, best=best,
+               best_epoch=best_epoch)
+    if progress:
+        tqdm.write(_summary(record))
+
+
+def _summary(rec: dict[str, Any]) -> str:
+    tr = " ".join(f"{k}={v:.3g}" for k, v in rec["train"].items())
+    fr = " ".join(f"{k}={v:.3f}" for k, v in rec["val_fraction"].items())
+    return (f"epoch {rec['epoch']} lr={rec['lr']:.1e} alpha={rec['alpha']:.3f} mu={rec['mu']:.3f} "
+            f"| train {tr} | val total={rec['val']['total']:.4g} | holds {fr}")

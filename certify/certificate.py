@@ -1,0 +1,220 @@
+"""Turn a `CertifyResult` into `certificate.json` and `certificate_data.npz` (docs/certificate.md).
+
+Only formatting of already computed numbers happens here: NaN and inf become `null`, tensors
+become lists. Both files are written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from certify.gain_stage import quantiles
+from certify.pipeline import CertifyResult
+from rccm_verify.atomic import atomic_path, write_text_atomic
+from rccm_verify.provenance import git_commit, package_versions
+
+__all__ = ["SCHEMA_VERSION", "build_certificate", "certificate_arrays", "write_certificate",
+           "to_jsonable"]
+
+SCHEMA_VERSION = 1
+N_WORST = 10
+
+
+def to_jsonable(value: Any) -> Any:
+    """Plain JSON data: non-finite floats -> None, tensors/arrays -> lists, enums -> values."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, (torch.Tensor, np.ndarray)):
+        return to_jsonable(np.asarray(value.detach().cpu() if isinstance(value, torch.Tensor)
+                                      else value).tolist())
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return to_jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if hasattr(value, "value") and hasattr(value, "name"):  # enums
+        return value.value
+    return value
+
+
+def _sdp_block(r: Any) -> dict[str, Any] | None:
+    if r is None:
+        return None
+    return {"status": r.status.value, "verified": r.verified, "converged": r.converged,
+            "alpha": r.alpha, "mu": r.mu, "c": r.c,
+            "N": None if r.N_corr is None else np.asarray(r.N_corr).tolist(),
+            "active_points": int(len(r.active)), "iterations": r.iterations}
+
+
+def _gain(res: CertifyResult) -> dict[str, Any]:
+    g, ck = res.gain, res.ckpt
+    closed, sdp, rich = g.closed, g.sdp, g.rich
+    trained_ok = g.trained_check is not None and g.trained_check.all_ok and (
+        g.trained_vertex_ok is not False)
+    search = g.search
+    rich_block = _sdp_block(rich)
+    if rich_block is not None:
+        rich_block["vertex_verified"] = g.rich_vertex_ok
+        rich_block["seconds"] = g.timings.get("metric_correction")
+    return {
+        "lambda": g.lam, "alpha_star": closed.alpha_star, "mu_star": closed.mu_star,
+        "scale_c": closed.c_star, "status": closed.status.value, "status_hint": closed.status.hint,
+        "alpha_sdp": None if sdp is None else sdp.alpha,
+        "mu_sdp": None if sdp is None else sdp.mu, "scale_c_sdp": None if sdp is None else sdp.c,
+        "sdp_status": None if sdp is None else sdp.status.value,
+        "sdp_verified": None if sdp is None else sdp.verified,
+        "sdp_seconds": g.timings.get("sdp"),
+        "sdp_active_points": None if sdp is None else int(len(sdp.active)),
+        "closed_form_vs_sdp_rel_diff": g.rel_diff, "methods_agree": g.methods_agree,
+        "alpha_trained": ck.alpha, "mu_trained": ck.mu, "lambda_trained": ck.lam,
+        "trained_values_certify": bool(trained_ok),
+        "subset": "all" if closed.all_ccm_ok else "passing_subset",
+        "U0": closed.U0, "A0": closed.A0, "argmax_mu0": closed.argmax_mu0,
+        "argmax_alpha0": closed.argmax_alpha0,
+        "metric_correction": rich_block,
+        "lambda_search": {
+            "mode": g.lambda_mode,
+            "lambda": [] if search is None else search.curve_lam.tolist(),
+            "alpha_star": [] if search is None else search.curve_alpha.tolist(),
+            "n_evaluated": 1 if search is None else search.n_tried,
+            "bracket": None if search is None else list(search.bracket),
+            "feasible": None if search is None else search.feasible,
+        },
+    }
+
+
+def _points(res: CertifyResult) -> dict[str, Any]:
+    ch, pd, g = res.checks, res.points, res.gain
+    n = pd.n
+    worst = int(torch.argmax(ch.ccm_max_eig))
+    chk = g.check
+    return {
+        "n": n, "seed": res.config.seed,
+        "ccm_fraction_ok": float((ch.ccm_max_eig < 0).double().mean()),
+        "worst_ccm_eig": float(ch.ccm_max_eig.max()), "worst_ccm_index": worst,
+        "r1_fraction_ok": None if chk is None else float(chk.r1_ok[:n].double().mean()),
+        "r2_fraction_ok": None if chk is None else float(chk.r2_ok[:n].double().mean()),
+        "metric_bounds": {"fraction_ok": float(ch.metric_ok.double().mean()),
+                          "min_eig_W": float(ch.w_min_eig.min()),
+                          "max_eig_W": float(ch.w_max_eig.max()),
+                          "lower": ch.lower, "upper": ch.upper},
+        "c1": {"fraction_ok": float((ch.c1_max_eig < 0).double().mean()),
+               "worst_eig": float(ch.c1_max_eig.max())},
+        "c2_residual": {"max": float(pd.c2_fro.max()), "mean": float(pd.c2_fro.mean())},
+        "c3_residual": {"max": float(pd.c3_fro.max()), "mean": float(pd.c3_fro.mean())},
+        "mu0_quantiles": quantiles(g.closed.mu0[:n]),
+        "alpha0_quantiles": quantiles(g.closed.alpha0[:n]),
+    }
+
+
+def _vertices(res: CertifyResult) -> dict[str, Any] | None:
+    vw = res.gain.pool.vertex
+    if vw is None:
+        return None
+    mu = vw.mu0
+    return {"n_states": int(vw.max_eig.numel()), "n_vertices": int(vw.signs.shape[0]),
+            "ccm_fraction_ok": float((vw.max_eig < 0).double().mean()),
+            "worst_ccm_eig": float(vw.max_eig.max()),
+            "U0": None if bool(torch.isnan(mu).any()) else float(mu.max())}
+
+
+def _grid(gr: Any) -> dict[str, Any] | None:
+    if gr is None:
+        return None
+    s = gr.summary()
+    return {
+        "certified_volume_fraction": s["certified_volume_fraction"],
+        "counterexamples": s["counterexamples"],
+        "cells": {"certified": s["n_certified"], "uncertified": s["n_uncertified"],
+                  "counterexample": s["n_counterexample"], "evaluated": s["n_evaluated"]},
+        "bound": {"tightest": s["bound_min"], "loosest": s["bound_max"]},
+        "lipschitz": {"tightest": s["lipschitz_min"], "loosest": s["lipschitz_max"],
+                      "global_fallback": s["lipschitz_global"]},
+        "box": s["box"], "seconds": s["elapsed_s"], "cells_per_second": s["cells_per_second"],
+        "stopped": s["stopped"], "worst_counterexample": s["worst_counterexample"],
+        "max_centre_value": s["max_centre_value"], "threshold": s["threshold"],
+    }
+
+
+def _worst_points(res: CertifyResult) -> list[dict[str, Any]]:
+    eig = res.checks.ccm_max_eig
+    idx = torch.argsort(eig, descending=True)[:N_WORST]
+    s = res.samples
+    return [{"condition": "lambda_max(Ccm)", "value": float(eig[i]), "index": int(i),
+             "x": s.x[i].tolist(), "x_star": s.x_star[i].tolist(),
+             "u_star": s.u_star[i].tolist(), "w": s.w[i].tolist()} for i in idx]
+
+
+def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
+    """The `certificate.json` dict (schema in docs/certificate.md)."""
+    ck = res.ckpt
+    cert = {
+        "schema_version": SCHEMA_VERSION, "verdict": res.verdict.value,
+        "verdict_hint": res.verdict.hint, "failures": res.failures,
+        "checkpoint_sha256": ck.sha256,
+        "checkpoint": {"path": str(ck.path), "name": Path(str(ck.path)).stem,
+                       "system": ck.system.name, "robust": ck.robust,
+                       "tangent_scale": ck.system.params.tangent_scale,
+                       "provenance": ck.provenance},
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command": command, "gain": _gain(res), "points": _points(res),
+        "vertices": _vertices(res), "scenario": res.scenario,
+        "c1_grid": _grid(res.c1_grid), "metric_grid": _grid(res.metric_grid),
+        "tube": res.tube,
+        "simulation": None if res.simulation is None else res.simulation,
+        "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
+        "settings": dataclasses.asdict(res.config), "seed": res.config.seed,
+        "timings": res.timings, "versions": package_versions(), "git_commit": git_commit(),
+    }
+    return to_jsonable(cert)
+
+
+def certificate_arrays(res: CertifyResult) -> dict[str, np.ndarray]:
+    """Per-point arrays of `certificate_data.npz` (docs/certificate.md)."""
+    n, g, ch = res.points.n, res.gain, res.checks
+    f = lambda t: np.asarray(t.detach().cpu(), dtype=np.float64)  # noqa: E731
+    out: dict[str, np.ndarray] = {
+        "ccm_max_eig": f(ch.ccm_max_eig), "c1_max_eig": f(ch.c1_max_eig),
+        "w_min_eig": f(ch.w_min_eig), "w_max_eig": f(ch.w_max_eig),
+        "mu0": f(g.closed.mu0[:n]), "alpha0": f(g.closed.alpha0[:n]),
+    }
+    if g.check is not None:
+        out["r1_max_eig"] = f(g.check.max_eig_r1[:n])
+        out["r2_min_eig"] = f(g.check.min_eig_r2[:n])
+    if g.search is not None:
+        out["lambda_grid"] = np.asarray(g.search.curve_lam, dtype=np.float64)
+        out["alpha_of_lambda"] = np.asarray(g.search.curve_alpha, dtype=np.float64)
+    gr = res.c1_grid
+    if gr is not None:
+        out["grid_centres"] = f(gr.centres)
+        out["grid_half"] = f(gr.half_widths)
+        out["grid_status"] = np.asarray(gr.status.cpu(), dtype=np.int64)
+        out["grid_names"] = np.asarray(gr.summary()["box"]["names"])
+    if res.tube is not None:
+        out["tube_t"] = np.asarray(res.tube["curve"]["t"], dtype=np.float64)
+        out["tube_bound"] = np.asarray(res.tube["curve"]["bound"], dtype=np.float64)
+    if res.simulation_arrays is not None:
+        out.update(res.simulation_arrays)
+    return out
+
+
+def write_certificate(res: CertifyResult, out_dir: str | Path, command: str) -> dict[str, Any]:
+    """Write `certificate.json` and `certificate_data.npz` into `out_dir` (atomically)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cert = build_certificate(res, command)
+    arrays = certificate_arrays(res)
+    with atomic_path(out_dir / "certificate_data.npz") as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+    write_text_atomic(out_dir / "certificate.json", json.dumps(cert, indent=2) + "\n")
+    return cert

@@ -1,0 +1,196 @@
+"""The gain stage of `certify run`: lambda, the tightest (alpha, mu, c), SDP cross-checks.
+
+Inputs are the per-point data of `certify.evaluate` at the checkpoint's rate `lam0`: the random
+points (`PointData`) and, optionally, the affine vertex data of a subset of states
+(`VertexData`). The pool of points on which the gain is computed is the random points plus, for
+each vertex state, its worst vertex of the `(u*, w)` box (largest `mu0`, or largest
+`lambda_max(Ccm)` where some vertex fails). Because `mu0` is convex in `(u*, w)` its maximum
+over the box is at a vertex, so the pool's `U0` equals the maximum over every point and every
+vertex: the closed form on the pool is exact for the vertex-exact statement.
+
+The rate is chosen (`lambda_mode="auto"`) on the pool built at `lam0`; everything is then
+recomputed exactly at the chosen rate, vertices included.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+import numpy as np
+import torch
+from torch import Tensor
+
+from certify.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
+from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
+from certify.lambda_search import LambdaSearchResult, lambda_search
+from certify.sdp import SdpResult, rich_sdp, scaling_sdp
+
+__all__ = ["Pool", "GainStageResult", "build_pool", "run_gain_stage", "quantiles", "METHODS_RTOL"]
+
+METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference (issue 4)
+
+
+@dataclass
+class Pool:
+    """Points on which the gain is computed: `n_random` random points, then one worst vertex
+    per vertex state. `Ccm, M, Acal (P, q, q)`, `E_w (P, q, p)`, `Ccal (P, l, q)` at `lam`."""
+
+    lam: float
+    n_random: int
+    Ccm: Tensor
+    M: Tensor
+    Acal: Tensor
+    E_w: Tensor
+    Ccal: Tensor
+    vertex: VertexWorst | None
+
+    @property
+    def n(self) -> int:
+        return int(self.Ccm.shape[0])
+
+
+def _vertex_points(vd: VertexData, lam: float, progress: bool) -> tuple[VertexWorst, Tensor,
+                                                                         Tensor]:
+    """Worst vertex per state at `lam`: `(worst, Ccm_worst (V,q,q), Acal_worst (V,q,q))`."""
+    Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
+    vw = vertex_worst(Ccm0, vd.dCcm, vd.M, vd.E_w, progress=progress)
+    pick = torch.where(torch.isnan(vw.mu0), vw.argmax_eig, vw.argmax_mu0)
+    s = vw.signs[pick]  # (V, m+p)
+    Ccm = Ccm0 + torch.einsum("vk,vkij->vij", s, vd.dCcm)
+    Acal = vd.Acal0 + torch.einsum("vk,vkij->vij", s, vd.dAcal)
+    return vw, 0.5 * (Ccm + Ccm.transpose(-1, -2)), Acal
+
+
+def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
+               progress: bool = False) -> Pool:
+    """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed)."""
+    Ccm = ccm_at_lambda(pd.Ccm, pd.M, pd.lam, lam)
+    parts = [Ccm, pd.M, pd.Acal, pd.E_w, pd.Ccal]
+    vw = None
+    if vd is not None and vd.n_states > 0:
+        vw, Cv, Av = _vertex_points(vd, lam, progress)
+        extra = [Cv, vd.M, Av, vd.E_w, vd.Ccal]
+        parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
+    return Pool(lam, pd.n, *parts, vertex=vw)
+
+
+@dataclass
+class GainStageResult:
+    """Everything the certificate says about the gain (see docs/certificate.md, `gain`)."""
+
+    lam: float
+    lambda_mode: str
+    search: LambdaSearchResult | None
+    pool: Pool
+    closed: GainResult
+    check: GainCheck | None
+    sdp: SdpResult | None
+    rich: SdpResult | None
+    rich_vertex_ok: bool | None
+    trained_check: GainCheck | None
+    trained_vertex_ok: bool | None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def methods_agree(self) -> bool | None:
+        if self.sdp is None:
+            return None
+        a, b = self.closed.alpha_star, self.sdp.alpha
+        if not (math.isfinite(a) and math.isfinite(b)):
+            return False
+        return abs(a - b) <= METHODS_RTOL * max(abs(a), abs(b))
+
+    @property
+    def rel_diff(self) -> float | None:
+        if self.sdp is None:
+            return None
+        a, b = self.closed.alpha_star, self.sdp.alpha
+        if not (math.isfinite(a) and math.isfinite(b)):
+            return None
+        return abs(a - b) / max(abs(a), abs(b), 1e-300)
+
+
+def _choose_lambda(pd: PointData, vd: VertexData | None, mode: str, value: float | None,
+                   lam0: float, progress: bool) -> tuple[float, LambdaSearchResult | None]:
+    if mode == "fixed":
+        return float(value if value is not None else lam0), None
+    pool0 = build_pool(pd, vd, lam0, progress=progress)
+    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, lam0)
+    if not search.feasible:
+        return lam0, search
+    return float(search.lam_star), search
+
+
+def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, lam_t: float,
+                   progress: bool) -> tuple[GainCheck, bool | None]:
+    """Do the checkpoint's own (alpha, mu, lam) pass R1 and R2 (metric as trained, c = 1)?"""
+    Ccm_t = ccm_at_lambda(pool.Ccm[: pool.n_random], pool.M[: pool.n_random], pool.lam, lam_t)
+    n = pool.n_random
+    chk = check_gain(Ccm_t, pool.M[:n], pool.E_w[:n], pool.Ccal[:n], lam_t, 1.0, mu, alpha)
+    if vd is None or vd.n_states == 0:
+        return chk, None
+    vw = vertex_worst(ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam_t), vd.dCcm, vd.M, vd.E_w,
+                      progress=progress)
+    ok = bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= mu).all())
+    return chk, ok
+
+
+def _rich_vertex_ok(vd: VertexData | None, res: SdpResult, lam: float) -> bool | None:
+    """Verify the corrected metric `c M + N` at every vertex of every vertex state."""
+    if vd is None or vd.n_states == 0 or not res.verified or res.N_corr is None:
+        return None
+    Nc = torch.as_tensor(res.N_corr, dtype=torch.float64)
+    Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
+    sym = lambda X: X + X.transpose(-1, -2)  # noqa: E731
+    base = res.c * Ccm0 + sym(Nc @ vd.Acal0) + 2.0 * lam * Nc
+    slopes = res.c * vd.dCcm + sym(Nc @ vd.dAcal)
+    vw = vertex_worst(base, slopes, res.c * vd.M + Nc, vd.E_w)
+    return bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= res.mu * (1 + 1e-9)).all())
+
+
+def run_gain_stage(pd: PointData, vd: VertexData | None, *, alpha_trained: float,
+                   mu_trained: float, lam_trained: float, lambda_mode: str = "auto",
+                   lambda_value: float | None = None, sdp: bool = True,
+                   metric_correction: bool = True, sdp_max_active: int = 300,
+                   progress: bool = True) -> GainStageResult:
+    """Choose lambda, compute the closed-form gain, cross-check by SDP, try the corrected family."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    lam, search = _choose_lambda(pd, vd, lambda_mode, lambda_value, pd.lam, progress)
+    timings["lambda_search"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pool = build_pool(pd, vd, lam, progress=progress)
+    closed = closed_form_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam)
+    check = None
+    if math.isfinite(closed.alpha_star) and closed.alpha_star > 0 and closed.all_ccm_ok:
+        check = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam, closed.c_star,
+                           closed.mu_star, closed.alpha_star)
+    timings["closed_form"] = time.perf_counter() - t0
+    sdp_res = rich_res = rich_vertex = None
+    if sdp and closed.all_ccm_ok:
+        t0 = time.perf_counter()
+        sdp_res = scaling_sdp(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam,
+                              max_active=sdp_max_active)
+        timings["sdp"] = time.perf_counter() - t0
+    if sdp and metric_correction:
+        t0 = time.perf_counter()
+        rich_res = rich_sdp(pool.Ccm, pool.M, pool.E_w, pool.Ccal, pool.Acal, lam,
+                            max_active=sdp_max_active)
+        rich_vertex = _rich_vertex_ok(vd, rich_res, lam)
+        timings["metric_correction"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    trained, trained_vertex = _trained_check(pool, vd, alpha_trained, mu_trained, lam_trained,
+                                             progress)
+    timings["trained_check"] = time.perf_counter() - t0
+    return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, rich_res,
+                           rich_vertex, trained, trained_vertex, timings)
+
+
+def quantiles(values: Tensor) -> dict[str, float | None]:
+    """Quantiles of the finite entries (q0, q50, q90, q99, q999, max); None when empty."""
+    v = values[torch.isfinite(values)].double().cpu().numpy()
+    keys = {"q0": 0.0, "q50": 0.5, "q90": 0.9, "q99": 0.99, "q999": 0.999, "max": 1.0}
+    if v.size == 0:
+        return {k: None for k in keys}
+    return {k: float(np.quantile(v, p)) for k, p in keys.items()}

@@ -1,0 +1,206 @@
+"""`certify run` as a library function: every stage, in order, returning a typed result.
+
+Stages: sample fresh points from the domain; assemble every block in float64; vertex data of the
+`(u*, w)` box at a subset of states; the gain stage (lambda, closed form, SDP, corrected metric,
+trained values); metric bounds, C1, C2/C3 residuals at the points; the verdict; the scenario
+bound; gridding of C1 and of the metric upper bound over the state box; geodesic tubes.
+Nothing here writes files (see `certify.certificate`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from certify.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
+from certify.gain_stage import GainStageResult, run_gain_stage
+from certify.run_config import CertifyConfig
+from certify.scenario import eps as scenario_eps
+from certify.status import Verdict
+from rccm_verify.checkpoint import Checkpoint
+from rccm_verify.domain import QuadrotorDomain, Samples
+from rccm_verify.errors import InputError
+
+__all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict"]
+
+SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
+# W >= I/m_up holds by construction; eigvalsh of a 9x9 symmetric matrix is accurate to about
+# 9 * 2.2e-16 * ||W||, so the bounds are checked with a relative slack of 1e-12 of the bound.
+METRIC_BOUND_RTOL = 1e-12
+
+
+@dataclass
+class PointChecks:
+    """Per-point conditions at the certificate's rate (random points only, `(N,)` each)."""
+
+    ccm_max_eig: torch.Tensor
+    c1_max_eig: torch.Tensor
+    w_min_eig: torch.Tensor
+    w_max_eig: torch.Tensor
+    metric_ok: torch.Tensor
+    lower: float
+    upper: float
+
+
+@dataclass
+class CertifyResult:
+    """Everything `certify run` found; `certificate.build_certificate` turns it into JSON."""
+
+    config: CertifyConfig
+    ckpt: Checkpoint
+    domain: QuadrotorDomain
+    samples: Samples
+    points: PointData
+    vertices: VertexData | None
+    gain: GainStageResult
+    checks: PointChecks
+    verdict: Verdict
+    failures: list[str]
+    scenario: dict[str, Any]
+    c1_grid: Any = None
+    metric_grid: Any = None
+    tube: dict[str, Any] | None = None
+    simulation: Any = None
+    simulation_arrays: dict[str, Any] | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float) -> PointChecks:
+    Ccm = pd.Ccm + 2.0 * (lam - pd.lam) * pd.M
+    C1 = pd.C1 + 2.0 * (lam - pd.lam) * pd.C1_W
+    lower, upper = 1.0 / m_up, 1.0 / m_low
+    w_min, w_max = pd.W_eig[:, 0], pd.W_eig[:, -1]
+    ok = (w_min >= lower * (1 - METRIC_BOUND_RTOL)) & (w_max <= upper * (1 + METRIC_BOUND_RTOL))
+    return PointChecks(torch.linalg.eigvalsh(Ccm)[:, -1], torch.linalg.eigvalsh(C1)[:, -1],
+                       w_min, w_max, ok, lower, upper)
+
+
+def decide_verdict(gain: GainStageResult, checks: PointChecks) -> tuple[Verdict, list[str]]:
+    """`CERTIFIED_ON_SAMPLES` only if every checked condition held; else the list of failures."""
+    failures: list[str] = []
+    n_bad = int((checks.ccm_max_eig >= 0).sum())
+    if n_bad:
+        failures.append(f"Ccm < 0 fails at {n_bad} of {checks.ccm_max_eig.numel()} points")
+    vw = gain.pool.vertex
+    if vw is not None and bool((vw.max_eig >= 0).any()):
+        failures.append(f"Ccm < 0 fails at a box vertex for {int((vw.max_eig >= 0).sum())} "
+                        f"of {vw.max_eig.numel()} vertex states")
+    if not bool(checks.metric_ok.all()):
+        failures.append(f"metric bounds fail at {int((~checks.metric_ok).sum())} points")
+    if not gain.closed.all_ccm_ok or not np.isfinite(gain.closed.alpha_star):
+        failures.append("no finite gain: the closed form has no feasible scaling")
+    elif gain.check is None or not gain.check.all_ok:
+        n = "all" if gain.check is None else gain.check.n_failed
+        failures.append(f"eigenvalue check of R1/R2 at (alpha*, mu*, c*) fails at {n} points")
+    if gain.methods_agree is False:
+        failures.append("closed form and SDP disagree beyond 1e-6 relative")
+    verdict = Verdict.VIOLATED if failures else Verdict.CERTIFIED_ON_SAMPLES
+    return verdict, failures
+
+
+def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
+    n_hyp = gain.search.n_tried if (gain.search is not None and gain.search.feasible) else 1
+    return {
+        "N": config.points, "d": SCENARIO_D, "confidence": config.confidence,
+        "n_hypotheses": int(max(n_hyp, 1)),
+        "eps": scenario_eps(config.points, SCENARIO_D, config.confidence, max(n_hyp, 1)),
+        "assumptions": [
+            "points are drawn i.i.d. and uniformly from the stated domain (the seed is recorded)",
+            "the decision (c, mu, alpha) for a fixed lambda is the unique optimum of a convex "
+            "program over the sampled constraints, with zero violated samples",
+            "the lambda search is accounted for by a union bound over every lambda evaluated",
+            "the statement concerns a fresh point of the same distribution, not the worst case",
+        ],
+    }
+
+
+def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
+                       domain: QuadrotorDomain | None = None,
+                       ccm_path: str | None = None) -> CertifyResult:
+    """Run every stage of the certification of `ckpt` (float64) and return the result.
+
+    `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
+    """
+    torch.set_default_dtype(torch.float64)
+    domain = domain if domain is not None else ckpt.domain
+    if domain is None:
+        raise InputError("the checkpoint stores no domain: pass --domain FILE.toml")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(config.seed)
+    samples = domain.sample(config.points, gen, torch.float64)
+    timings["sampling"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    pd = evaluate_points(ckpt, samples, ckpt.lam, chunk=config.chunk, progress=config.progress)
+    timings["assembly"] = time.perf_counter() - t0
+    vd = None
+    if config.vertices and config.vertex_states > 0:
+        t0 = time.perf_counter()
+        index = torch.arange(min(config.vertex_states, config.points))
+        vd = evaluate_vertices(ckpt, samples, index, ckpt.lam, progress=config.progress)
+        timings["vertex_assembly"] = time.perf_counter() - t0
+
+    lam_fixed = config.lambda_value if config.lambda_value > 0 else ckpt.lam
+    gain = run_gain_stage(pd, vd, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
+                          lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
+                          lambda_value=lam_fixed, sdp=config.sdp,
+                          metric_correction=config.metric_correction,
+                          sdp_max_active=config.sdp_max_active, progress=config.progress)
+    timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
+    checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up)
+    verdict, failures = decide_verdict(gain, checks)
+    result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
+                           failures, _scenario(config, gain), timings=timings)
+    _run_optional_stages(result, ccm_path)
+    return result
+
+
+def _run_simulation(result: CertifyResult, ccm_path: str | None) -> None:
+    from certify.simulate import run_case_study
+
+    beta = None if result.tube is None else result.tube["default"]["beta"]
+    study = run_case_study(result.ckpt, ccm_path, alpha_star=result.gain.closed.alpha_star,
+                           alpha_source="certificate (closed form)", beta=beta)
+    result.simulation = study.summary_dict()
+    arrays = {"sim_t": study.t, "sim_radius": np.float64(study.radius)}
+    if study.bound is not None:
+        arrays["sim_bound"] = study.bound
+    for name, run in study.cases.items():
+        arrays[f"sim_{name}_dev"] = run.z_err_norm[0].cpu().numpy()
+        if run.in_domain is not None:
+            arrays[f"sim_{name}_in_domain"] = run.in_domain[0].cpu().numpy()
+    result.simulation_arrays = arrays
+
+
+def _run_optional_stages(result: CertifyResult, ccm_path: str | None) -> None:
+    """Gridding, tube and simulation (each optional, each timed)."""
+    from certify import tube_stage
+
+    config, ckpt, timings = result.config, result.ckpt, result.timings
+    if config.grid:
+        from certify.gridding import box_from_domain, grid_c1, grid_metric_upper
+
+        box = box_from_domain(result.domain)
+        t0 = time.perf_counter()
+        result.c1_grid = grid_c1(ckpt.metric, ckpt.system, result.gain.lam, box,
+                                 time_budget_s=config.grid_time_s, seed=config.seed,
+                                 progress=config.progress)
+        timings["c1_grid"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result.metric_grid = grid_metric_upper(ckpt.metric, ckpt.m_low, box,
+                                               time_budget_s=config.metric_grid_time_s,
+                                               seed=config.seed, progress=config.progress)
+        timings["metric_grid"] = time.perf_counter() - t0
+    if config.tube and np.isfinite(result.gain.closed.alpha_star):
+        t0 = time.perf_counter()
+        result.tube = tube_stage.run_tube_stage(result)
+        timings["tube"] = time.perf_counter() - t0
+    if config.simulate and np.isfinite(result.gain.closed.alpha_star):
+        t0 = time.perf_counter()
+        _run_simulation(result, ccm_path)
+        timings["simulation"] = time.perf_counter() - t0

@@ -1,0 +1,51 @@
+"""Short terminal summary of a certificate (formatting only; numbers come from the JSON)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["format_summary"]
+
+
+def _num(value: Any, spec: str = ".4g") -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _pct(value: Any) -> str:
+    return "n/a" if value is None else f"{100 * value:.3f} %"
+
+
+def format_summary(cert: dict[str, Any]) -> str:
+    """A table of the verdict and the headline numbers of `certificate.json`."""
+    g, p, sc = cert["gain"], cert["points"], cert["scenario"]
+    rows = [
+        ("verdict", cert["verdict"]),
+        ("lambda (certificate / trained)", f"{_num(g['lambda'])} / {_num(g['lambda_trained'])}"),
+        ("alpha* closed form / SDP", f"{_num(g['alpha_star'], '.6g')} / "
+                                     f"{_num(g['alpha_sdp'], '.6g')}"),
+        ("mu*, metric scale c*", f"{_num(g['mu_star'])}, {_num(g['scale_c'])}"),
+        ("trained alpha, mu (certify?)", f"{_num(g['alpha_trained'])}, {_num(g['mu_trained'])} "
+                                         f"({'yes' if g['trained_values_certify'] else 'no'})"),
+        ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
+                            f"{_num(p['worst_ccm_eig'], '.3e')}"),
+        ("points: metric bounds", _pct(p["metric_bounds"]["fraction_ok"])),
+        ("points: C1 < 0", _pct(p["c1"]["fraction_ok"])),
+    ]
+    if cert.get("vertices"):
+        v = cert["vertices"]
+        rows.append(("vertices: Ccm < 0", f"{_pct(v['ccm_fraction_ok'])} of {v['n_states']} "
+                                          f"states x {v['n_vertices']}"))
+    rows.append(("scenario eps", f"{_num(sc['eps'], '.3e')} at confidence {sc['confidence']}"))
+    for key, label in (("c1_grid", "C1 gridding"), ("metric_grid", "metric gridding")):
+        if cert.get(key):
+            gr = cert[key]
+            rows.append((label, f"{_pct(gr['certified_volume_fraction'])} of the volume, "
+                                f"{gr['counterexamples']} counterexamples"))
+    if cert.get("tube"):
+        t = cert["tube"]
+        rows.append(("tube: beta, radius alpha* wbar", f"{_num(t['default']['beta'])}, "
+                                                      f"{_num(t['asymptotic_radius'])}"))
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    lines += [f"failure: {f}" for f in cert.get("failures", [])]
+    return "\n".join(lines)

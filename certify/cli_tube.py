@@ -3,7 +3,8 @@ between two initial states, the offset beta and the tracking tube.
 
 X0 and X0S: 15 comma-separated numbers `p, v, vec(R) row-major` or a `.npy` file of shape (15,).
 Gain and rate come from `--certificate certificate.json` (`gain.alpha_star`, `gain.lambda`,
-`gain.scale_c`, and `gain.metric_correction` with `N` and optionally its own `c` and `alpha`)
+`gain.scale_c`; `gain.metric_correction` with `N` and its own `c` and `alpha` when it is marked
+verified)
 or else from the checkpoint (trained alpha, lambda, c = 1).
 """
 
@@ -73,7 +74,8 @@ def _number(data: dict, key: str, where: str) -> float:
 
 def gain_from_certificate(path: str, checkpoint_sha256: str | None) -> dict[str, Any]:
     """`{"alpha", "lambda", "scale_c", "N_corr"}` from a certificate.json (checked against the
-    checkpoint's SHA-256 when the certificate records one)."""
+    checkpoint's SHA-256 when the certificate records one). The metric correction (`N`, its `c`
+    and `alpha`) is used only when the certificate marks it verified (eigenvalue re-check)."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
@@ -87,7 +89,8 @@ def gain_from_certificate(path: str, checkpoint_sha256: str | None) -> dict[str,
     out = {"alpha": _number(gain, "alpha_star", "gain"), "lambda": _number(gain, "lambda", "gain"),
            "scale_c": _number(gain, "scale_c", "gain"), "N_corr": None}
     corr = gain.get("metric_correction")
-    if isinstance(corr, dict) and corr.get("N") is not None:
+    verified = isinstance(corr, dict) and corr.get("verified", True) is True
+    if verified and corr.get("vertex_verified") is not False and corr.get("N") is not None:
         out["N_corr"] = np.asarray(corr["N"], dtype=np.float64)
         for key, target in (("c", "scale_c"), ("alpha", "alpha")):
             if key in corr:

@@ -335,6 +335,13 @@ def test_iteration_cap_keeps_a_valid_bound(learned):
     assert r.energy_fine == pytest.approx(r.energy_straight, rel=1e-12)
 
 
+def test_time_limit_keeps_a_valid_bound(learned):
+    metric, pairs = learned
+    r = geodesic_energy(metric, *pairs[0], time_limit=1e-9)[0]
+    assert r.status is GeodesicStatus.TIME_LIMIT and r.solver_status == "Maximum_WallTime_Exceeded"
+    assert r.energy_fine <= r.energy_straight * (1 + 1e-12)
+
+
 def test_ipopt_exception_falls_back_to_straight_path(learned):
     metric, pairs = learned
     solver = GeodesicSolver(metric)

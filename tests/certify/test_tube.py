@@ -148,7 +148,7 @@ def test_tube_command_uses_certificate_gain_and_correction(checkpoint, tmp_path)
     N = 0.05 * np.eye(9)
     cert = {"checkpoint_sha256": ckpt.sha256,
             "gain": {"alpha_star": 0.9, "lambda": 0.7, "scale_c": 2.0,
-                     "metric_correction": {"N": N.tolist()}}}
+                     "metric_correction": {"N": N.tolist(), "verified": True}}}
     (tmp_path / "certificate.json").write_text(json.dumps(cert))
     out = tmp_path / "tube.json"
     rc = _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR), "--json", str(out),
@@ -159,6 +159,15 @@ def test_tube_command_uses_certificate_gain_and_correction(checkpoint, tmp_path)
     direct = geodesic_energy(ckpt, _x0(), X0STAR, scale_c=2.0, N_corr=N)[0]
     assert data["energy_fine"] == pytest.approx(direct.energy_fine, rel=1e-10)
     assert data["tube"]["wbar"] == pytest.approx(disturbance_bound(ckpt.domain))
+    # an unverified correction is ignored: scaling-only gain and metric c M
+    cert["gain"]["metric_correction"] = {"N": N.tolist(), "c": 3.0, "alpha": 0.5, "verified": False}
+    (tmp_path / "unverified.json").write_text(json.dumps(cert))
+    rc = _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR), "--json", str(out),
+               "--certificate", str(tmp_path / "unverified.json")])
+    data = json.loads(out.read_text())
+    assert rc == 0 and (data["alpha"], data["scale_c"], data["metric_corrected"]) == (0.9, 2.0, False)
+    plain = geodesic_energy(ckpt, _x0(), X0STAR, scale_c=2.0)[0]
+    assert data["energy_fine"] == pytest.approx(plain.energy_fine, rel=1e-10)
     cert["checkpoint_sha256"] = "0" * 64
     (tmp_path / "other.json").write_text(json.dumps(cert))
     with pytest.raises(InputError, match="another checkpoint"):

@@ -64,7 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"interrupted: state saved; continue with --out {args.out} --resume", file=sys.stderr)
+        hint = ""
+        if (args.out / "state.pt").is_file():
+            hint = f"; state saved, continue with --out {args.out} --resume"
+        print(f"interrupted{hint}", file=sys.stderr)
         return 130
     print(f"done: best epoch {result.best_epoch} -> {result.paths.best} "
           f"({result.elapsed_s:.1f} s)")

@@ -195,6 +195,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progre
                              interrupted)
                 _finish_epoch(cfg, model, system, scheduler, val_set, run, paths, started, progress)
                 snapshot()
+                if interrupted():  # Ctrl-C during validation: stop at the epoch boundary
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
         snapshot()
         save_model(paths.last, model, system, cfg, run["history"], {"interrupted": True,

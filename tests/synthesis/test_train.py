@@ -182,3 +182,30 @@ def test_cli_user_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Cap
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "\n" not in err
+
+
+@pytest.mark.slow
+def test_ctrl_c_saves_a_resumable_state_and_exits_130(tmp_path: Path) -> None:
+    """A real SIGINT to `python -m synthesis train`: exit 130, then `--resume` finishes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    toml = _write_tiny_toml(tmp_path / "tiny.toml", epochs=200)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "synthesis", "train", "--config", str(toml), "--out", str(out),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "state.pt").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    done = torch.load(out / "state.pt", weights_only=True)["epoch"]
+    assert 1 <= done < 200
+    resume = cmd[:4] + ["--out", str(out), "--resume", "--epochs", str(done + 1), "--no-progress"]
+    assert subprocess.run(resume, capture_output=True, timeout=120).returncode == 0
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == done + 1

@@ -1,0 +1,103 @@
+"""End-to-end checks of `certify run`'s library function on small point sets.
+
+The published reference RCCM (fixture) is used because it contracts on most of its domain at a
+reduced rate; a copy with the controller's sign flipped must never be certified. Stages that are
+tested in their own modules (gridding, tube) are switched off to keep this fast.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from certify.certificate import build_certificate
+from certify.gain import check_gain
+from certify.pipeline import certify_checkpoint
+from certify.reference_import import import_reference
+from certify.run_config import CertifyConfig
+from certify.status import Verdict
+from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.errors import ConfigError
+
+FAST = dict(points=600, vertex_states=20, grid=False, tube=False, progress=False,
+            metric_correction=False)
+
+
+@pytest.fixture(scope="module")
+def reference_ckpt(tmp_path_factory):
+    from tests.conftest import REFERENCE_FIXTURES
+
+    if not REFERENCE_FIXTURES.is_dir():
+        pytest.skip(f"reference fixtures not found at {REFERENCE_FIXTURES}")
+    out = tmp_path_factory.mktemp("ref") / "ref_rccm.pt"
+    import_reference(REFERENCE_FIXTURES / "rccm_model_best.pth.tar", out)
+    return load_checkpoint(out)
+
+
+def _flipped(ckpt):
+    """The same checkpoint with u = -K1 tanh(K2 eps) + u* (a destabilising feedback)."""
+    import copy
+
+    bad = copy.deepcopy(ckpt)
+    with torch.no_grad():
+        last = bad.controller.k1.layers[-1]
+        last.weight.neg_()
+        last.bias.neg_()
+    return bad
+
+
+@pytest.mark.slow
+def test_reference_model_at_reduced_rate_is_certified_on_few_samples(reference_ckpt):
+    res = certify_checkpoint(reference_ckpt, CertifyConfig(**FAST))
+    assert res.verdict is Verdict.CERTIFIED_ON_SAMPLES, res.failures
+    g = res.gain
+    assert g.lam < reference_ckpt.lam  # the trained rate fails at some points; auto lowers it
+    # Independent re-check of the reported optimum by full-matrix eigenvalues on the pool.
+    chk = check_gain(g.pool.Ccm, g.pool.M, g.pool.E_w, g.pool.Ccal, g.lam, g.closed.c_star,
+                     g.closed.mu_star, g.closed.alpha_star)
+    assert chk.all_ok
+    assert g.methods_agree is True
+    assert g.rel_diff <= 1e-6
+    # The trained values do not certify (mu = 1.21 is far below the points' mu0).
+    cert = build_certificate(res, "test")
+    assert cert["gain"]["trained_values_certify"] is False
+    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES"
+    for key in ("alpha_star", "mu_star", "lambda", "scale_c", "alpha_sdp", "alpha_trained",
+                "mu_trained", "trained_values_certify"):
+        assert key in cert["gain"]
+    assert 0 < cert["scenario"]["eps"] < 1
+
+
+@pytest.mark.slow
+def test_flipped_controller_is_violated_never_certified(reference_ckpt):
+    res = certify_checkpoint(_flipped(reference_ckpt), CertifyConfig(**FAST))
+    assert res.verdict is Verdict.VIOLATED
+    assert res.failures
+    cert = build_certificate(res, "test")
+    assert cert["verdict"] == "VIOLATED"
+    assert cert["points"]["ccm_fraction_ok"] < 1.0
+    assert len(cert["worst_points"]) == 10
+    assert cert["worst_points"][0]["value"] >= cert["worst_points"][-1]["value"]
+
+
+@pytest.mark.slow
+def test_fixed_trained_rate_on_reference_is_violated(reference_ckpt):
+    """At its own lambda = 0.5 the published model fails Ccm < 0 at ~18% of its domain."""
+    cfg = CertifyConfig(**dict(FAST, lambda_mode="fixed", sdp=False))
+    res = certify_checkpoint(reference_ckpt, cfg)
+    assert res.verdict is Verdict.VIOLATED
+    frac = float((res.checks.ccm_max_eig < 0).double().mean())
+    assert 0.7 < frac < 0.95
+    assert not math.isfinite(res.gain.closed.alpha_star) or res.gain.closed.status.value == \
+        "on_passing_subset"
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ConfigError, match="points"):
+        CertifyConfig(points=0)
+    with pytest.raises(ConfigError, match="lambda_mode"):
+        CertifyConfig(lambda_mode="sometimes")
+    with pytest.raises(ConfigError, match="confidence"):
+        CertifyConfig(confidence=1.0)

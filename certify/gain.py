@@ -170,6 +170,17 @@ def _sym(A: torch.Tensor) -> torch.Tensor:
     return 0.5 * (A + A.transpose(-1, -2))
 
 
+def _top_sq_singular(Y: torch.Tensor) -> torch.Tensor:
+    """`(N,)` largest squared singular value of `Y (N, a, b)` via the smaller Gram matrix.
+
+    eigvalsh of the Gram matrix gets lambda_max to ~eps relative (absolute error eps ||Y||^2)
+    and is several times faster than a batched SVD.
+    """
+    Yt = Y.transpose(-1, -2)
+    G = Yt @ Y if Y.shape[-1] <= Y.shape[-2] else Y @ Yt
+    return torch.linalg.eigvalsh(G)[:, -1].clamp(min=0.0)
+
+
 def _chol_pd(A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Cholesky `(N,q,q)` of symmetric A where it is PD; identity elsewhere. Returns (L, ok)."""
     L, info = torch.linalg.cholesky_ex(A)
@@ -186,11 +197,12 @@ def _metric_cholesky(M: torch.Tensor) -> torch.Tensor:
     return L
 
 
-def _mu0(Ccm: torch.Tensor, M: torch.Tensor, E_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _mu0(Ccm: torch.Tensor, M: torch.Tensor,
+         E_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """mu0 `(N,)` (NaN where -Ccm is not PD) and the ok mask, on validated tensors."""
     L, ok = _chol_pd(-Ccm)
     Y = torch.linalg.solve_triangular(L, M @ E_w, upper=False)  # L^-1 M E_w, (N, q, p)
-    val = torch.linalg.matrix_norm(Y, ord=2) ** 2  # lambda_max(Y^T Y) = sigma_max(Y)^2
+    val = _top_sq_singular(Y)  # lambda_max(Y^T Y)
     return torch.where(ok, val, torch.full_like(val, math.nan)), ok
 
 
@@ -198,7 +210,7 @@ def _alpha0(Ccal: torch.Tensor, M: torch.Tensor, lam: float) -> torch.Tensor:
     """Largest generalized eigenvalue of (Ccal^T Ccal, 2 lam M), `(N,)`, on validated tensors."""
     L = _metric_cholesky(M)
     Z = torch.linalg.solve_triangular(L, Ccal.transpose(-1, -2), upper=False)  # L^-1 Ccal^T
-    return torch.linalg.matrix_norm(Z, ord=2) ** 2 / (2.0 * lam)
+    return _top_sq_singular(Z) / (2.0 * lam)
 
 
 def mu0(Ccm: Any, M: Any, E_w: Any) -> torch.Tensor:
@@ -307,7 +319,26 @@ def check_gain(
     if N_corr is None and c == 0.0:
         raise InputError("c must be positive when N_corr is not given")
     Cp, Mp = corrected_blocks(Ccm, M, lam, c, N_corr, Acal)
-    n, q, p = E_w.shape
+    parts = [_check_chunk(Cp[i:i + _CHUNK], Mp[i:i + _CHUNK], E_w[i:i + _CHUNK],
+                          Ccal[i:i + _CHUNK], lam, mu, alpha, rtol)
+             for i in range(0, M.shape[0], _CHUNK)]
+    max_r1, min_r2, tol1, tol2 = (torch.cat(t) for t in zip(*parts))
+    r1_ok, r2_ok = max_r1 <= tol1, min_r2 >= -tol2
+    return GainCheck(max_eig_r1=max_r1, min_eig_r2=min_r2, tol_r1=tol1, tol_r2=tol2,
+                     r1_ok=r1_ok, r2_ok=r2_ok, ok=r1_ok & r2_ok, rtol=rtol)
+
+
+_CHUNK = 8192  # points per batch in check_gain: bounds memory at ~15 MB per assembled block
+
+
+def _check_chunk(Cp: torch.Tensor, Mp: torch.Tensor, E_w: torch.Tensor, Ccal: torch.Tensor,
+                 lam: float, mu: float, alpha: float, rtol: float) -> tuple[torch.Tensor, ...]:
+    """lambda_max(R1), lambda_min(R2) and their tolerances `(n,)` for one chunk of points.
+
+    R2 is block diagonal, so its spectrum is that of `2 lam M' - Ccal^T Ccal / alpha` together
+    with `alpha - mu` (p times).
+    """
+    n, _, p = E_w.shape
     fro = torch.linalg.matrix_norm
     ME = Mp @ E_w
     eye_p = torch.eye(p, dtype=torch.float64).expand(n, p, p)
@@ -319,7 +350,4 @@ def check_gain(
                            torch.full((n,), alpha - mu, dtype=torch.float64))
     tol1 = rtol * (fro(Cp) + 2.0 * fro(ME) + abs(mu) * math.sqrt(p))
     tol2 = rtol * (fro(2.0 * lam * Mp) + fro(CtC) / alpha + max(abs(alpha), abs(mu)))
-    tol1, tol2 = torch.clamp(tol1, min=1e-300), torch.clamp(tol2, min=1e-300)
-    r1_ok, r2_ok = max_r1 <= tol1, min_r2 >= -tol2
-    return GainCheck(max_eig_r1=max_r1, min_eig_r2=min_r2, tol_r1=tol1, tol_r2=tol2,
-                     r1_ok=r1_ok, r2_ok=r2_ok, ok=r1_ok & r2_ok, rtol=rtol)
+    return max_r1, min_r2, tol1.clamp(min=1e-300), tol2.clamp(min=1e-300)

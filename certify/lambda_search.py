@@ -79,8 +79,8 @@ class _Spectral:
         d = self.g - 2.0 * (lam_new - self.lam)
         if lam_new <= 0.0 or not bool((d > 0).all()):
             return math.inf
-        Y = self.H / torch.sqrt(d)[:, :, None]
-        U0 = float((torch.linalg.matrix_norm(Y, ord=2) ** 2).max())
+        Ht = self.H.transpose(1, 2)
+        U0 = float(torch.linalg.eigvalsh((Ht / d[:, None, :]) @ self.H)[:, -1].max())
         return math.sqrt(U0 * self.a0_times_lam / lam_new)
 
 

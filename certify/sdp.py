@@ -32,6 +32,7 @@ import torch
 from certify.gain import (
     FLOAT64_EIG_RTOL,
     GainCheck,
+    GainResult,
     check_gain,
     closed_form_gain,
     corrected_blocks,
@@ -120,6 +121,7 @@ class _Data:
     m_low: float | None
     m_up: float | None
     scale_bounds: bool
+    cf: GainResult  # closed form: picks the first active points and the variable scales
     cs: float  # variable scale of c (and N, t)
     as_: float  # variable scale of mu and alpha
 
@@ -234,7 +236,7 @@ def _violators(d: _Data, vals: dict, idx: np.ndarray, rtol: float) -> np.ndarray
 def _initial_active(d: _Data, k: int, max_active: int) -> np.ndarray:
     """Worst points of the closed form: the top-k of mu0, alpha0 and lambda_max(Ccm), taken in
     turn (worst first) and capped at `max_active`."""
-    g = closed_form_gain(d.Ccm, d.M, d.E_w, d.Ccal, d.lam)
+    g = d.cf
     k = min(k, d.M.shape[0])
     mu0 = torch.nan_to_num(g.mu0, nan=-math.inf)
     tops = [torch.topk(v, k).indices for v in (mu0, g.alpha0, g.ccm_max_eig)]
@@ -243,9 +245,8 @@ def _initial_active(d: _Data, k: int, max_active: int) -> np.ndarray:
     return np.sort(np.asarray(picked, dtype=np.int64))
 
 
-def _scales(d_args: tuple) -> tuple[float, float]:
+def _scales(g: GainResult) -> tuple[float, float]:
     """Variable scales from the closed form on the passing points (a preconditioner only)."""
-    g = closed_form_gain(*d_args)
     if math.isfinite(g.c_star) and g.c_star > 0 and g.alpha_star > 0:
         return g.c_star, g.alpha_star
     a = g.A0 if math.isfinite(g.A0) and g.A0 > 0 else float(g.alpha0.max())
@@ -303,8 +304,9 @@ def _prepare(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds) -> _Data:
             raise InputError(f"{name} must be a positive finite number, got {v}")
     if m_low is not None and m_up is not None and m_low > m_up:
         raise InputError(f"m_low={m_low} exceeds m_up={m_up}")
-    cs, as_ = _scales((Ccm, M, E_w, Ccal, lam))
-    return _Data(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds, cs, as_)
+    cf = closed_form_gain(Ccm, M, E_w, Ccal, lam)
+    cs, as_ = _scales(cf)
+    return _Data(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds, cf, cs, as_)
 
 
 def scaling_sdp(

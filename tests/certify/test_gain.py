@@ -32,7 +32,7 @@ def test_mu0_matches_explicit_inverse(seed):
     got = mu0(pr.Ccm, pr.M, pr.E_w).numpy()
     X = pr.E_w.transpose(0, 2, 1) @ pr.M @ np.linalg.inv(-pr.Ccm) @ pr.M @ pr.E_w
     want = np.linalg.eigvalsh(X)[:, -1]
-    # Two float64 routes (Cholesky + SVD vs explicit inverse + eigvalsh) on cond <= ~1e3 data.
+    # Two float64 routes (Cholesky + Gram eigvalsh vs explicit inverse + eigvalsh), cond <= ~1e3.
     np.testing.assert_allclose(got, want, rtol=1e-10)
 
 
@@ -42,7 +42,7 @@ def test_alpha0_matches_scipy_generalized_eigenvalue(seed):
     got = alpha0(pr.Ccal, pr.M, pr.lam).numpy()
     want = [scipy.linalg.eigh(C.T @ C, 2 * pr.lam * M, eigvals_only=True)[-1]
             for C, M in zip(pr.Ccal, pr.M)]
-    np.testing.assert_allclose(got, want, rtol=1e-10)  # LAPACK sygv vs Cholesky + SVD
+    np.testing.assert_allclose(got, want, rtol=1e-10)  # LAPACK sygv vs Cholesky + Gram eigvalsh
 
 
 def test_scalar_problem_closed_form():
@@ -173,3 +173,17 @@ def test_check_gain_rejects_bad_scalars_and_missing_acal():
         check_gain(*_args(pr), 1.0, 1.0, 0.0)
     with pytest.raises(InputError, match="Acal"):
         check_gain(*_args(pr), 1.0, 1.0, 1.0, np.eye(4))
+
+
+def test_check_gain_chunking_is_invisible(monkeypatch):
+    import certify.gain as gain_module
+
+    pr = random_problem(15, n=23)
+    r = closed_form_gain(*_args(pr))
+    args = (*_args(pr), r.c_star, r.mu_star * 0.999, r.alpha_star)
+    whole = check_gain(*args)
+    monkeypatch.setattr(gain_module, "_CHUNK", 5)
+    parts = check_gain(*args)
+    for name in ("max_eig_r1", "min_eig_r2", "tol_r1", "tol_r2", "ok"):
+        assert torch.equal(getattr(whole, name), getattr(parts, name)), name
+    assert not whole.all_ok  # mu below mu* must fail somewhere, chunked or not

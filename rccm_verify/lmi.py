@@ -1,0 +1,290 @@
+"""Batched assembly of the RCCM conditions (the matrices whose signs certify a neural RCCM).
+
+Conventions (docs/design.md): batch first, states `x (B, n)`, intrinsic tangent coordinates of
+dimension `q` through the basis `S(x) (B, n, q)`; `W(x) (B, q, q)` is the dual metric and
+`M = W^-1`. For a vector field `v`, `d_v X` is the directional derivative of `X(x)` along `v`.
+
+The fields `v_0 = f`, `v_i = b_i` (columns of `B`), `v_{m+j} = b_wj` (columns of `B_w`) enter
+everything linearly with coefficients `c = (1, u, w)`, so every derivative is taken once per
+field and combined: `xdot = sum_k c_k v_k`, `A = sum_k c_k dv_k/dx`, `d_xdot X = sum_k c_k d_vk X`,
+`Acal = sum_k c_k S_vk + E K S` with `S_v = (d_v P_S^T + P_S^T dv/dx) S`. The system-only part
+(`SystemTerms`, independent of the networks) can be computed once per set of points and reused.
+
+Derivatives: system Jacobians and `d_v W` by `torch.func.jvp` batched with `vmap` over the
+directions; `K = du/dx` by `torch.func.vjp` batched with `vmap` over the `m` rows (cheaper
+than `n` forward directions). The callables must treat batch rows independently (no batch norm).
+Every result is differentiable (training backpropagates through all blocks) and the same code
+runs in float64 under `torch.no_grad()` for certification.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import torch
+from torch import Tensor
+from torch.func import jvp, vjp, vmap
+
+from rccm_verify.errors import InputError
+
+__all__ = ["RCCMBlocks", "SystemTerms", "system_terms", "assemble", "assemble_chunks"]
+
+Metric = Callable[[Tensor], Tensor]
+ControllerFn = Callable[[Tensor, Tensor, Tensor], Tensor]
+Scalar = float | Tensor
+
+
+@dataclass(frozen=True)
+class SystemTerms:
+    """System quantities at points `x (B, n)`; no dependence on the networks.
+
+    `fields (B, F, n)`: `f, b_1..b_m[, b_w1..b_wp]` (`F = 1 + m [+ p]`, the `b_w` only when
+    `robust`); `xi (B, F, q) = P_S^T fields` (their intrinsic coordinates, `fields = S xi`);
+    `field_jac (B, F, n, n)`: `dv_k/dx`; `S_fields (B, F, q, q)`: `S_vk`; `S (B, n, q)`,
+    `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`, `E_w (B, q, p)` (zero when not `robust`),
+    `E_perp (B, q, q - m)`.
+    """
+
+    x: Tensor
+    robust: bool
+    fields: Tensor
+    xi: Tensor
+    field_jac: Tensor
+    S_fields: Tensor
+    S: Tensor
+    P_ST: Tensor
+    E: Tensor
+    E_w: Tensor
+    E_perp: Tensor
+
+
+@dataclass(frozen=True)
+class RCCMBlocks:
+    """All RCCM quantities at `B` points (see docs/design.md and issue 2 for the formulas).
+
+    `W, M, Wdot, Mdot, Acal, Ccm, dual_ccm (B, q, q)`; `A (B, n, n)`; `K (B, m, n)`; `u (B, m)`;
+    `xdot (B, n)`; `Ccal (B, l, q)`; `R1, R2, dual_R1 (B, q + p, q + p)`; `C1 (B, q-m, q-m)`;
+    `C2 (B, m, q-m, q-m)`; `C3 (B, p, q-m, q-m)`; `E_w (B, q, p)`. With `robust=False`,
+    `E_w = 0` and `C3 = 0` (shapes unchanged); only `Ccm`, `C1`, `C2` then carry the conditions.
+    """
+
+    W: Tensor
+    M: Tensor
+    Wdot: Tensor
+    Mdot: Tensor
+    A: Tensor
+    K: Tensor
+    u: Tensor
+    xdot: Tensor
+    Acal: Tensor
+    Ccal: Tensor
+    Ccm: Tensor
+    R1: Tensor
+    R2: Tensor
+    dual_ccm: Tensor
+    dual_R1: Tensor
+    C1: Tensor
+    C2: Tensor
+    C3: Tensor
+    E_w: Tensor
+
+
+def _sym(X: Tensor) -> Tensor:
+    return 0.5 * (X + X.transpose(-1, -2))
+
+
+def _directional(fn: Callable[[Tensor], Tensor], x: Tensor, dirs: Tensor) -> Tensor:
+    """`d fn(x)[dirs[:, k]]` for every direction `k`: `dirs (B, F, n)` -> `(B, F, *out)`."""
+    # out_dims=0 then movedim: vmap's expansion of an unbatched (constant-function) tangent
+    # to a non-zero out_dim fails in torch 2.13.
+    tangent = vmap(lambda v: jvp(fn, (x,), (v,))[1], in_dims=1)
+    return tangent(dirs).movedim(0, 1)
+
+
+def _stack_fields(system, x: Tensor, robust: bool) -> Tensor:
+    """`(B, F, n)`: rows `f, b_1..b_m` and, if `robust`, `b_w1..b_wp`."""
+    parts = [system.f(x).unsqueeze(1), system.B(x).transpose(1, 2)]
+    if robust:
+        parts.append(system.B_w(x).transpose(1, 2))
+    return torch.cat(parts, dim=1)
+
+
+def system_terms(system, x: Tensor, robust: bool = True) -> SystemTerms:
+    """The network-independent terms at `x (B, n)`; pass to `assemble(terms=...)` to reuse.
+
+    `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as `P_S^T (dv/dx S - d_v S)`, equal
+    because `P_S^T S = I_q` identically gives `(d_v P_S^T) S = -P_S^T d_v S`; this avoids
+    differentiating through the solve inside `P_S`.
+    """
+    _check_state_batch(system, x, "x")
+    n = system.n
+    S, P_ST = system.S(x), system.P_S(x).transpose(1, 2)
+    fields = _stack_fields(system, x, robust)
+    eye = torch.eye(n, dtype=x.dtype, device=x.device).expand(x.shape[0], n, n)
+    # jac[b, d, k, :] = d v_k / d x_d  ->  field_jac[b, k] = dv_k/dx (rows: components).
+    jac = _directional(lambda y: _stack_fields(system, y, robust), x, eye)
+    field_jac = jac.permute(0, 2, 3, 1)
+    dS = _directional(system.S, x, fields)  # (B, F, n, q): d_vk S
+    S_fields = P_ST.unsqueeze(1) @ (field_jac @ S.unsqueeze(1) - dS)
+    E_w = system.E_w(x)
+    if not robust:
+        E_w = torch.zeros_like(E_w)
+    return SystemTerms(
+        x=x, robust=robust, fields=fields, xi=fields @ P_ST.transpose(1, 2),
+        field_jac=field_jac, S_fields=S_fields, S=S, P_ST=P_ST, E=system.E(x), E_w=E_w,
+        E_perp=system.E_perp(x),
+    )
+
+
+def _controller_and_gain(controller: ControllerFn, x: Tensor, x_star: Tensor,
+                         u_star: Tensor, m: int) -> tuple[Tensor, Tensor]:
+    """`u (B, m)` and `K = du/dx (B, m, n)`: one reverse pass per row, batched by vmap."""
+    u, pullback = vjp(lambda y: controller(y, x_star, u_star), x)
+    if u.shape != (x.shape[0], m):
+        raise InputError(f"controller must return (B, m) = {(x.shape[0], m)}, got {tuple(u.shape)}")
+    rows = torch.eye(m, dtype=u.dtype, device=u.device).unsqueeze(1).expand(m, *u.shape)
+    (K,) = vmap(pullback, out_dims=1)(rows)
+    return u, K
+
+
+def _metric_and_derivatives(metric: Metric, x: Tensor, terms: SystemTerms,
+                            q: int) -> tuple[Tensor, Tensor]:
+    """`W (B, q, q)` and `d_vk W (B, F, q, q)` for every field `v_k` of `terms`.
+
+    Forward directions cost one network pass each, so the cheaper of two exact routes is
+    taken: the `F` fields themselves, or (when `F > q`) the `q` columns of `S` combined as
+    `d_v W = sum_j xi_j d_{S e_j} W`, valid because every field is tangent (`v = S xi`).
+    """
+    F = terms.fields.shape[1]
+    dirs = terms.fields if F <= q else terms.S.transpose(1, 2)
+    W, dW = vmap(lambda v: jvp(metric, (x,), (v,)), in_dims=1, out_dims=(None, 0))(dirs)
+    dW = dW.movedim(0, 1)
+    if W.shape != (x.shape[0], q, q):
+        raise InputError(f"metric must return (B, q, q) = {(x.shape[0], q, q)}, got {tuple(W.shape)}")
+    if F > q:
+        dW = torch.einsum("bkj,bjrc->bkrc", terms.xi, dW)
+    return _sym(W), _sym(dW)
+
+
+def _as_scalar(value: Scalar, name: str, like: Tensor) -> Tensor:
+    """A scalar or per-point `(B,)` value as a `(B or 1, 1, 1)` tensor (grad is kept)."""
+    t = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+    if t.ndim > 1 or (t.ndim == 1 and t.shape[0] not in (1, like.shape[0])):
+        raise InputError(f"{name} must be a scalar or have shape (B,), got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise InputError(f"{name} must be finite")
+    return t.reshape(-1, 1, 1)
+
+
+def _check_state_batch(system, x: Tensor, name: str) -> None:
+    if not isinstance(x, Tensor) or x.ndim != 2 or x.shape[1] != system.n or x.shape[0] == 0:
+        got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        raise InputError(f"{name} must have shape (B, {system.n}) with B >= 1, got {got}")
+    if not x.is_floating_point():
+        raise InputError(f"{name} must be a floating-point tensor, got {x.dtype}")
+
+
+def _check_inputs(system, x: Tensor, x_star: Tensor, u_star: Tensor, w: Tensor) -> None:
+    _check_state_batch(system, x, "x")
+    B = x.shape[0]
+    for name, t, cols in (("x_star", x_star, system.n), ("u_star", u_star, system.m),
+                          ("w", w, system.p)):
+        if not isinstance(t, Tensor) or t.shape != (B, cols):
+            got = tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__
+            raise InputError(f"{name} must have shape ({B}, {cols}), got {got}")
+        if t.dtype != x.dtype:
+            raise InputError(f"{name} has dtype {t.dtype}, x has {x.dtype}")
+
+
+def _block(a: Tensor, b: Tensor, c: Tensor, d: Tensor) -> Tensor:
+    """`[[a, b], [c, d]]` for batched blocks."""
+    return torch.cat([torch.cat([a, b], dim=-1), torch.cat([c, d], dim=-1)], dim=-2)
+
+
+def _projected(E_perp: Tensor, X: Tensor) -> Tensor:
+    """`E_perp^T X E_perp` with `X (B, ..., q, q)`."""
+    Ep = E_perp.reshape(E_perp.shape[0], *([1] * (X.ndim - 3)), *E_perp.shape[1:])
+    return Ep.transpose(-1, -2) @ X @ Ep
+
+
+def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star: Tensor,
+             u_star: Tensor, w: Tensor, lam: Scalar, alpha: Scalar, mu: Scalar,
+             robust: bool = True, terms: SystemTerms | None = None) -> RCCMBlocks:
+    """All RCCM blocks at `x, x_star (B, n)`, `u_star (B, m)`, `w (B, p)`.
+
+    `metric(x) -> W (B, q, q)` (symmetric positive definite; its symmetric part is used),
+    `controller(x, x_star, u_star) -> u (B, m)`. `lam, alpha, mu`: scalars or `(B,)` tensors
+    (gradients flow through them). `robust=False` treats `B_w` as zero (plain CCM). `terms`:
+    a `system_terms(system, x, robust)` result for these same `x`, to skip recomputing it.
+    """
+    _check_inputs(system, x, x_star, u_star, w)
+    if terms is None:
+        terms = system_terms(system, x, robust)
+    elif terms.robust != robust or terms.x.shape != x.shape or not torch.equal(terms.x, x):
+        raise InputError("terms were computed for other points or another robust flag")
+    lam_, alpha_, mu_ = (_as_scalar(v, k, x) for v, k in ((lam, "lam"), (alpha, "alpha"), (mu, "mu")))
+    if bool((alpha_ <= 0).any()):
+        raise InputError("alpha must be positive")
+    B, q, m, p = x.shape[0], system.q, system.m, system.p
+
+    u, K = _controller_and_gain(controller, x, x_star, u_star, m)
+    W, dW = _metric_and_derivatives(metric, x, terms, q)
+    coef = [torch.ones(B, 1, dtype=x.dtype, device=x.device), u] + ([w] if robust else [])
+    c = torch.cat(coef, dim=1)  # (B, F)
+
+    xdot = torch.einsum("bk,bkn->bn", c, terms.fields)
+    A = torch.einsum("bk,bkij->bij", c, terms.field_jac)
+    Acal = torch.einsum("bk,bkij->bij", c, terms.S_fields) + terms.E @ (K @ terms.S)
+    Wdot = torch.einsum("bk,bkij->bij", c, dW)
+    M = _sym(torch.linalg.inv(W))
+    Mdot = _sym(-M @ Wdot @ M)
+    Ccal = (system.C(x, u) + system.D(x, u) @ K) @ terms.S
+
+    eye_p = torch.eye(p, dtype=x.dtype, device=x.device).expand(B, p, p)
+    MAcal = M @ Acal
+    Ccm = Mdot + MAcal + MAcal.transpose(-1, -2) + 2 * lam_ * M
+    ME_w = M @ terms.E_w
+    R1 = _block(Ccm, ME_w, ME_w.transpose(-1, -2), -mu_ * eye_p)
+    top = _sym(2 * lam_ * M - Ccal.transpose(-1, -2) @ Ccal / alpha_)
+    zeros = torch.zeros(B, q, p, dtype=x.dtype, device=x.device)
+    R2 = _block(top, zeros, zeros.transpose(-1, -2), (alpha_ - mu_) * eye_p)
+
+    AcalW = Acal @ W
+    dual_ccm = -Wdot + AcalW + AcalW.transpose(-1, -2) + 2 * lam_ * W
+    dual_R1 = _block(dual_ccm, terms.E_w, terms.E_w.transpose(-1, -2), -mu_ * eye_p)
+
+    SW = terms.S_fields @ W.unsqueeze(1)  # (B, F, q, q)
+    C_all = _projected(terms.E_perp, -dW + SW + SW.transpose(-1, -2))
+    C1 = C_all[:, 0] + 2 * lam_ * _projected(terms.E_perp, W)
+    C2 = C_all[:, 1:1 + m]
+    C3 = C_all[:, 1 + m:] if robust else torch.zeros(B, p, *C1.shape[1:], dtype=x.dtype,
+                                                     device=x.device)
+    return RCCMBlocks(
+        W=W, M=M, Wdot=Wdot, Mdot=Mdot, A=A, K=K, u=u, xdot=xdot, Acal=Acal, Ccal=Ccal,
+        Ccm=Ccm, R1=R1, R2=R2, dual_ccm=dual_ccm, dual_R1=dual_R1, C1=C1, C2=C2, C3=C3,
+        E_w=terms.E_w,
+    )
+
+
+def assemble_chunks(system, metric: Metric, controller: ControllerFn, x: Tensor,
+                    x_star: Tensor, u_star: Tensor, w: Tensor, lam: Scalar, alpha: Scalar,
+                    mu: Scalar, robust: bool = True,
+                    chunk_size: int = 4096) -> Iterator[tuple[slice, RCCMBlocks]]:
+    """`assemble` on consecutive row chunks: yields `(rows, blocks)` with `rows` a slice of B.
+
+    Memory grows with the chunk (about 20 kB per point in float64 for the quadrotor), so
+    certification of 1e5 points runs chunk by chunk; per-point `(B,)` scalars are sliced too.
+    """
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise InputError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    _check_inputs(system, x, x_star, u_star, w)
+    B = x.shape[0]
+
+    def rows_of(v: Scalar, sl: slice) -> Scalar:
+        return v[sl] if isinstance(v, Tensor) and v.ndim == 1 and v.shape[0] == B > 1 else v
+
+    for start in range(0, B, chunk_size):
+        sl = slice(start, min(start + chunk_size, B))
+        yield sl, assemble(system, metric, controller, x[sl], x_star[sl], u_star[sl], w[sl],
+                           rows_of(lam, sl), rows_of(alpha, sl), rows_of(mu, sl), robust)

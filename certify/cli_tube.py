@@ -54,11 +54,15 @@ def parse_state(text: str, name: str) -> np.ndarray:
             arr = np.load(text, allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise InputError(f"--{name}: cannot read {text}: {exc}") from None
+        if not isinstance(arr, np.ndarray):
+            raise InputError(f"--{name}: {text} holds no single array (an .npz archive?)")
     else:
         try:
             arr = np.array([float(v) for v in text.split(",")])
         except ValueError:
-            raise InputError(f"--{name}: expected 15 comma-separated numbers, got {text!r}") from None
+            raise InputError(
+                f"--{name}: expected 15 comma-separated numbers, got {text!r}"
+            ) from None
     arr = np.asarray(arr, dtype=np.float64).reshape(-1) if np.size(arr) == 15 else arr
     if np.shape(arr) != (15,):
         raise InputError(f"--{name}: expected 15 numbers, got shape {np.shape(arr)}")

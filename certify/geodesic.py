@@ -26,6 +26,7 @@ from certify.chebyshev import clenshaw_curtis_weights, cgl_nodes, differentiatio
 from certify.chebyshev import interpolation_matrix
 from certify.geodesic_types import GeodesicOptions, GeodesicResult, GeodesicStatus
 from certify.geodesic_types import MetricSpec, resolve_metric, validate_pairs
+from rccm_verify.errors import InputError
 
 __all__ = [
     "GeodesicSolver",
@@ -143,7 +144,8 @@ def state_and_velocity(q: Any, dq: Any, r0: Any, s_rot: float) -> tuple[Any, Any
     return x, ca.vertcat(dq[:6], s_rot * (so3_jr_sx(q[6:]) @ dq[6:]))
 
 
-def _integrand(metric: Any, s_rot: float, scale_c: float, N_corr: np.ndarray | None) -> ca.Function:
+def _integrand(metric: Any, s_rot: float, scale_c: float, N_corr: np.ndarray | None
+               ) -> ca.Function:
     """SX Function `(q (9,), dq (9,), r0 (9,)) -> v^T M' v` at one node; `r0 = vec(R0)` row-major."""
     q, dq, r0 = ca.SX.sym("q", 9), ca.SX.sym("dq", 9), ca.SX.sym("r0", 9)
     x, v = state_and_velocity(q, dq, r0, s_rot)
@@ -183,7 +185,7 @@ class GeodesicSolver:
         self._log_rel = ca.Function("log_rel", [r0, r1], [so3_log_sx(rel)])
         self.build_seconds = time.perf_counter() - start
 
-    def _quadrature(self, points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Any]:
+    def _quadrature(self, points: int) -> tuple[np.ndarray, ...]:
         """`(s, weights, L, L @ Dm, mapped integrand)` for a CGL quadrature of `points` nodes."""
         s = cgl_nodes(points - 1)
         L = interpolation_matrix(self.options.degree, s)
@@ -234,7 +236,8 @@ class GeodesicSolver:
         _, w, L, LD, fmap = quad
         return float(np.asarray(fmap(full @ L.T, full @ LD.T, r0)).reshape(-1) @ w)
 
-    def _run_ipopt(self, guess: np.ndarray, params: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+    def _run_ipopt(self, guess: np.ndarray, params: np.ndarray
+                   ) -> tuple[np.ndarray | None, str, int]:
         """Interior node values `(9, D-1)` (None on failure), IPOPT's status and iterations."""
         try:
             sol = self._solver(x0=guess.reshape(-1, order="F"), p=params)
@@ -244,10 +247,35 @@ class GeodesicSolver:
         z = np.asarray(sol["x"]).reshape(9, -1, order="F")
         return z, str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0))
 
+    def _choose(self, z: np.ndarray | None, solver_status: str, straight: np.ndarray,
+                e_straight: float, r0: np.ndarray
+                ) -> tuple[np.ndarray, GeodesicStatus, str, float, float]:
+        """Nodal path `(9, D+1)`, status, message and (coarse, fine) energies to report.
+
+        IPOPT's path is kept unless IPOPT failed or its fine energy is not below the straight
+        path's; then the straight path (a valid upper bound) is returned instead.
+        """
+        status = _IPOPT_STATUS.get(solver_status, GeodesicStatus.FALLBACK_STRAIGHT)
+        if z is not None and status is not GeodesicStatus.FALLBACK_STRAIGHT:
+            full = np.concatenate([straight[:, :1], z, straight[:, -1:]], axis=1)
+            e_fine = self._energy(full, r0, self._fine)
+            if np.isfinite(e_fine) and e_fine <= e_straight:
+                return full, status, "", self._energy(full, r0, self._quad), e_fine
+            message = f"returned path ({solver_status}) is no better than the straight path"
+        else:
+            message = f"IPOPT failed ({solver_status}); using the straight path"
+        return (straight, GeodesicStatus.FALLBACK_STRAIGHT, message,
+                self._energy(straight, r0, self._quad), e_straight)
+
     def solve(self, x0: Any, x0star: Any,
               in_domain: Callable[[np.ndarray], np.ndarray] | None = None) -> GeodesicResult:
-        """Minimum-energy path from state `x0 (15,)` to `x0star (15,)`; see `GeodesicResult`."""
+        """Minimum-energy path from one state `x0 (15,)` to `x0star (15,)`.
+
+        `in_domain(path (K, 15)) -> (K,) bool` is evaluated at the fine nodes of the path.
+        """
         a, b = validate_pairs(x0, x0star)
+        if a.shape[0] != 1:
+            raise InputError(f"solve takes one pair, got {a.shape[0]}; use geodesic_energy")
         a, b = a[0], b[0]
         start = time.perf_counter()
         phi1 = np.asarray(self._log_rel(a[6:], b[6:])).reshape(3)
@@ -256,19 +284,8 @@ class GeodesicSolver:
         params = np.r_[a[:6], b[:6], phi1, a[6:]]
         z, solver_status, iterations = self._run_ipopt(straight[:, 1:-1], params)
         e_straight = self._energy(straight, a[6:], self._fine)
-        status = _IPOPT_STATUS.get(solver_status, GeodesicStatus.FALLBACK_STRAIGHT)
-        message = ""
-        full = straight
-        if z is not None and status is not GeodesicStatus.FALLBACK_STRAIGHT:
-            full = np.concatenate([first[:, None], z, last[:, None]], axis=1)
-        e_coarse, e_fine = self._energy(full, a[6:], self._quad), self._energy(full, a[6:], self._fine)
-        if status is GeodesicStatus.FALLBACK_STRAIGHT:
-            message = f"IPOPT failed ({solver_status}); using the straight path"
-        elif not (np.isfinite(e_fine) and e_fine <= e_straight):
-            status = GeodesicStatus.FALLBACK_STRAIGHT
-            message = f"returned path ({solver_status}) is no better than the straight path"
-            full = straight
-            e_coarse, e_fine = self._energy(full, a[6:], self._quad), e_straight
+        full, status, message, e_coarse, e_fine = self._choose(z, solver_status, straight,
+                                                               e_straight, a[6:])
         s_fine, _, L_fine, _, _ = self._fine
         samples = full @ L_fine.T
         rot = np.asarray(self._vec_rot_fine(samples[6:], a[6:])).T
@@ -276,7 +293,8 @@ class GeodesicSolver:
         stays = None if in_domain is None else bool(np.all(np.asarray(in_domain(path))))
         opt = self.options
         return GeodesicResult(
-            energy=e_coarse, energy_fine=e_fine, energy_straight=e_straight, status=status,
+            energy=e_coarse, energy_fine=e_fine,
+            energy_straight=e_straight, status=status,
             solver_status=solver_status, iterations=iterations,
             seconds=time.perf_counter() - start, build_seconds=self.build_seconds, s=s_fine,
             path=path, in_domain=stays, degree=opt.degree, nodes=opt.nodes,

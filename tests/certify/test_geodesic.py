@@ -404,6 +404,8 @@ def test_bad_inputs_raise_input_error():
     for args, kwargs, text in cases:
         with pytest.raises(InputError, match=text):
             geodesic_energy(*args, **kwargs)
+    with pytest.raises(InputError, match="one pair"):
+        GeodesicSolver(np.eye(9)).solve(np.stack([a, a]), np.stack([b, b]))
 
 
 def test_checkpoint_tangent_scale_is_used_and_conflicts_rejected(learned):

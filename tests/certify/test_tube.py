@@ -180,6 +180,7 @@ def test_tube_command_uses_certificate_gain_and_correction(checkpoint, tmp_path)
     ("1,2,x", "comma-separated"),
     (_csv(np.r_[np.zeros(6), 2 * np.eye(3).reshape(-1)]), "not a rotation"),
     (_csv(np.r_[np.nan, np.zeros(5), np.eye(3).reshape(-1)]), "NaN"),
+    ("missing.npy", "cannot read"),
 ])
 def test_tube_command_rejects_bad_states(checkpoint, x0, message):
     with pytest.raises(InputError, match=message):

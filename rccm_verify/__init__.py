@@ -1,9 +1,43 @@
 """rccm-verify core: Lie groups, control-affine systems, networks, RCCM condition assembly,
 checkpoints and simulation. No training loop, no solver, no report code lives here.
 
-Public names are re-exported below as the modules land; import submodules for the rest.
+`so3` is exported as a module (`rccm_verify.so3.exp`), since `exp`/`log` would be ambiguous at
+package level. Importing the package registers the built-in systems ("quadrotor", "linear").
 """
 
+from rccm_verify import so3
+from rccm_verify.checkpoint import (
+    Checkpoint,
+    checkpoint_from_dict,
+    checkpoint_to_dict,
+    load_checkpoint,
+    save_checkpoint,
+)
+from rccm_verify.config import (
+    dataclass_from_dict,
+    dataclass_to_dict,
+    load_dataclass,
+    load_toml,
+    merge_overrides,
+)
+from rccm_verify.domain import Box, QuadrotorDomain, Samples, default_domain
 from rccm_verify.errors import CheckpointError, ConfigError, InputError, UserError
+from rccm_verify.linear_system import LinearSystem
+from rccm_verify.lmi import RCCMBlocks, SystemTerms, assemble, assemble_chunks, system_terms
+from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, default_quadrotor_specs
+from rccm_verify.quadrotor import POS, ROT, VEL, Quadrotor, QuadrotorParams, split_state, state_from
+from rccm_verify.system import ControlAffineSystem, make_system, register_system, registered_systems
 
-__all__ = ["CheckpointError", "ConfigError", "InputError", "UserError"]
+__all__ = [
+    "so3",
+    "Checkpoint", "checkpoint_from_dict", "checkpoint_to_dict", "load_checkpoint",
+    "save_checkpoint",
+    "dataclass_from_dict", "dataclass_to_dict", "load_dataclass", "load_toml", "merge_overrides",
+    "Box", "QuadrotorDomain", "Samples", "default_domain",
+    "CheckpointError", "ConfigError", "InputError", "UserError",
+    "LinearSystem",
+    "RCCMBlocks", "SystemTerms", "assemble", "assemble_chunks", "system_terms",
+    "MLP", "Controller", "DualMetric", "MLPSpec", "default_quadrotor_specs",
+    "POS", "ROT", "VEL", "Quadrotor", "QuadrotorParams", "split_state", "state_from",
+    "ControlAffineSystem", "make_system", "register_system", "registered_systems",
+]

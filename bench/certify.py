@@ -1,0 +1,67 @@
+"""Benchmark of `certify run`'s hot stages (float64, CPU).
+
+- points per second of steps 3-4: block assembly at sampled points plus the closed-form gain;
+- the cutting-plane SDP time at N = 10^5 points;
+- gridding cells per second (C1 over the state box, fixed short budget).
+
+Usage: `python bench/certify.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
+the shipped `checkpoints/quadrotor_rccm.pt`. The last line is one JSON object
+`{"points_per_s": ..., "sdp_s_at_1e5": ..., "cells_per_s": ...}`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from certify.evaluate import evaluate_points
+from certify.gain import closed_form_gain
+from certify.gridding import box_from_domain, grid_c1
+from certify.sdp import scaling_sdp
+from rccm_verify.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", nargs="?", default=str(ROOT / "checkpoints" /
+                                                            "quadrotor_rccm.pt"))
+    parser.add_argument("--points", type=int, default=100_000)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--grid-seconds", type=float, default=30.0)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    ckpt = load_checkpoint(args.checkpoint)
+    samples = ckpt.domain.sample(args.points, torch.Generator().manual_seed(1), torch.float64)
+
+    t0 = time.perf_counter()
+    pd = evaluate_points(ckpt, samples, ckpt.lam, progress=False)
+    gain = closed_form_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, ckpt.lam)
+    t_points = time.perf_counter() - t0
+    print(f"assembly + closed form: {args.points} points in {t_points:.1f} s "
+          f"({args.points / t_points:.0f} points/s), alpha* = {gain.alpha_star:.4g}")
+
+    ok = gain.ccm_ok
+    t0 = time.perf_counter()
+    sdp = scaling_sdp(pd.Ccm[ok], pd.M[ok], pd.E_w[ok], pd.Ccal[ok], ckpt.lam)
+    t_sdp = time.perf_counter() - t0
+    print(f"cutting-plane SDP on {int(ok.sum())} points: {t_sdp:.1f} s, alpha = {sdp.alpha:.6g} "
+          f"({sdp.status.value}, {sdp.iterations} iterations, {len(sdp.active)} active)")
+
+    grid = grid_c1(ckpt.metric, ckpt.system, ckpt.lam, box_from_domain(ckpt.domain),
+                   time_budget_s=args.grid_seconds, progress=False)
+    print(f"C1 gridding: {grid.n_evaluated} cells in {grid.elapsed_s:.1f} s "
+          f"({grid.cells_per_second:.0f} cells/s), certified volume "
+          f"{100 * grid.certified_volume_fraction:.2f} %")
+    scale = 1e5 / args.points
+    print(json.dumps({"points_per_s": args.points / t_points, "sdp_s_at_1e5": t_sdp * scale,
+                      "cells_per_s": grid.cells_per_second}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""`python -m certify simulate CKPT [--ccm CKPT] [--out DIR] [--seed S | --x0 X0] [--alpha A |
+--certificate FILE] ...`: run the case study, print the table, write sim.npz, summary.json and
+figures. Only parses arguments; the work is `certify.simulate.run_case_study`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from certify.simulate import format_table, run_case_study, write_outputs
+from rccm_verify.errors import InputError
+
+__all__ = ["add_arguments", "main", "parse_x0", "alpha_from_certificate"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("checkpoint", help="RCCM checkpoint (.pt); its domain gives the flags")
+    parser.add_argument("--ccm", help="CCM checkpoint for the fourth case (default: shipped, if any)")
+    parser.add_argument("--out", help="output folder (default reports/<checkpoint name>/simulation)")
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--seed", type=int, help="draw the initial error from the box with this seed")
+    start.add_argument("--x0", help="initial state: 15 comma-separated numbers or a .npy file")
+    gain = parser.add_mutually_exclusive_group()
+    gain.add_argument("--alpha", type=float, help="alpha* of the tube (overrides the checkpoint's)")
+    gain.add_argument("--certificate", help="certificate.json whose gain.alpha_star is used")
+    parser.add_argument("--beta", type=float, help="energy offset beta of the time-varying bound")
+    parser.add_argument("--t-final", type=float, default=15.0, help="simulated time in s (15)")
+    parser.add_argument("--dt", type=float, default=0.01, help="control period in s (0.01)")
+    parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps per control step (1)")
+    parser.add_argument("--lambda-d", type=float, default=0.5, help="UDE bandwidth in 1/s (0.5)")
+    parser.add_argument("--no-rate-disturbance", action="store_true",
+                        help="inject only the force disturbance (as the reference implementation's plant)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+
+
+def parse_x0(text: str) -> np.ndarray:
+    """15 comma-separated numbers or a `.npy` file holding 15 numbers; `InputError` otherwise."""
+    if text.endswith(".npy"):
+        try:
+            values = np.load(text, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read --x0 file {text}: {exc}") from None
+    else:
+        try:
+            values = np.array([float(v) for v in text.split(",")])
+        except ValueError:
+            raise InputError(f"--x0: expected 15 comma-separated numbers, got {text!r}") from None
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if values.size != 15 or not np.isfinite(values).all():
+        raise InputError(f"--x0: expected 15 finite numbers, got {values.size}")
+    return values
+
+
+def alpha_from_certificate(path: str) -> float:
+    """`gain.alpha_star` of a certificate.json; `InputError` if missing or unreadable."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        value = data["gain"]["alpha_star"]
+    except FileNotFoundError:
+        raise InputError(f"certificate not found: {path}") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read certificate {path}: {exc}") from None
+    except (KeyError, TypeError):
+        raise InputError(f"certificate {path} has no gain.alpha_star") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"certificate {path}: gain.alpha_star is not a number ({value!r})")
+    return float(value)
+
+
+def main(args: argparse.Namespace) -> int:
+    alpha, source = None, None
+    if args.alpha is not None:
+        alpha, source = args.alpha, "command line"
+    elif args.certificate is not None:
+        alpha, source = alpha_from_certificate(args.certificate), "certificate"
+    x0 = parse_x0(args.x0) if args.x0 is not None else None
+    result = run_case_study(
+        args.checkpoint, args.ccm, x0=x0, seed=args.seed, alpha_star=alpha, alpha_source=source,
+        beta=args.beta, t_final=args.t_final, dt=args.dt, substeps=args.substeps,
+        lambda_d=args.lambda_d, rate_disturbance=not args.no_rate_disturbance,
+    )
+    out = Path(args.out) if args.out else Path("reports") / Path(args.checkpoint).stem / "simulation"
+    write_outputs(result, out, figures=not args.no_figures)
+    print(format_table(result))
+    print(f"wrote {out / 'sim.npz'}, {out / 'summary.json'}" + ("" if args.no_figures else f", {out / 'figures'}/"))
+    return 0

@@ -1,0 +1,216 @@
+"""`certify simulate`: artifacts and schema, summaries recomputed from sim.npz, bad input, and the
+cross-check against the public reference implementation's published runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from certify.cli import main as cli_main
+from certify.sim_figures import FIGURES
+from certify.simulate import CASES, ERROR_BOX, REFERENCE_X0, SHIPPED_CCM, initial_state, run_case_study
+from rccm_verify.errors import InputError
+from rccm_verify.planner import Spiral, plan
+from rccm_verify.so3 import is_rotation, to_euler
+from tests.certify.small_checkpoint import small_checkpoint
+
+T_FINAL = 3.5  # long enough for a non-empty "after 3 s" window, short enough for a quick test
+DT = 0.01
+SUMMARY_KEYS = {"max_dev", "max_dev_after_3s", "max_dev_after_7s", "time_in_tube_s",
+                "time_outside_domain_s"}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> tuple[Path, Path, str]:
+    """One CLI run of all four cases on small random checkpoints, alpha* from a certificate."""
+    base = tmp_path_factory.mktemp("simulate")
+    torch.manual_seed(0)
+    rccm = small_checkpoint(base / "rccm.pt", seed=1, weight_scale=0.1)
+    ccm = small_checkpoint(base / "ccm.pt", seed=2, weight_scale=0.1)
+    cert = base / "certificate.json"
+    cert.write_text(json.dumps({"gain": {"alpha_star": 0.75}}))
+    out = base / "out"
+    argv = ["simulate", str(rccm), "--ccm", str(ccm), "--out", str(out), "--t-final", str(T_FINAL),
+            "--certificate", str(cert), "--beta", "0.3"]
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli_main(argv)
+    assert rc == 0
+    return out, rccm, buf.getvalue()
+
+
+def test_summary_json_has_exactly_the_issue_schema(run_dir) -> None:
+    out, _, _ = run_dir
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"alpha_star", "alpha_source", "wbar", "cases", "provenance"}
+    assert summary["alpha_star"] == 0.75 and summary["alpha_source"] == "certificate"
+    assert set(summary["cases"]) == set(CASES)
+    for case in summary["cases"].values():
+        assert set(case) == SUMMARY_KEYS
+        assert case["max_dev_after_7s"] is None  # the run ends at 3.5 s
+    assert summary["provenance"]["checkpoint_sha256"]
+
+
+def test_npz_records_and_figures(run_dir) -> None:
+    out, _, stdout = run_dir
+    steps = round(T_FINAL / DT)
+    with np.load(out / "sim.npz") as data:
+        assert data["t"].shape == (steps,)
+        for case in CASES:
+            assert data[f"{case}_x"].shape == (steps, 15)
+            assert data[f"{case}_u"].shape == (steps, 4)
+            assert data[f"{case}_z_err_norm"].shape == (steps,)
+            assert data[f"{case}_in_domain"].shape == (steps,)
+            assert data[f"{case}_in_domain"].dtype == np.bool_
+        assert data["rccm_ude_f_err"].shape == (steps, 3)
+        assert data["bound"].shape == (steps,)
+    for name in FIGURES:
+        for fmt in ("png", "svg"):
+            assert (out / "figures" / f"{name}.{fmt}").stat().st_size > 1000
+    for case in CASES:
+        assert any(line.startswith(case + " ") for line in stdout.splitlines())
+
+
+def test_summary_recomputed_from_the_records(run_dir) -> None:
+    """Every summary number from sim.npz by an independent numpy computation, and the output
+    deviation itself from x and u with z = [p, diag(0.1, 0.5, 0.5, 0.5) u]."""
+    out, _, _ = run_dir
+    summary = json.loads((out / "summary.json").read_text())
+    rw = np.array([0.1, 0.5, 0.5, 0.5])
+    with np.load(out / "sim.npz") as d:
+        t = d["t"]
+        wbar = np.linalg.norm(d["rccm_w"] - d["rccm_w_star"], axis=1).max()
+        assert np.isclose(summary["wbar"], wbar, rtol=1e-15)
+        radius = 0.75 * wbar
+        assert np.allclose(d["bound"], np.sqrt(radius**2 + 0.3 * np.exp(-2 * 0.5 * t)), rtol=1e-14)
+        for name in CASES:
+            z = np.concatenate((d[f"{name}_x"][:, :3] - d[f"{name}_x_star"][:, :3],
+                                rw * (d[f"{name}_u"] - d[f"{name}_u_star"])), axis=1)
+            dev = np.linalg.norm(z, axis=1)
+            assert np.allclose(dev, d[f"{name}_z_err_norm"], rtol=1e-12, atol=1e-15)
+            s = summary["cases"][name]
+            assert s["max_dev"] == pytest.approx(dev.max(), rel=1e-12)
+            assert s["max_dev_after_3s"] == pytest.approx(dev[300:].max(), rel=1e-12)
+            assert s["time_in_tube_s"] == pytest.approx(DT * np.sum(dev <= radius), abs=1e-12)
+            outside = DT * np.sum(~d[f"{name}_in_domain"])
+            assert s["time_outside_domain_s"] == pytest.approx(outside, abs=1e-12)
+        # the UDE case re-plans with w* = [f_hat / m, 0]
+        assert np.allclose(d["rccm_ude_w_star"][:, :3], d["rccm_ude_f_hat"], atol=1e-15)
+        assert np.all(d["rccm_w_star"] == 0)
+        # every case starts from the reference implementation's x0
+        for name in CASES:
+            assert np.allclose(d[f"{name}_x"][0, :6], REFERENCE_X0[:6], atol=1e-15)
+
+
+def test_alpha_defaults_to_the_checkpoint_and_cli_override(tmp_path, capsys) -> None:
+    ckpt = small_checkpoint(tmp_path / "rccm.pt", weight_scale=0.1)
+    result = run_case_study(ckpt, None, t_final=0.2)
+    assert result.alpha_source == "checkpoint" and result.alpha_star == 1.0
+    assert ("ccm" in result.cases) == SHIPPED_CCM.is_file()
+    rc = cli_main(["simulate", str(ckpt), "--out", str(tmp_path / "o"), "--t-final", "0.2",
+                   "--alpha", "2.5", "--no-figures"])
+    assert rc == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["alpha_star"] == 2.5 and summary["alpha_source"] == "command line"
+    assert not (tmp_path / "o" / "figures").exists()
+
+
+def test_seeded_initial_error_lies_in_the_box_and_is_reproducible() -> None:
+    x_star0 = plan(Spiral()(torch.zeros(1, dtype=torch.float64))).x_star[0]
+    a, b = initial_state(x_star0, seed=7), initial_state(x_star0, seed=7)
+    assert torch.equal(a, b) and not torch.equal(a, initial_state(x_star0, seed=8))
+    assert (a[:3] - x_star0[:3]).abs().max() <= ERROR_BOX["pos"]
+    assert (a[3:6] - x_star0[3:6]).abs().max() <= ERROR_BOX["vel"]
+    R_e = x_star0[6:].reshape(3, 3).T @ a[6:].reshape(3, 3)
+    assert to_euler(R_e).abs().max() <= ERROR_BOX["rpy"] + 1e-12
+    with pytest.raises(InputError):
+        initial_state(x_star0, x0=REFERENCE_X0, seed=1)
+
+
+def test_reference_x0_is_a_rotation() -> None:
+    R = torch.tensor(REFERENCE_X0[6:], dtype=torch.float64).reshape(3, 3)
+    assert bool(is_rotation(R, tol=1e-9))
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--x0", "1,2,3"], "--x0"),
+        (["--x0", ",".join(["1"] * 15)], "rotation"),
+        (["--certificate", "MISSING.json"], "certificate not found"),
+        (["--certificate", "EMPTY.json"], "gain.alpha_star"),
+        (["--alpha", "-1"], "alpha"),
+        (["--t-final", "0.105"], "whole number"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, message) -> None:
+    ckpt = small_checkpoint(tmp_path / "rccm.pt", weight_scale=0.1)
+    (tmp_path / "EMPTY.json").write_text("{}")
+    extra = [str(tmp_path / e) if e.endswith(".json") else e for e in extra]
+    rc = cli_main(["simulate", str(ckpt), "--out", str(tmp_path / "o"), "--t-final", "0.1", *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and err.startswith("error:") and message in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_checkpoint_exits_2(tmp_path, capsys) -> None:
+    assert cli_main(["simulate", str(tmp_path / "nope.pt")]) == 2
+    assert capsys.readouterr().err.startswith("error: checkpoint not found")
+
+
+# Published maxima of ||z - z*|| over all t / t >= 3 s / t >= 7 s (issue 6).
+PUBLISHED = {
+    "rccm": (0.8852, 0.7944, 0.6158),
+    "rccm_ude": (0.9788, 0.3342, 0.1380),
+    "geometric": (2.0848, 2.0848, 2.0848),
+    "ccm": (2.2006, 0.9184, 0.8160),
+}
+
+
+@pytest.fixture(scope="module")
+def published_study(tmp_path_factory):
+    """The four cases on the imported published checkpoints (needs ../shared and the importer).
+
+    The reference implementation's plant ignores the body-rate disturbance (its attitude is
+    integrated from the commanded rates only): with omega_d acting, the geometric case differs by
+    0.047 and RCCM/CCM by up to 2e-3; without it all three agree to < 1e-3."""
+    from tests.conftest import REFERENCE_FIXTURES
+
+    if not REFERENCE_FIXTURES.is_dir():
+        pytest.skip(f"needs the published checkpoints in {REFERENCE_FIXTURES}")
+    importer = pytest.importorskip("certify.reference_import", reason="needs the importer (issue 8)")
+    base = tmp_path_factory.mktemp("published")
+    rccm, ccm = base / "rccm.pt", base / "ccm.pt"
+    importer.import_reference(REFERENCE_FIXTURES / "rccm_model_best.pth.tar", rccm, kind="rccm")
+    importer.import_reference(REFERENCE_FIXTURES / "ccm_model_best.pth.tar", ccm, kind="ccm")
+    return run_case_study(rccm, ccm, rate_disturbance=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["rccm", "geometric", "ccm"])
+def test_cross_check_against_the_published_runs(published_study, case: str) -> None:
+    s = published_study.summaries[case]
+    ours = (s.max_dev, s.max_dev_after_3s, s.max_dev_after_7s)
+    assert np.allclose(ours, PUBLISHED[case], atol=1e-3, rtol=0), (case, ours)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "known, unexplained in part: ours 0.885/0.387/0.060 vs published 0.979/0.334/0.138"))
+def test_cross_check_ude_against_the_published_run(published_study) -> None:
+    """Our UDE starts at f_hat(0) = 0 (xi(0) = m v(0)) and is integrated with the state. The
+    reference's starts from xi = 0 (f_hat = lambda m v(0) after one sample) and applies each
+    estimate one sample late; emulating both (Euler, lambda_d = 0.5) reproduces its 0.9788 and
+    0.33 but gives 0.069 after 7 s, not 0.1380, so its estimator or planner differs further.
+    Strict: this test fails once the numbers agree, so the note cannot go stale."""
+    s = published_study.summaries["rccm_ude"]
+    ours = (s.max_dev, s.max_dev_after_3s, s.max_dev_after_7s)
+    assert np.allclose(ours, PUBLISHED["rccm_ude"], atol=2e-2, rtol=0), ours

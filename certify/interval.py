@@ -1,8 +1,8 @@
 """Rigorous interval arithmetic (float64, batched) with optional first-order generators.
 
-An `Interval(mid, rad, gen)` with `mid, rad (*S)` and `gen (*S, K)` or None stands for the set
-`{mid + gen @ d + e : d in [-1, 1]^K, |e| <= rad}`; with `gen=None` it is the midpoint-radius
-interval `|y - mid| <= rad`. The `K` symbols are shared (the cell coordinates,
+An `Interval(mid, rad, gen)` with `mid, rad (*S)` and `gen (K, *S)` or None stands for the set
+`{mid + sum_k d_k gen[k] + e : d in [-1, 1]^K, |e| <= rad}`; with `gen=None` it is the
+midpoint-radius interval `|y - mid| <= rad`. The `K` symbols are shared (the cell coordinates,
 `Interval.cell(c, h)`: `xi = c + h * d`), so first-order dependencies cancel exactly and only
 second-order terms go to `rad` (affine arithmetic / first-order Taylor models with an interval
 remainder; plain intervals are the special case). Nonlinear functions take, entry by entry, the
@@ -49,7 +49,7 @@ def _up(x: Tensor, n: int) -> Tensor:
 
 @dataclass(frozen=True)
 class Interval:
-    """`{mid + gen @ d + e : |d| <= 1, |e| <= rad}`; float64 tensors, `gen (*mid.shape, K)`."""
+    """`{mid + sum_k d_k gen[k] + e : |d_k| <= 1, |e| <= rad}`; float64, `gen (K, *mid.shape)`."""
 
     mid: Tensor
     rad: Tensor
@@ -60,7 +60,7 @@ class Interval:
         if any(t.dtype != torch.float64 for t in parts):
             raise ValueError("Interval needs float64 tensors")
         if self.mid.shape != self.rad.shape or (
-            self.gen is not None and self.gen.shape[:-1] != self.mid.shape
+            self.gen is not None and self.gen.shape[1:] != self.mid.shape
         ):
             raise ValueError(f"Interval shapes disagree: {self.mid.shape}, {self.rad.shape}")
 
@@ -78,18 +78,20 @@ class Interval:
 
     @staticmethod
     def cell(c: Tensor, h: Tensor) -> "Interval":
-        """The box `c + h * d`, `d in [-1, 1]^K`, with one generator per coordinate: `(B, K)`."""
-        return Interval(c, torch.zeros_like(c), torch.diag_embed(h))
+        """The box `c + h * d`, `d in [-1, 1]^K`, one generator per coordinate: `c, h (B, K)`."""
+        return Interval(c, torch.zeros_like(c), torch.diag_embed(h).permute(2, 0, 1))
 
     @property
     def shape(self) -> torch.Size:
         return self.mid.shape
 
     def spread(self) -> Tensor:
-        """Upper bound of `|gen @ d|` over the cube (zeros without generators)."""
-        if self.gen is None:
-            return torch.zeros_like(self.mid)
-        return _up(self.gen.abs().sum(dim=-1), self.gen.shape[-1] + 1)
+        """Upper bound of `|sum_k d_k gen[k]|` over the cube (zeros without generators); cached."""
+        cached = self.__dict__.get("_spread")
+        if cached is None:
+            cached = torch.zeros_like(self.mid) if self.gen is None else _spread(self.gen)
+            object.__setattr__(self, "_spread", cached)
+        return cached
 
     def radius(self) -> Tensor:
         """Upper bound of `|y - mid|` over the members."""
@@ -111,11 +113,11 @@ class Interval:
 
     def __getitem__(self, index: object) -> "Interval":
         idx = index if isinstance(index, tuple) else (index,)
-        gen = None if self.gen is None else self.gen[idx + (slice(None),)]
+        gen = None if self.gen is None else self.gen[(slice(None),) + idx]
         return Interval(self.mid[index], self.rad[index], gen)
 
     def reshape(self, *shape: int) -> "Interval":
-        gen = None if self.gen is None else self.gen.reshape(*shape, self.gen.shape[-1])
+        gen = None if self.gen is None else self.gen.reshape(self.gen.shape[0], *shape)
         return Interval(self.mid.reshape(*shape), self.rad.reshape(*shape), gen)
 
 
@@ -127,6 +129,10 @@ def _parts(x: Value | float) -> _Parts:
     if isinstance(x, Interval):
         return x.mid, x.rad, x.gen
     return x, None, None
+
+
+def _spread_of(x: Value | float) -> Optional[Tensor]:
+    return x.spread() if isinstance(x, Interval) and x.gen is not None else None
 
 
 def _abs(x: Tensor | float) -> Tensor:
@@ -144,8 +150,8 @@ def _acc(*terms: Optional[Tensor]) -> Optional[Tensor]:
     return out
 
 
-def _spread(gen: Optional[Tensor]) -> Optional[Tensor]:
-    return None if gen is None else _up(gen.abs().sum(dim=-1), gen.shape[-1] + 1)
+def _spread(gen: Tensor) -> Tensor:
+    return _up(gen.abs().sum(dim=0), gen.shape[0] + 1)
 
 
 def add(a: Value | float, b: Value | float) -> Value:
@@ -155,15 +161,16 @@ def add(a: Value | float, b: Value | float) -> Value:
     if ra is None and rb is None:
         return mid
     gen = _acc(ga, gb)
+    # rounding: u |mid| for the midpoint, u per generator entry (at most u * spread) for gen
     rad = _acc(_U * torch.abs(mid), ra, rb, None if gen is None else _U * _spread(gen))
     return _make(mid, _up(rad, 4), gen)
 
 
 def _make(mid: Tensor, rad: Tensor, gen: Optional[Tensor]) -> Interval:
     """Interval with `mid`, `rad` and `gen` broadcast to one shape."""
-    lead = () if gen is None else gen.shape[:-1]
+    lead = () if gen is None else gen.shape[1:]
     shape = torch.broadcast_shapes(mid.shape, rad.shape, lead)
-    gen = None if gen is None else gen.expand(*shape, gen.shape[-1])
+    gen = None if gen is None else gen.expand(gen.shape[0], *shape)
     return Interval(mid.expand(shape), rad.expand(shape), gen)
 
 
@@ -181,9 +188,8 @@ def mul(a: Value | float, b: Value | float) -> Value:
     if ra is None and rb is None:
         return mid
     abs_a, abs_b = _abs(ma), _abs(mb)
-    gen = _acc(None if gb is None else torch.as_tensor(ma)[..., None] * gb,
-               None if ga is None else ga * torch.as_tensor(mb)[..., None])
-    sa, sb = _spread(ga), _spread(gb)
+    gen = _acc(None if gb is None else ma * gb, None if ga is None else ga * mb)
+    sa, sb = _spread_of(a), _spread_of(b)
     ta, tb = _acc(sa, ra), _acc(sb, rb)  # total radii
     rad = _acc(
         _gamma(3) * _acc(torch.abs(mid), None if sb is None else abs_a * sb,
@@ -203,9 +209,8 @@ def matmul(a: Value, b: Value) -> Value:
         return mid
     k = ma.shape[-1]
     abs_a, abs_b = torch.abs(ma), torch.abs(mb)
-    gen = _acc(None if gb is None else torch.einsum("...ik,...kjz->...ijz", ma, gb),
-               None if ga is None else torch.einsum("...ikz,...kj->...ijz", ga, mb))
-    sa, sb = _spread(ga), _spread(gb)
+    gen = _acc(None if gb is None else ma @ gb, None if ga is None else ga @ mb)
+    sa, sb = _spread_of(a), _spread_of(b)
     ta, tb = _acc(sa, ra), _acc(sb, rb)
     rad = _acc(
         _gamma(2 * k) * _acc(abs_a @ abs_b, None if sb is None else abs_a @ sb,
@@ -223,8 +228,8 @@ def linear(x: Value, weight: Tensor, bias: Tensor | None) -> Value:
     mid = mx @ weight.transpose(-1, -2)
     if rx is not None:
         abs_w = weight.abs().transpose(-1, -2)
-        gen = None if gx is None else torch.einsum("...iz,oi->...oz", gx, weight)
-        sx = _spread(gx)
+        gen = None if gx is None else gx @ weight.transpose(-1, -2)
+        sx = _spread_of(x)
         rad = _acc(rx @ abs_w, _gamma(weight.shape[-1]) * (_acc(mx.abs(), sx) @ abs_w))
         mid = _make(mid, _up(rad, weight.shape[-1] + 4), gen)
     return mid if bias is None else add(mid, bias)
@@ -233,7 +238,7 @@ def linear(x: Value, weight: Tensor, bias: Tensor | None) -> Value:
 def transpose(x: Value) -> Value:
     """Swap the last two axes."""
     if isinstance(x, Interval):
-        gen = None if x.gen is None else x.gen.transpose(-2, -3)
+        gen = None if x.gen is None else x.gen.transpose(-1, -2)
         return Interval(x.mid.transpose(-1, -2), x.rad.transpose(-1, -2), gen)
     return x.transpose(-1, -2)
 
@@ -245,13 +250,13 @@ def stack(items: Sequence[Value], dim: int = -1) -> Value:
     if all(not isinstance(x, Interval) for x in items):
         return torch.stack(list(items), dim=dim)
     ivs = [x if isinstance(x, Interval) else Interval.point(x) for x in items]
-    k = next((x.gen.shape[-1] for x in ivs if x.gen is not None), None)
+    k = next((x.gen.shape[0] for x in ivs if x.gen is not None), None)
     mid = torch.stack([x.mid for x in ivs], dim=dim)
     rad = torch.stack([x.rad for x in ivs], dim=dim)
     if k is None:
         return Interval(mid, rad)
-    gens = [x.gen if x.gen is not None else x.mid.new_zeros(*x.mid.shape, k) for x in ivs]
-    return Interval(mid, rad, torch.stack(gens, dim=dim - 1))
+    gens = [x.gen if x.gen is not None else x.mid.new_zeros(k, *x.mid.shape) for x in ivs]
+    return Interval(mid, rad, torch.stack(gens, dim=dim))
 
 
 def matrix_of(rows: Sequence[Sequence[Value | float]]) -> Value:
@@ -275,10 +280,10 @@ def _unary(x: Interval, f: Callable[[Tensor], Tensor], df: Callable[[Tensor], Te
     t = x.radius()
     slope = df(x.mid)
     rad = _up(slope.abs() * x.rad + slope_err * t + 0.5 * curvature(rng) * t * t
-              + _ULPS * _EPS + _gamma(2) * _spread(slope[..., None] * x.gen), 8)
+              + _ULPS * _EPS + _gamma(2) * _spread(slope * x.gen), 8)
     use = rad < rng.rad  # keep the generators unless the remainder alone exceeds the range
     return Interval(torch.where(use, f(x.mid), rng.mid), torch.where(use, rad, rng.rad),
-                    torch.where(use[..., None], slope[..., None] * x.gen, 0.0))
+                    torch.where(use, slope * x.gen, 0.0))
 
 
 def _tanh_parts(x: Interval) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -296,7 +301,8 @@ def tanh(x: Value) -> Value:
     pad = _ULPS * _EPS
     rng = _range(torch.tanh(lo), torch.tanh(hi), pad, -1.0, 1.0)
     t_max, s_max = torch.tanh(abs_max) + pad, 1.0 - torch.tanh(abs_min) ** 2 + 4 * pad
-    curv = lambda _: torch.clamp(2.0 * t_max * s_max, max=4.0 / (3.0 * math.sqrt(3.0)) + pad)  # noqa: E731
+    top = 4.0 / (3.0 * math.sqrt(3.0)) + pad
+    curv = lambda _: torch.clamp(2.0 * t_max * s_max, max=top)  # noqa: E731
     return _unary(x, torch.tanh, lambda m: 1.0 - torch.tanh(m) ** 2, rng, curv, 4 * pad)
 
 
@@ -315,7 +321,8 @@ def dtanh(x: Value) -> Value:
     return _unary(x, lambda m: 1.0 - torch.tanh(m) ** 2, slope, rng, curv, 4 * pad)
 
 
-def _periodic_range(x: Interval, f: Callable[[Tensor], Tensor], peak: float, trough: float) -> Interval:
+def _periodic_range(x: Interval, f: Callable[[Tensor], Tensor], peak: float,
+                    trough: float) -> Interval:
     """Range of a 2 pi-periodic f with max 1 at `peak` and min -1 at `trough` (mod 2 pi).
 
     Deciding whether a critical point lies inside uses rounded arithmetic; a wrong answer can only

@@ -25,33 +25,34 @@ DT = torch.float64
 
 def _members(x: iv.Interval, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """`n` members per entry: `(n, *shape)` values and the shared symbols `d (n, K)` used."""
-    k = 0 if x.gen is None else x.gen.shape[-1]
+    k = 0 if x.gen is None else x.gen.shape[0]
     d = 2.0 * torch.rand(n, k, generator=gen, dtype=DT) - 1.0
     d[: min(n, 2)] = torch.sign(d[: min(n, 2)])  # corners of the symbol cube
     e = 2.0 * torch.rand(n, *x.shape, generator=gen, dtype=DT) - 1.0
     e[0], e[1] = 1.0, -1.0  # extreme remainders
     y = x.mid + e * x.rad
     if x.gen is not None:
-        y = y + torch.einsum("...k,nk->n...", x.gen, d)
+        y = y + torch.einsum("k...,nk->n...", x.gen, d)
     return y, d
 
 
-def _random_interval(shape: tuple[int, ...], k: int, gen: torch.Generator, scale: float = 0.3) -> iv.Interval:
+def _random_interval(shape: tuple[int, ...], k: int, gen: torch.Generator,
+                     scale: float = 0.3) -> iv.Interval:
     mid = torch.randn(*shape, generator=gen, dtype=DT)
     rad = scale * torch.rand(*shape, generator=gen, dtype=DT)
-    g = None if k == 0 else scale * torch.randn(*shape, k, generator=gen, dtype=DT) / k
+    g = None if k == 0 else scale * torch.randn(k, *shape, generator=gen, dtype=DT) / k
     return iv.Interval(mid, rad, g)
 
 
 def _members_shared(xs: list[iv.Interval], n: int, gen: torch.Generator) -> list[torch.Tensor]:
     """Members of several intervals drawn with the SAME symbols d (dependency is exercised)."""
-    k = next(x.gen.shape[-1] for x in xs if x.gen is not None)
+    k = next(x.gen.shape[0] for x in xs if x.gen is not None)
     d = 2.0 * torch.rand(n, k, generator=gen, dtype=DT) - 1.0
     d[0], d[1] = 1.0, -1.0
     out = []
     for x in xs:
         e = 2.0 * torch.rand(n, *x.shape, generator=gen, dtype=DT) - 1.0
-        out.append(x.mid + e * x.rad + torch.einsum("...k,nk->n...", x.gen, d))
+        out.append(x.mid + e * x.rad + torch.einsum("k...,nk->n...", x.gen, d))
     return out
 
 
@@ -106,7 +107,7 @@ def test_narrow_enclosures_are_first_order_tight() -> None:
     # only by the second-order remainder and rounding pads (r = 1e-6: relative excess < 1e-4).
     gen = torch.Generator().manual_seed(3)
     m, r = torch.randn(50, generator=gen, dtype=DT), 1e-6
-    x = iv.Interval(m, torch.zeros_like(m), torch.full((50, 1), r, dtype=DT))
+    x = iv.Interval(m, torch.zeros_like(m), torch.full((1, 50), r, dtype=DT))
     for f, df in ((iv.tanh, lambda t: 1 - torch.tanh(t) ** 2), (iv.sin, torch.cos),
                   (iv.cos, lambda t: -torch.sin(t))):
         out = f(x)
@@ -146,12 +147,14 @@ def test_rounding_pads_cover_exact_rational_results() -> None:
     for op, exact_op in ((iv.add, lambda p, q: p + q), (iv.mul, lambda p, q: p * q)):
         enc = op(iv.Interval.point(x), y)
         for i in range(4):
-            assert _exact_contains(enc, (i,), exact_op(Fraction(x[i].item()), Fraction(y[i].item())))
+            exact = exact_op(Fraction(x[i].item()), Fraction(y[i].item()))
+            assert _exact_contains(enc, (i,), exact)
 
 
 def test_rotation_matches_scipy_and_encloses_cells() -> None:
     gen = torch.Generator().manual_seed(6)
-    rpy = (2 * torch.rand(100, 3, generator=gen, dtype=DT) - 1) * torch.tensor([3.0, 1.5, 3.0], dtype=DT)
+    span = torch.tensor([3.0, 1.5, 3.0], dtype=DT)
+    rpy = (2 * torch.rand(100, 3, generator=gen, dtype=DT) - 1) * span
     expected = Rotation.from_euler("ZYX", rpy.flip(-1).numpy()).as_matrix()
     np.testing.assert_allclose(iv.rotation_from_euler(rpy).numpy(), expected, rtol=0, atol=1e-14)
     for h in (1e-3, 0.2, 1.0):
@@ -165,9 +168,9 @@ def test_rotation_matches_scipy_and_encloses_cells() -> None:
 
 def test_mlp_through_intervals_encloses_outputs() -> None:
     gen = torch.Generator().manual_seed(7)
-    layers = [(torch.randn(16, 4, generator=gen, dtype=DT), torch.randn(16, generator=gen, dtype=DT)),
-              (torch.randn(16, 16, generator=gen, dtype=DT) / 4, torch.randn(16, generator=gen, dtype=DT)),
-              (torch.randn(5, 16, generator=gen, dtype=DT) / 4, None)]
+    rand = lambda *shape: torch.randn(*shape, generator=gen, dtype=DT)  # noqa: E731
+    layers = [(rand(16, 4), rand(16)), (rand(16, 16) / 4, rand(16)),
+              (rand(5, 16) / 4, None)]
 
     def net(z):
         for w, b in layers[:-1]:

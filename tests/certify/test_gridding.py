@@ -1,0 +1,341 @@
+"""Tests of certify.gridding: C1 / metric bounds over whole boxes, checked independently.
+
+Independent references: `rccm_verify.lmi.assemble` (autograd jvp) for C1, the metric module
+itself for W, sampled difference quotients and sampled deviations for the Lipschitz and cell
+bounds, and a hand-built metric whose C1 eigenvalues have a closed form.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+
+import pytest
+import torch
+
+from certify import interval as iv
+from certify.gridding import (  # private helpers tested for their tightness claims
+    C1Condition,
+    CellStatus,
+    MetricCondition,
+    StateBox,
+    _WEIGHTS,
+    _lipschitz_parts,
+    _Network,
+    box_from_domain,
+    grid_c1,
+    grid_metric_upper,
+)
+from rccm_verify.domain import Box, QuadrotorDomain
+from rccm_verify.errors import InputError
+from rccm_verify.lmi import assemble
+from rccm_verify.networks import DualMetric, MLPSpec
+from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.so3 import from_euler, to_euler
+
+DT = torch.float64
+LAM = 0.5
+WEIGHTS = torch.tensor([1.0, 1.0, 1.0, 2.0, 2.0, 2.0], dtype=DT)
+SMALL_BOX = StateBox((-0.1, -0.1, -0.05, -0.1, -0.1, -0.2), (0.1, 0.1, 0.05, 0.1, 0.1, 0.2))
+WIDE_BOX = StateBox((-1.0, -1.0, -1.0, -0.5, -0.5, -math.pi), (1.0, 1.0, 1.0, 0.5, 0.5, math.pi))
+
+
+def _random_metric(seed: int = 0, hidden: tuple[int, ...] = (16, 16)) -> DualMetric:
+    torch.manual_seed(seed)
+    return DualMetric(MLPSpec(tuple(range(3, 15)), hidden, 9, 9), 9, 10.0).to(DT)
+
+
+# Hand-built metric: Theta = Theta0 + tanh(v_z) Theta1, so per axis i (p_i, v_i coordinates)
+# W = [[a, -k], [-k, w(v_z)]] with a = 4, k = 3, w = beta^2 + (gamma0 + gamma1 tanh v_z)^2 + 0.1,
+# and W_rot = 1.1 I. With S_f = [[0, I, 0], 0, 0] and d_f W = -9.81 dW/dv_z, C1 (5 x 5) has the
+# eigenvalues of [[x_pp, x_pv], [x_pv, x_vv]] (twice) and x_pp, where x_pp = 2 lam a - 2 k,
+# x_pv = w - 2 lam k, x_vv = 2 lam w + 9.81 w' (independent of R since R e1, R e2 are orthonormal).
+_ALPHA = math.sqrt(3.9)
+_BETA = -3.0 / _ALPHA
+_GAMMA0 = math.sqrt(3.0 - _BETA**2 - 0.1)
+_GAMMA1 = -0.65
+
+
+def _built_metric() -> DualMetric:
+    metric = DualMetric(MLPSpec(tuple(range(3, 15)), (1,), 9, 9), 9, 10.0).to(DT)
+    th0, th1 = torch.zeros(9, 9, dtype=DT), torch.zeros(9, 9, dtype=DT)
+    for i in range(3):
+        th0[i, i], th0[i, 3 + i], th0[3 + i, 3 + i], th0[6 + i, 6 + i] = _ALPHA, _BETA, _GAMMA0, 1.0
+        th1[3 + i, 3 + i] = _GAMMA1
+    with torch.no_grad():
+        first, last = metric.theta.layers
+        first.weight.zero_()
+        first.weight[0, 2] = 1.0  # hidden unit tanh(v_z): v_z is input 2 of x[3:15]
+        first.bias.zero_()
+        last.weight.copy_(th1.reshape(81, 1))
+        last.bias.copy_(th0.reshape(81))
+    return metric
+
+
+def _built_c1_lambda_max(vz: torch.Tensor, lam: float = LAM) -> torch.Tensor:
+    t = torch.tanh(vz)
+    gamma = _GAMMA0 + _GAMMA1 * t
+    w = _BETA**2 + gamma**2 + 0.1
+    dw = 2.0 * gamma * _GAMMA1 * (1.0 - t**2)
+    x_pp = torch.full_like(vz, 2.0 * lam * 4.0 - 6.0)
+    x_pv, x_vv = w - 2.0 * lam * 3.0, 2.0 * lam * w + 9.81 * dw
+    top = 0.5 * (x_pp + x_vv) + torch.sqrt(0.25 * (x_pp - x_vv) ** 2 + x_pv**2)
+    return torch.maximum(x_pp, top)
+
+
+def _uniform(box: StateBox, n: int, seed: int) -> torch.Tensor:
+    lo, hi = box.tensors()
+    gen = torch.Generator().manual_seed(seed)
+    return lo + (hi - lo) * torch.rand(n, 6, generator=gen, dtype=DT)
+
+
+def _states(xi: torch.Tensor, seed: int = 0) -> torch.Tensor:
+    p = torch.randn(len(xi), 3, generator=torch.Generator().manual_seed(seed), dtype=DT)
+    return torch.cat([p, xi[:, :3], from_euler(xi[:, 3:6]).reshape(-1, 9)], dim=1)
+
+
+def test_c1_equals_lmi_assembly() -> None:
+    # Same formula, independent derivative (autograd jvp in lmi vs forward-mode by hand here);
+    # both float64, entries O(1): agreement to 1e-12 absolute.
+    metric, system = _random_metric(), Quadrotor()
+    cond = C1Condition(metric, system, LAM, WIDE_BOX)
+    x = _states(_uniform(WIDE_BOX, 64, 1))
+    u_star, w = torch.zeros(64, 4, dtype=DT), torch.zeros(64, 6, dtype=DT)
+    blocks = assemble(system, metric, lambda x, xs, us: us + 0.0 * x[:, :4], x, x, u_star, w,
+                      LAM, 1.0, 1.0)
+    assert torch.allclose(cond.matrix_at_states(x), blocks.C1, rtol=0.0, atol=1e-12)
+    xi = _uniform(WIDE_BOX, 64, 1)
+    assert torch.allclose(cond.matrix(xi), cond.matrix_at_states(_states(xi)), rtol=0.0, atol=1e-12)
+
+
+def test_metric_condition_equals_metric() -> None:
+    metric = _random_metric()
+    cond = MetricCondition(metric, 0.1, WIDE_BOX)
+    xi = _uniform(WIDE_BOX, 64, 2)
+    assert torch.allclose(cond.matrix(xi), metric(_states(xi)), rtol=0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["c1", "metric"])
+def test_global_lipschitz_exceeds_difference_quotients(which: str) -> None:
+    metric = _random_metric(3)
+    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
+            else MetricCondition(metric, 0.1, WIDE_BOX))
+    a = _uniform(WIDE_BOX, 4000, 4)
+    b = torch.cat([_uniform(WIDE_BOX, 2000, 5), a[2000:] + 1e-4 * torch.randn(2000, 6, dtype=DT)])
+    diff = torch.linalg.matrix_norm(cond.matrix(a) - cond.matrix(b), ord=2)
+    quotient = diff / torch.linalg.vector_norm((a - b) * WEIGHTS, dim=1)
+    assert float(quotient.max()) <= cond.lipschitz
+    assert float(quotient.max()) > 1e-3 * cond.lipschitz  # not absurdly loose either
+
+
+def test_rotation_weight_bounds_euler_derivative_tightly() -> None:
+    # ||d vec R||_F <= 2 |d rpy| = ||d xi||_w on the angles (module weights); equality is
+    # approached at pitch -> pi/2 along (1, 0, -1) (top eigenvector of the Gram matrix [[1,0,-s],[0,1,0],[-s,0,1]]).
+    gen = torch.Generator().manual_seed(10)
+    span = torch.tensor([3.0, 1.57, 3.0], dtype=DT)
+    rpy = (2 * torch.rand(3000, 3, generator=gen, dtype=DT) - 1) * span
+    step = 1e-6 * torch.randn(3000, 3, generator=gen, dtype=DT)
+    rpy[:100, 1] = math.pi / 2 - 1e-4
+    step[:100] = 1e-6 * torch.tensor([1.0, 0.0, -1.0], dtype=DT)
+    rot = iv.rotation_from_euler
+    diff = torch.linalg.matrix_norm(rot(rpy + step) - rot(rpy))
+    ratio = diff / torch.linalg.vector_norm(step * torch.tensor(_WEIGHTS[3:], dtype=DT), dim=1)
+    assert float(ratio.max()) <= 1.0 + 1e-6 and float(ratio.max()) > 0.999
+
+
+def test_network_lipschitz_parts_tight_for_one_neuron() -> None:
+    # Theta = u tanh(s v_z): Lip(Theta) = |u| s (at v_z = 0), sup |d_g Theta| = 9.81 |u| s, and
+    # Lip(d_g Theta) = 9.81 |u| s^2 max|tanh''| (at s v_z = atanh(1/sqrt 3)): all attained.
+    s, u = 2.0, torch.linspace(-1.0, 1.0, 81, dtype=DT)
+    metric = DualMetric(MLPSpec(tuple(range(3, 15)), (1,), 9, 9, out_bias=False), 9, 10.0).to(DT)
+    with torch.no_grad():
+        metric.theta.layers[0].weight.zero_()
+        metric.theta.layers[0].weight[0, 2] = s
+        metric.theta.layers[0].bias.zero_()
+        metric.theta.layers[1].weight.copy_(u[:, None])
+    box = StateBox((0.0, 0.0, -2.0, 0.0, 0.0, 0.0), (0.0, 0.0, 2.0, 0.0, 0.0, 0.0))
+    net = _Network(metric)
+    dz = torch.zeros(12, dtype=DT)
+    dz[2] = -9.81
+    parts = _lipschitz_parts(net, box, dz)
+    vz = torch.linspace(-2.0, 2.0, 400001, dtype=DT)
+    theta = torch.tanh(s * vz)[:, None] * u
+    dtheta = (-9.81 * s * (1 - torch.tanh(s * vz) ** 2))[:, None] * u
+    dvz = vz[1] - vz[0]
+    observed = {
+        "b_theta": float(torch.linalg.vector_norm(theta, dim=1).max()),
+        "l_theta": float((torch.linalg.vector_norm(theta.diff(dim=0), dim=1) / dvz).max()),
+        "b_dtheta": float(torch.linalg.vector_norm(dtheta, dim=1).max()),
+        "l_dtheta": float((torch.linalg.vector_norm(dtheta.diff(dim=0), dim=1) / dvz).max()),
+    }
+    for key, value in observed.items():  # grid step 1e-5: quotients within 1e-4 of the sup
+        assert value <= parts[key] <= value * (1 + 1e-3), key
+
+
+def test_constant_metric_lipschitz_covers_e_perp_rotation() -> None:
+    # Theta constant: C1 varies only through E_perp(R); the bound 2 sup||X|| must cover it.
+    metric = DualMetric(MLPSpec(tuple(range(3, 15)), (2,), 9, 9), 9, 10.0).to(DT)
+    with torch.no_grad():
+        metric.theta.layers[1].weight.zero_()
+        gen = torch.Generator().manual_seed(1)
+        metric.theta.layers[1].bias.copy_(torch.randn(81, generator=gen, dtype=DT))
+    cond = C1Condition(metric, Quadrotor(), LAM, WIDE_BOX)
+    a, b = _uniform(WIDE_BOX, 2000, 11), _uniform(WIDE_BOX, 2000, 12)
+    diff = torch.linalg.matrix_norm(cond.matrix(a) - cond.matrix(b), ord=2)
+    quotient = diff / torch.linalg.vector_norm((a - b) * WEIGHTS, dim=1)
+    assert 0.0 < float(quotient.max()) <= cond.lipschitz
+
+
+@pytest.mark.parametrize("which", ["c1", "metric"])
+def test_cell_bound_exceeds_observed_deviation(which: str) -> None:
+    metric = _random_metric(4)
+    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
+            else MetricCondition(metric, 0.1, WIDE_BOX))
+    gen = torch.Generator().manual_seed(6)
+    for h in (1e-3, 3e-2, 0.3):
+        c = _uniform(WIDE_BOX, 20, 7)
+        hw = h * torch.rand(20, 6, generator=gen, dtype=DT)
+        value, _, bound, _ = cond.evaluate(c, hw)
+        pts = c[:, None] + hw[:, None] * (2 * torch.rand(20, 300, 6, generator=gen, dtype=DT) - 1)
+        corners = torch.sign(torch.randn(20, 64, 6, generator=gen, dtype=DT))
+        pts[:, :64] = c[:, None] + hw[:, None] * corners
+        mats = cond.matrix(pts.reshape(-1, 6)).reshape(20, 300, *cond.matrix(c[:1]).shape[1:])
+        dev = torch.linalg.matrix_norm(mats - cond.matrix(c)[:, None], ord=2).amax(dim=1)
+        top = torch.linalg.eigvalsh(mats)[..., -1].amax(dim=1)
+        assert torch.all(dev <= bound) and torch.all(top <= value + bound)
+        if h == 1e-3:  # first-order tight for small cells: within 5x of what is observed
+            assert torch.all(bound <= 5.0 * dev + 1e-9)
+
+
+def test_built_metric_matches_closed_form() -> None:
+    cond = C1Condition(_built_metric(), Quadrotor(), LAM, WIDE_BOX)
+    xi = _uniform(WIDE_BOX, 200, 8)
+    value = torch.linalg.eigvalsh(cond.matrix(xi))[:, -1]
+    assert torch.allclose(value, _built_c1_lambda_max(xi[:, 2]), rtol=0.0, atol=1e-12)
+
+
+def test_provably_contracting_box_is_fully_certified() -> None:
+    # On |v_z| <= 0.05: |x_pv| <= 0.06 and x_vv <= -6, so lambda_max(C1) <= -1.99 everywhere.
+    result = grid_c1(_built_metric(), Quadrotor(), LAM, SMALL_BOX, time_budget_s=60, progress=False)
+    assert result.stopped == "complete"
+    assert result.certified_volume_fraction == 1.0
+    assert result.n_counterexample == 0 and result.max_certified_upper < 0.0
+    assert result.centres.dtype == DT and result.bounds.dtype == DT
+
+
+def test_violating_box_yields_verified_counterexamples() -> None:
+    # For v_z below about -1.3 the v-block x_vv turns positive: C1 fails there, holds near 0.
+    box = StateBox((-0.1, -0.1, -2.5, -0.1, -0.1, -0.2), (0.1, 0.1, 0.5, 0.1, 0.1, 0.2))
+    result = grid_c1(_built_metric(), Quadrotor(), LAM, box, time_budget_s=60, max_cells=3000,
+                     progress=False)
+    assert result.n_counterexample > 0 and len(result.counterexample_values) > 0
+    assert torch.all(_built_c1_lambda_max(result.counterexample_xi[:, 2]) >= 0.0)
+    assert 0.0 < result.certified_volume_fraction < 1.0
+    certified = result.status == CellStatus.CERTIFIED
+    lo = result.centres[certified, 2] - result.half_widths[certified, 2]
+    vz = torch.linspace(0, 1, 50, dtype=DT)
+    for low, width in zip(lo, 2 * result.half_widths[certified, 2]):
+        assert torch.all(_built_c1_lambda_max(low + width * vz) < 0.0)
+    x = result.counterexample_states
+    assert torch.allclose(x[:, 3:6], result.counterexample_xi[:, :3])
+
+
+def test_metric_upper_bound_certified_and_refuted() -> None:
+    # lambda_max(W) = max(3.5 + sqrt(0.25 + 9) (at w = 3), 1.1) ~ 6.54 near v_z = 0.
+    ok = grid_metric_upper(_built_metric(), 1.0 / 8.0, SMALL_BOX, time_budget_s=30, progress=False)
+    assert ok.certified_volume_fraction == 1.0 and ok.threshold == 8.0
+    bad = grid_metric_upper(_built_metric(), 1.0 / 6.0, SMALL_BOX, time_budget_s=30, progress=False)
+    assert bad.n_counterexample > 0 and bad.certified_volume_fraction == 0.0
+    assert torch.all(bad.counterexample_values > 6.0)
+
+
+def test_leaves_partition_the_box_and_summary_is_json() -> None:
+    result = grid_c1(_built_metric(), Quadrotor(), LAM, WIDE_BOX, time_budget_s=30,
+                     max_cells=300, batch_cells=64, progress=False)
+    assert result.stopped == "max_cells" and result.n_evaluated == 300
+    lo, hi = WIDE_BOX.tensors()
+    volume = torch.prod(2 * result.half_widths / (hi - lo), dim=1)
+    assert float(volume.sum()) == pytest.approx(1.0, abs=1e-12)
+    assert torch.all(result.centres - result.half_widths >= lo - 1e-12)
+    assert torch.all(result.centres + result.half_widths <= hi + 1e-12)
+    counts = result.n_certified + result.n_uncertified + result.n_counterexample
+    assert counts == len(result.status) and result.cells_per_second > 0
+    summary = json.loads(json.dumps(result.summary()))
+    assert summary["counterexamples"] == len(result.counterexample_values)
+
+
+def test_same_seed_same_result() -> None:
+    runs = [grid_c1(_random_metric(5), Quadrotor(), LAM, WIDE_BOX, max_cells=200, seed=3,
+                    progress=False) for _ in range(2)]
+    assert torch.equal(runs[0].centres, runs[1].centres)
+    assert torch.equal(runs[0].counterexample_xi, runs[1].counterexample_xi)
+
+
+def test_ctrl_c_returns_partial_result() -> None:
+    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        result = grid_c1(_built_metric(), Quadrotor(), LAM, WIDE_BOX, time_budget_s=60,
+                         batch_cells=256, progress=False)
+    finally:
+        timer.cancel()
+    assert result.stopped == "interrupted" and result.elapsed_s < 30
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_box_from_domain_covers_sampled_states() -> None:
+    sym = lambda *r: Box(tuple(-v for v in r), tuple(r))  # noqa: E731
+    domain = QuadrotorDomain(
+        ref_pos=sym(1.0, 1.0, 1.0), ref_vel=Box((-1.0, 0.0, -0.5), (1.0, 0.5, 0.5)),
+        ref_rpy=Box((-0.4, -0.3, -1.0), (0.2, 0.5, 1.0)), err_pos=sym(0.1, 0.1, 0.1),
+        err_vel=sym(0.2, 0.2, 0.2), err_rpy=sym(0.2, 0.1, 0.3), u_star=sym(1.0, 1.0, 1.0, 1.0),
+        w=sym(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    box = box_from_domain(domain)
+    assert box.low[4] == pytest.approx(-0.9, abs=1e-9)  # pitch widened by 0.2 + 0.1 + 0.3
+    assert box.high[4] == pytest.approx(1.1, abs=1e-9)
+    assert box.low[3] > -math.pi and box.high[3] < math.pi  # roll range is finite here
+    x = domain.sample(20000, torch.Generator().manual_seed(9)).x
+    rpy = to_euler(x[:, 6:15].reshape(-1, 3, 3))
+    lo, hi = box.tensors()
+    assert torch.all((x[:, 3:6] >= lo[:3]) & (x[:, 3:6] <= hi[:3]))
+    two_pi = 2 * math.pi
+    shifted = rpy + two_pi * torch.ceil((lo[3:] - rpy) / two_pi)  # smallest copy >= low
+    assert torch.all(shifted <= hi[3:])
+    exact = box_from_domain(QuadrotorDomain(**{**domain.boxes(), "err_rpy": sym(0.0, 0.0, 0.0)}))
+    assert exact.low[3:5] == pytest.approx((-0.4, -0.3), abs=1e-9)
+
+
+def test_box_from_domain_large_pitch_gives_full_attitude() -> None:
+    sym = lambda *r: Box(tuple(-v for v in r), tuple(r))  # noqa: E731
+    domain = QuadrotorDomain(sym(1, 1, 1), sym(1, 1, 1), sym(1.0, 1.2, 3.0), sym(1, 1, 1),
+                             sym(0.5, 0.5, 0.5), sym(0.3, 0.3, 0.3), sym(1, 1, 1, 1),
+                             sym(0, 0, 0, 0, 0, 0))
+    box = box_from_domain(domain)
+    assert box.high[3] - box.low[3] >= 2 * math.pi and box.high[4] >= math.pi / 2
+
+
+def test_bad_inputs_raise_input_error() -> None:
+    metric, system = _random_metric(), Quadrotor()
+    with pytest.raises(InputError, match="lambda"):
+        grid_c1(metric, system, float("nan"), SMALL_BOX, progress=False)
+    with pytest.raises(InputError, match="m_low"):
+        grid_metric_upper(metric, -1.0, SMALL_BOX, progress=False)
+    with pytest.raises(InputError, match="time_budget_s"):
+        grid_c1(metric, system, LAM, SMALL_BOX, time_budget_s=0, progress=False)
+    with pytest.raises(InputError, match="max_cells"):
+        grid_c1(metric, system, LAM, SMALL_BOX, max_cells=0, progress=False)
+    with pytest.raises(InputError, match="in_indices"):
+        grid_c1(DualMetric(MLPSpec(tuple(range(15)), (4,), 9, 9), 9, 10.0), system, LAM,
+                SMALL_BOX, progress=False)
+    with pytest.raises(InputError, match="DualMetric"):
+        grid_c1(torch.nn.Linear(3, 3), system, LAM, SMALL_BOX, progress=False)
+    with pytest.raises(InputError, match="empty state box"):
+        StateBox((0.0,) * 6, (1.0, 1.0, -1.0, 1.0, 1.0, 1.0))
+    bad = _random_metric()
+    with torch.no_grad():
+        bad.theta.layers[0].weight[0, 0] = float("nan")
+    with pytest.raises(InputError, match="NaN"):
+        grid_c1(bad, system, LAM, SMALL_BOX, progress=False)

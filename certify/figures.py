@@ -1,0 +1,396 @@
+"""Figures of a certificate report, drawn from `certificate_data.npz` and `certificate.json`.
+
+Each builder takes `(data, arrays)` (the JSON dict and the npz arrays, docs/certificate.md) and
+returns a matplotlib `Figure` (object API, Agg canvas, no pyplot state), or raises `MissingData`
+with a one-line reason; `make_figures` turns every builder's outcome into a `ReportFigure` with
+PNG bytes or that reason, so a report shows a note where data is missing instead of a broken
+image. Conventions: the sign a condition needs is drawn as a red line (0, or the metric bound);
+failing points are red; eigenvalue histograms use log counts and a symlog value axis when the
+values span more than two decades.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+from matplotlib.colors import LinearSegmentedColormap, ListedColormap
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+from matplotlib.scale import SymmetricalLogTransform
+from matplotlib.ticker import NullLocator
+
+__all__ = ["ReportFigure", "MissingData", "make_figures", "FIGURE_SPECS", "coverage_image",
+           "histogram_bins"]
+
+_DPI = 100
+_OK, _BAD, _WARN = "#4878a8", "#cf222e", "#d4a72c"
+_STATUS_COLOURS = ("#2da44e", _WARN, _BAD)  # certified, uncertified, counterexample
+
+
+class MissingData(Exception):
+    """The data a figure needs is absent or malformed; the message says what (one line)."""
+
+
+@dataclass(frozen=True)
+class ReportFigure:
+    """One figure: file stem `name`, `title`, `caption`; `png` bytes, or `note` why it is absent."""
+
+    name: str
+    title: str
+    caption: str
+    png: bytes | None
+    note: str | None
+
+
+def _array(arrays: Mapping[str, np.ndarray], key: str, ndim: int = 1) -> np.ndarray:
+    if key not in arrays:
+        raise MissingData(f"certificate_data.npz has no `{key}`")
+    value = np.asarray(arrays[key])
+    if value.ndim != ndim or value.size == 0:
+        raise MissingData(f"`{key}` has shape {value.shape}, expected {ndim} non-empty axes")
+    return value
+
+
+def _get(data: Mapping[str, Any], *keys: str) -> Any:
+    """`data[k1][k2]...`, or None where a level is missing or null."""
+    for key in keys:
+        if not isinstance(data, Mapping) or data.get(key) is None:
+            return None
+        data = data[key]
+    return data
+
+
+def _scale(values: np.ndarray, refs: tuple[float, ...]) -> tuple[str, float | None]:
+    """Value-axis scale: `("log", None)`, `("symlog", linthresh)` or `("linear", None)`."""
+    v = np.concatenate([values, np.asarray(refs, dtype=float)])
+    mags = np.abs(v[v != 0])
+    if mags.size == 0 or mags.max() <= 100 * mags.min():
+        return "linear", None
+    if (v > 0).all():
+        return "log", None
+    small = float(np.quantile(np.abs(values[values != 0]), 0.02))
+    return "symlog", float(10.0 ** np.floor(np.log10(small)))
+
+
+def _symlog_ticks(lo: float, hi: float, linthresh: float) -> list[float]:
+    """0 and at most 4 decades per sign beyond `linthresh` (ticks at +-linthresh would crowd 0)."""
+    first = int(np.floor(np.log10(linthresh))) + 1
+    ticks = [0.0]
+    for sign, end in ((1.0, hi), (-1.0, -lo)):
+        if end > linthresh:
+            ks = np.arange(first, int(np.ceil(np.log10(end))) + 1)
+            step = -(-ks.size // 4)
+            ticks += [sign * 10.0 ** k for k in ks[::-1][::step]]
+    return sorted(ticks)
+
+
+def histogram_bins(values: np.ndarray, scale: str, linthresh: float | None, n: int = 40):
+    """`n + 1` increasing bin edges covering `values (N,)`, evenly spaced on the given scale."""
+    lo, hi = float(values.min()), float(values.max())
+    if lo == hi:
+        lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
+    if scale == "log":
+        edges = np.geomspace(lo, hi, n + 1)
+    elif scale == "symlog":
+        forward = SymmetricalLogTransform(10, linthresh, 1.0)
+        a, b = forward.transform_non_affine(np.array([lo, hi]))
+        edges = forward.inverted().transform_non_affine(np.linspace(a, b, n + 1))
+    else:
+        edges = np.linspace(lo, hi, n + 1)
+    edges[0], edges[-1] = lo, hi  # the round trip may move the ends and drop the extremes
+    return edges
+
+
+def _apply_scale(ax: Any, scale: str, linthresh: float | None, bins: np.ndarray) -> None:
+    if scale == "symlog":
+        ax.set_xscale("symlog", linthresh=linthresh, linscale=1.0)
+        limits = ax.get_xlim()  # set_xticks would widen the view to every tick
+        ax.set_xticks(_symlog_ticks(bins[0], bins[-1], linthresh))
+        ax.set_xlim(limits)
+        ax.xaxis.set_minor_locator(NullLocator())
+    elif scale == "log":
+        ax.set_xscale("log")
+
+
+def _eigen_panels(data: Mapping[str, Any]) -> list[tuple[str, str, float | None, str]]:
+    """(npz key, title, required bound, "max" (value must stay below) | "min" (above))."""
+    bounds = _get(data, "points", "metric_bounds") or {}
+    return [("ccm_max_eig", "λmax(Ccm), needs < 0", 0.0, "max"),
+            ("r1_max_eig", "λmax(R1) at (α*, μ*, c*), needs ≤ 0", 0.0, "max"),
+            ("r2_min_eig", "λmin(R2) at (α*, μ*, c*), needs ≥ 0", 0.0, "min"),
+            ("c1_max_eig", "λmax(C1), needs < 0", 0.0, "max"),
+            ("w_min_eig", "λmin(W), needs ≥ 1/m_up", bounds.get("lower"), "min"),
+            ("w_max_eig", "λmax(W), needs ≤ 1/m_low", bounds.get("upper"), "max")]
+
+
+def eigenvalue_histograms(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    panels = [(p, arrays.get(p[0])) for p in _eigen_panels(data)]
+    if all(v is None for _, v in panels):
+        raise MissingData("certificate_data.npz has none of the per-point eigenvalue arrays")
+    fig = Figure(figsize=(11, 6.2), dpi=_DPI, layout="constrained")
+    for ax, ((key, title, bound, side), raw) in zip(fig.subplots(2, 3).ravel(), panels):
+        ax.set_title(title, fontsize=10)
+        values = None if raw is None else np.asarray(raw, dtype=float).ravel()
+        values = None if values is None else values[np.isfinite(values)]
+        if values is None or values.size == 0:
+            ax.text(0.5, 0.5, f"`{key}` not recorded", ha="center", va="center",
+                    transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
+        refs = () if bound is None else (float(bound),)
+        scale, linthresh = _scale(values, refs)
+        bins = histogram_bins(np.concatenate([values, refs]), scale, linthresh)
+        bad = np.zeros(values.shape, bool) if bound is None else (
+            values > bound if side == "max" else values < bound)
+        ax.hist([values[~bad], values[bad]], bins=bins, stacked=True, log=True,
+                color=[_OK, _BAD], label=["holds", "fails"])
+        if bound is not None:
+            ax.axvline(bound, color=_BAD, linestyle="--", linewidth=1.2)
+        _apply_scale(ax, scale, linthresh, bins)
+        ax.set_ylabel("points (log)")
+        ax.tick_params(labelsize=8)
+    return fig
+
+
+def _distribution_panel(ax: Any, values: np.ndarray, quantiles: Mapping[str, Any] | None,
+                        label: str) -> None:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        ax.text(0.5, 0.5, f"no finite {label}", ha="center", va="center", transform=ax.transAxes)
+        return
+    scale, _ = _scale(finite, ()) if (finite > 0).all() else ("linear", None)
+    bins = histogram_bins(finite, scale, None)
+    ax.hist(finite, bins=bins, color=_OK, log=True)
+    _apply_scale(ax, scale, None, bins)
+    for (key, name), style in zip((("q50", "median"), ("q90", "90 %"), ("q99", "99 %"),
+                                   ("q999", "99.9 %")), (":", "-.", "--", (0, (1, 4)))):
+        q = None if quantiles is None else quantiles.get(key)
+        if q is not None:
+            ax.axvline(q, color="#444444", linestyle=style, linewidth=1.1, label=name)
+    worst = int(np.nanargmax(values))
+    ax.axvline(values[worst], color=_BAD, linewidth=1.6, label=f"worst point #{worst}")
+    ax.plot([values[worst]], [1], marker="v", color=_BAD, markersize=9, clip_on=False)
+    ax.set_xlabel(label)
+    ax.set_ylabel("points (log)")
+    ax.legend(fontsize=8, loc="upper left")
+
+
+def gain_distributions(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    mu0, alpha0 = _array(arrays, "mu0"), _array(arrays, "alpha0")
+    fig = Figure(figsize=(11, 3.8), dpi=_DPI, layout="constrained")
+    ax_mu, ax_alpha = fig.subplots(1, 2)
+    _distribution_panel(ax_mu, np.asarray(mu0, float), _get(data, "points", "mu0_quantiles"),
+                        "μ0(x)  (NaN where Ccm fails: omitted)")
+    _distribution_panel(ax_alpha, np.asarray(alpha0, float),
+                        _get(data, "points", "alpha0_quantiles"), "α0(x)")
+    ax_mu.set_title("μ0 over the points: U0 = max decides μ*", fontsize=10)
+    ax_alpha.set_title("α0 over the points: A0 = max decides α*", fontsize=10)
+    return fig
+
+
+def alpha_of_lambda(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    lam = np.asarray(_array(arrays, "lambda_grid"), float)
+    alpha = np.asarray(_array(arrays, "alpha_of_lambda"), float)
+    if lam.shape != alpha.shape:
+        raise MissingData(f"lambda_grid {lam.shape} and alpha_of_lambda {alpha.shape} differ")
+    ok = np.isfinite(alpha)
+    fig = Figure(figsize=(8, 3.8), dpi=_DPI, layout="constrained")
+    ax = fig.subplots()
+    ax.plot(lam[ok], alpha[ok], "o-", color=_OK, label="α*(λ), closed form")
+    if (~ok).any():
+        ax.plot(lam[~ok], np.full((~ok).sum(), np.nanmin(alpha) if ok.any() else 0.0), "x",
+                color=_BAD, markersize=9, label="Ccm < 0 fails at some point")
+    lam_star, alpha_star = _get(data, "gain", "lambda"), _get(data, "gain", "alpha_star")
+    if lam_star is not None and alpha_star is not None:
+        ax.plot([lam_star], [alpha_star], "*", color="#1a1a1a", markersize=15, label="λ*, α*")
+    lam_trained = _get(data, "gain", "lambda_trained")
+    if lam_trained is not None:
+        ax.axvline(lam_trained, color="#888888", linestyle=":", label="trained λ")
+    ax.set_xlabel("λ")
+    ax.set_ylabel("α*")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _pixel_ranges(lo: np.ndarray, hi: np.ndarray, extent: tuple[float, float, float, float],
+                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Half-open pixel index ranges `[start, stop)` (each `(C, 2)`, column then row) of the
+    pixels that rectangles `[lo, hi]` overlap with positive area; at least one pixel each."""
+    rows, cols = shape
+    origin = np.array([extent[0], extent[2]])
+    step = np.array([(extent[1] - extent[0]) / cols, (extent[3] - extent[2]) / rows])
+    start = np.floor((lo - origin) / step + 1e-9).astype(np.int64)  # 1e-9: edges on pixel lines
+    stop = np.maximum(np.ceil((hi - origin) / step - 1e-9).astype(np.int64), start + 1)
+    limit = np.array([cols, rows])
+    return np.clip(start, 0, limit), np.clip(stop, 0, limit)
+
+
+def _paint(start: np.ndarray, stop: np.ndarray, weight: np.ndarray,
+           shape: tuple[int, int]) -> np.ndarray:
+    """`(H, W)` sum of `weight (C,)` over the rectangles of pixels (2-D difference array)."""
+    diff = np.zeros((shape[0] + 1, shape[1] + 1))
+    (c0, r0), (c1, r1) = start.T, stop.T
+    for r, c, sign in ((r0, c0, 1.0), (r0, c1, -1.0), (r1, c0, -1.0), (r1, c1, 1.0)):
+        np.add.at(diff, (r, c), sign * weight)
+    return diff.cumsum(0).cumsum(1)[: shape[0], : shape[1]]
+
+
+def coverage_image(lo: np.ndarray, hi: np.ndarray, weight: np.ndarray, status: np.ndarray,
+                   extent: tuple[float, float, float, float],
+                   shape: tuple[int, int] = (96, 96)) -> tuple[np.ndarray, np.ndarray]:
+    """Projection of cells onto two coordinates. `lo, hi (C, 2)`: the cells' corners in them
+    (x, y); `weight (C,)`: each cell's volume in the other coordinates; `status (C,)` 0/1/2.
+    Returns `certified (H, W)`: the certified share of the cell volume above each pixel (NaN
+    where no cell lies), and `counterexample (H, W) bool`: a counterexample cell lies above it.
+    Row 0 is `y0` of `extent = (x0, x1, y0, y1)`."""
+    start, stop = _pixel_ranges(lo, hi, extent, shape)
+    total = _paint(start, stop, weight, shape)
+    ok = status == 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        certified = np.clip(_paint(start[ok], stop[ok], weight[ok], shape) / total, 0.0, 1.0)
+    certified[~(total > 1e-12 * max(float(weight.max(initial=0.0)), 1e-300))] = np.nan
+    bad = status == 2
+    counter = _paint(start[bad], stop[bad], np.ones(int(bad.sum())), shape) > 0.5
+    return certified, counter
+
+
+def grid_coverage(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    centres, half = _array(arrays, "grid_centres", 2), _array(arrays, "grid_half", 2)
+    status = np.asarray(_array(arrays, "grid_status"), dtype=np.int64)
+    if centres.shape != half.shape or centres.shape[0] != status.size:
+        raise MissingData(f"grid arrays disagree: {centres.shape}, {half.shape}, {status.shape}")
+    dim = centres.shape[1]
+    names = [str(s) for s in arrays.get("grid_names", [f"ξ{i}" for i in range(dim)])]
+    box = _get(data, "c1_grid", "box") or {}
+    low = np.asarray(box.get("low") or (centres - half).min(0), float)
+    high = np.asarray(box.get("high") or (centres + half).max(0), float)
+    pairs = list(itertools.combinations(range(dim), 2))
+    ncols = 5 if len(pairs) > 6 else max(len(pairs), 1)
+    nrows = -(-len(pairs) // ncols)
+    fig = Figure(figsize=(2.5 * ncols + 1.0, 2.45 * nrows + 0.6), dpi=_DPI, layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrows, ncols)).ravel()
+    shares = LinearSegmentedColormap.from_list("share", [_WARN, _STATUS_COLOURS[0]]).with_extremes(
+        bad="#ffffff")
+    for ax, (i, j) in zip(axes, pairs):
+        extent = (low[i], high[i], low[j], high[j])
+        rest = [k for k in range(dim) if k not in (i, j)]
+        weight = np.prod(2 * half[:, rest], axis=1)
+        share, counter = coverage_image((centres - half)[:, [i, j]], (centres + half)[:, [i, j]],
+                                        weight, status, extent)
+        image = ax.imshow(share, cmap=shares, vmin=0, vmax=1, origin="lower", extent=extent,
+                          aspect="auto", interpolation="nearest")
+        ax.imshow(np.where(counter, 1.0, np.nan), cmap=ListedColormap([_BAD]), origin="lower",
+                  extent=extent, aspect="auto", interpolation="nearest")
+        ax.set_xlabel(names[i], fontsize=9, labelpad=1)
+        ax.set_ylabel(names[j], fontsize=9, labelpad=1)
+        ax.tick_params(labelsize=7)
+    for ax in axes[len(pairs):]:
+        ax.set_axis_off()
+    fig.colorbar(image, ax=axes.tolist(), shrink=0.6, label="certified share of the volume above")
+    fig.legend(handles=[Patch(color=_BAD, label="counterexample cell above")],
+               loc="outside upper center", fontsize=9)
+    return fig
+
+
+def _floor_at_zero(ax: Any) -> None:
+    """y from 0 to 8 % above the highest drawn point (`set_ylim(bottom=0)` alone clips it)."""
+    tops = [np.nanmax(line.get_ydata()) for line in ax.get_lines() if np.size(line.get_ydata())]
+    top = max([t for t in tops if np.isfinite(t)], default=1.0)
+    ax.set_ylim(0.0, 1.08 * top if top > 0 else 1.0)
+
+
+def tube(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    t, bound = np.asarray(_array(arrays, "tube_t"), float), np.asarray(_array(arrays, "tube_bound"))
+    if t.shape != bound.shape:
+        raise MissingData(f"tube_t {t.shape} and tube_bound {bound.shape} differ")
+    fig = Figure(figsize=(8, 3.6), dpi=_DPI, layout="constrained")
+    ax = fig.subplots()
+    ax.plot(t, bound, color=_OK, label="bound on ‖z − z*‖ (benchmark initial condition)")
+    radius = _get(data, "tube", "asymptotic_radius")
+    if radius is not None:
+        ax.axhline(radius, color=_BAD, linestyle="--", label="asymptotic radius α*·w̄")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖z − z*‖ bound")
+    _floor_at_zero(ax)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    cases = list((_get(data, "simulation", "cases") or {}).keys())
+    if not cases:
+        raise MissingData("no simulation in this certificate (run `certify run --simulate`)")
+    t = np.asarray(_array(arrays, "sim_t"), float)
+    devs = [np.asarray(_array(arrays, f"sim_{c}_dev"), float) for c in cases]
+    inside = [np.asarray(_array(arrays, f"sim_{c}_in_domain"), bool) for c in cases]
+    if any(d.shape != t.shape for d in devs + inside):
+        raise MissingData("simulation arrays do not match sim_t in length")
+    fig = Figure(figsize=(10, 5.4), dpi=_DPI, layout="constrained")
+    ax, strip = fig.subplots(2, 1, sharex=True, height_ratios=(3.2, 1))
+    for case, dev in zip(cases, devs):
+        ax.plot(t, dev, linewidth=1.2, label=case)
+    radius = _get(data, "tube", "asymptotic_radius")
+    if radius is not None:
+        ax.axhline(radius, color=_BAD, linestyle="--", label="tube radius α*·w̄")
+    if "tube_t" in arrays and np.shape(arrays["tube_t"]) == np.shape(arrays.get("tube_bound")):
+        ax.plot(arrays["tube_t"], arrays["tube_bound"], color=_BAD, linewidth=0.9, alpha=0.6,
+                label="bound with β (benchmark start)")
+    ax.set_ylabel("‖z − z*‖")
+    _floor_at_zero(ax)
+    ax.legend(fontsize=8, ncols=2)
+    strip.imshow(np.stack([~s for s in inside]).astype(int), aspect="auto", origin="upper",
+                 cmap=ListedColormap(["#dafbe1", _BAD]), vmin=0, vmax=1,
+                 extent=(t[0], t[-1], len(cases) - 0.5, -0.5), interpolation="nearest")
+    strip.set_yticks(range(len(cases)), cases, fontsize=8)
+    strip.set_xlabel("t [s]   (red: outside the certified domain)")
+    return fig
+
+
+FigureBuilder = Callable[[Mapping[str, Any], Mapping[str, np.ndarray]], Figure]
+FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
+    ("eigenvalues", "Worst eigenvalue per point and condition",
+     "Histograms over the sampled points; the red dashed line is the bound each condition must "
+     "respect, failing points are red.", eigenvalue_histograms),
+    ("gain_distribution", "Distribution of μ0 and α0",
+     "The worst point (red) sets the gain; grey lines are the quantiles from certificate.json.",
+     gain_distributions),
+    ("alpha_of_lambda", "α*(λ)", "Tightened gain at each rate tried; the star is the rate used.",
+     alpha_of_lambda),
+    ("grid_coverage", "Gridding coverage of C1",
+     "2-D projections over pairs of the six grid coordinates: colour is the certified share of "
+     "the cell volume above each pixel (green all certified, amber none); red marks pixels "
+     "with a counterexample cell above them.", grid_coverage),
+    ("tube", "Certified tube", "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.",
+     tube),
+    ("simulation", "Simulated output deviations",
+     "‖z − z*‖ of each case against the tube; the strip marks when a trajectory leaves the "
+     "certified domain.", simulation),
+)
+
+
+def _png(fig: Figure) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=_DPI, metadata={"Software": None})
+    return buffer.getvalue()
+
+
+def make_figures(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None,
+                 missing_reason: str = "certificate_data.npz not found") -> list[ReportFigure]:
+    """Every figure of `FIGURE_SPECS`, in order, as PNG bytes or a note (`arrays` None: all
+    notes, `missing_reason`). Errors other than `MissingData` propagate."""
+    out = []
+    for name, title, caption, builder in FIGURE_SPECS:
+        if arrays is None:
+            out.append(ReportFigure(name, title, caption, None, missing_reason))
+            continue
+        try:
+            png = _png(builder(data, arrays))
+        except MissingData as exc:
+            out.append(ReportFigure(name, title, caption, None, str(exc)))
+        else:
+            out.append(ReportFigure(name, title, caption, png, None))
+    return out

@@ -126,6 +126,19 @@ class _Data:
     as_: float  # variable scale of mu and alpha
 
 
+# The congruence-scaled LMIs are small and dense, so Clarabel's chordal decomposition only
+# splits off tiny cones; with it on, the reference model's pool stalls at "AlmostSolved".
+_DEFAULT_OPTS = {"chordal_decomposition_enable": False}
+
+
+def _inv_sqrt_abs(X: np.ndarray) -> np.ndarray:
+    """`|X|^-1/2` of a symmetric `(q, q)` X (eigenvalue magnitudes floored at 1e-12 max)."""
+    w, V = np.linalg.eigh(0.5 * (X + X.T))
+    a = np.abs(w)
+    a = np.maximum(a, 1e-12 * max(a.max(), 1e-300))
+    return (V / np.sqrt(a)) @ V.T
+
+
 def _sym(X: Any) -> Any:
     return 0.5 * (X + X.T)
 
@@ -144,17 +157,26 @@ def _solve_active(d: _Data, idx: np.ndarray, solver_opts: dict) -> tuple[SdpStat
     Ip, Il, Iq = np.eye(p), np.eye(l), np.eye(q)
     for i in idx.tolist():
         Ccm, M, E, Cc = (t[i].numpy() for t in (d.Ccm, d.M, d.E_w, d.Ccal))
-        Cp, Mp = ct * Ccm, ct * M
+        # Each LMI is congruence-scaled by blockdiag(T, I) with T = |X|^-1/2 (X = Ccm for R1,
+        # X = M for R2): the sign of the LMI is unchanged, and its q x q block becomes -I
+        # (where Ccm < 0) or I, so the solver's relative accuracy applies to the binding
+        # directions instead of being swamped by the largest eigenvalue of Ccm or M.
+        T1, T2 = _inv_sqrt_abs(Ccm), _inv_sqrt_abs(M)
+        G, F, K, H = T1 @ Ccm @ T1, T1 @ M @ E, T2 @ M @ T2, Cc @ T2
+        Cp, MEp, Mc = ct * _sym(G), ct * F, ct * _sym(K)
         if rich:
-            NA = Nt @ d.Acal[i].numpy()
-            Cp, Mp = Cp + NA + NA.T + 2.0 * d.lam * Nt, Mp + Nt
-        ME = Mp @ E
-        s1 = max(1.0, rho * np.linalg.norm(Ccm), rho * np.linalg.norm(M @ E))  # LMI / s1 > 0
-        R1 = cp.bmat([[rho * Cp, rho * ME], [rho * ME.T, -mt * Ip]]) / s1
+            T1N = T1 @ Nt
+            T1NA = T1N @ (d.Acal[i].numpy() @ T1)
+            T2NT2 = T2 @ Nt @ T2
+            Cp = Cp + T1NA + T1NA.T + 2.0 * d.lam * (T1N @ T1)
+            MEp, Mc = MEp + T1N @ E, Mc + T2NT2
+        s1 = max(1.0, rho * np.linalg.norm(G), rho * np.linalg.norm(F))  # LMI / s1 > 0
+        R1 = cp.bmat([[rho * Cp, rho * MEp], [rho * MEp.T, -mt * Ip]]) / s1
         cons.append(_sym(R1) << 0)
-        s2 = max(1.0, 2.0 * d.lam * d.cs * np.linalg.norm(M), ra * np.linalg.norm(Cc))
-        R2 = cp.bmat([[2.0 * d.lam * d.cs * Mp, ra * Cc.T], [ra * Cc, at * Il]]) / s2
+        s2 = max(1.0, 2.0 * d.lam * d.cs * np.linalg.norm(K), ra * np.linalg.norm(H))
+        R2 = cp.bmat([[2.0 * d.lam * d.cs * Mc, ra * H.T], [ra * H, at * Il]]) / s2
         cons.append(_sym(R2) >> 0)
+        Mp = ct * M + Nt if rich else None
         if rich and d.m_low is not None:
             lo = tt * d.m_low if use_t else d.m_low / d.cs
             cons.append(_sym(Mp) - lo * Iq >> 0)
@@ -165,7 +187,7 @@ def _solve_active(d: _Data, idx: np.ndarray, solver_opts: dict) -> tuple[SdpStat
     try:
         with warnings.catch_warnings():  # cvxpy's accuracy warnings: the status says it
             warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL, **solver_opts)
+            prob.solve(solver=cp.CLARABEL, **{**_DEFAULT_OPTS, **solver_opts})
     except Exception as exc:  # the contract: a failed status, never an escaping solver error
         return SdpStatus.FAILED, {}, f"solver error: {type(exc).__name__}: {exc}".splitlines()[0]
     status = _STATUS.get(prob.status, SdpStatus.FAILED)

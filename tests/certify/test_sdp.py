@@ -172,8 +172,9 @@ def test_indefinite_ccm_is_never_verified():
     Ccm = pr.Ccm.copy()
     Ccm[3] += 40 * np.eye(4)
     r = scaling_sdp(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam)
-    assert r.status in (SdpStatus.INFEASIBLE, SdpStatus.FAILED)
-    assert not r.verified and math.isinf(r.alpha)
+    # Whatever the solver's status (it may call c ~ 1e-11 "optimal" within its tolerances), the
+    # eigenvalue check must refuse: no c > 0 makes c Ccm <= 0 at that point.
+    assert not r.verified and math.isinf(r.alpha) and r.n_failed > 0
 
 
 def test_bad_input_raises_input_error():
@@ -184,3 +185,30 @@ def test_bad_input_raises_input_error():
         rich_sdp(*_args(pr)[:4], pr.Acal, pr.lam, m_low=2.0, m_up=1.0)
     with pytest.raises(InputError, match="float64"):
         scaling_sdp(pr.Ccm.astype(np.float32), pr.M, pr.E_w, pr.Ccal, pr.lam)
+
+
+def _ill_conditioned(seed: int, cond: float = 1e3, n: int = 10) -> Problem:
+    """Points with cond(M) and cond(-Ccm) ~ cond and the quadrotor's E_w pattern (q=9, p=6)."""
+    rng = np.random.default_rng(seed)
+    q, p, l = 9, 6, 7
+
+    def pd() -> np.ndarray:
+        Q, _ = np.linalg.qr(rng.standard_normal((n, q, q)))
+        ev = np.geomspace(1, cond, q) * np.exp(rng.uniform(-0.3, 0.3, (n, q)))
+        return Q @ (ev[:, :, None] * Q.transpose(0, 2, 1))
+
+    E = np.zeros((n, q, p))
+    E[:, 3:, :] = np.eye(p)
+    return Problem(-pd(), pd(), E, rng.standard_normal((n, l, q)), rng.standard_normal((n, q, q)),
+                   0.3)
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_sdp_agrees_on_ill_conditioned_metric(seed):
+    # Regression: scaling both LMIs by the metric's Cholesky factor (seed 2: 3e-3 off) or not
+    # scaling them (the reference model's pool: 8e-7 off, "inaccurate") missed 1e-6.
+    pr = _ill_conditioned(seed)
+    cf = closed_form_gain(*_args(pr))
+    r = scaling_sdp(*_args(pr))
+    assert r.verified and r.alpha_solver == pytest.approx(cf.alpha_star, rel=AGREE / 10)
+    assert r.alpha == pytest.approx(cf.alpha_star, rel=AGREE / 10)

@@ -10,7 +10,9 @@ Two metric families, both with variables `mu, alpha` and objective `min alpha`:
   `t m_low I <= M' <= t m_up I` with `t >= 0` free (`scale_bounds=True`, the family then contains
   every scaled metric) or `t = 1`.
 Per point: `[[Ccm', M' E_w], [E_w^T M', -mu I]] <= 0`, `[[2 lam M', Ccal^T], [Ccal, alpha I]] >= 0`,
-and `alpha >= mu`. The problem is solved on an active set of at most a few hundred points; every
+and `alpha >= mu`; each LMI is congruence-scaled (sign-preserving) so that its metric or
+contraction block is the identity, which keeps Clarabel accurate on ill-conditioned points.
+The problem is solved on an active set of at most a few hundred points; every
 point is then checked by eigenvalues (`check_gain`) and violators are added. The reported
 `(mu, alpha)` are the tightest values for the returned metric over all points, recomputed by
 eigenvalues and checked, never taken from the solver's status.
@@ -275,16 +277,26 @@ def _scales(g: GainResult) -> tuple[float, float]:
     return 1.0, a if a > 0 else 1.0
 
 
+def _first_active(d: _Data, k_init: int, max_active: int, initial: Any) -> np.ndarray:
+    if initial is None:
+        return _initial_active(d, k_init, max_active)
+    idx = np.unique(np.asarray(initial, dtype=np.int64).ravel())
+    if idx.size == 0 or idx[0] < 0 or idx[-1] >= d.M.shape[0]:
+        raise InputError(f"initial active points must be indices in [0, {d.M.shape[0]})")
+    return idx
+
+
 def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
-         rtol: float, solver_opts: dict) -> SdpResult:
+         rtol: float, solver_opts: dict, initial: Any = None) -> SdpResult:
     t0 = time.perf_counter()
-    idx = _initial_active(d, k_init, max_active)
+    idx = _first_active(d, k_init, max_active, initial)
     status, vals, msg, it, converged = SdpStatus.FAILED, {}, "not run", 0, False
     while it < max_iter:
         it += 1
-        status, vals, msg = _solve_active(d, idx, solver_opts)
-        if not vals:
+        status, new_vals, msg = _solve_active(d, idx, solver_opts)
+        if not new_vals:  # keep the previous metric (if any): it is still checked below
             break
+        vals = new_vals
         new = _violators(d, vals, idx, rtol)
         if new.size == 0:
             converged = True
@@ -334,21 +346,25 @@ def _prepare(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds) -> _Data:
 def scaling_sdp(
     Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: float, *, k_init: int = 8, k_add: int = 32,
     max_active: int = 300, max_iter: int = 20, rtol: float = FLOAT64_EIG_RTOL,
-    solver_opts: dict | None = None,
+    solver_opts: dict | None = None, initial: Any = None,
 ) -> SdpResult:
-    """SDP over `(c, mu, alpha)` for the scaled metric `c M`; see the module docstring."""
+    """SDP over `(c, mu, alpha)` for the scaled metric `c M`; see the module docstring.
+
+    The first active set is the `k_init` worst points of the closed form by mu0, alpha0 and
+    lambda_max(Ccm), or the indices `initial`; each round adds at most `k_add` violators.
+    """
     d = _prepare(Ccm, M, E_w, Ccal, lam, None, None, None, True)
-    return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}))
+    return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}), initial)
 
 
 def rich_sdp(
     Ccm: Any, M: Any, E_w: Any, Ccal: Any, Acal: Any, lam: float, *,
     m_low: float | None = None, m_up: float | None = None, scale_bounds: bool = True,
     k_init: int = 8, k_add: int = 32, max_active: int = 300, max_iter: int = 20,
-    rtol: float = FLOAT64_EIG_RTOL, solver_opts: dict | None = None,
+    rtol: float = FLOAT64_EIG_RTOL, solver_opts: dict | None = None, initial: Any = None,
 ) -> SdpResult:
     """SDP over `(c, N, mu, alpha[, t])` for `M' = c M + N`; the result records `(c, N)`."""
     if Acal is None:
         raise InputError("rich_sdp needs Acal (N, q, q)")
     d = _prepare(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds)
-    return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}))
+    return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}), initial)

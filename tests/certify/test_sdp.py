@@ -65,8 +65,9 @@ def test_brute_force_agrees_with_sdp():
 def test_cutting_plane_adds_violators_and_converges():
     pr = random_problem(3, n=80)
     cf = closed_form_gain(*_args(pr))
-    r = scaling_sdp(*_args(pr), k_init=1, k_add=2)
-    assert r.converged and r.verified
+    r = scaling_sdp(*_args(pr), initial=[0], k_add=2)  # start from a point that binds nothing
+    assert cf.argmax_mu0 != 0 and cf.argmax_alpha0 != 0
+    assert r.converged and r.verified and r.iterations > 1
     assert r.active.size < 80
     assert r.alpha == pytest.approx(cf.alpha_star, rel=AGREE)
     assert {cf.argmax_mu0, cf.argmax_alpha0} <= set(r.active.tolist())
@@ -183,6 +184,8 @@ def test_bad_input_raises_input_error():
         rich_sdp(*_args(pr)[:4], None, pr.lam)
     with pytest.raises(InputError, match="m_low"):
         rich_sdp(*_args(pr)[:4], pr.Acal, pr.lam, m_low=2.0, m_up=1.0)
+    with pytest.raises(InputError, match="initial"):
+        scaling_sdp(*_args(pr), initial=[7])
     with pytest.raises(InputError, match="float64"):
         scaling_sdp(pr.Ccm.astype(np.float32), pr.M, pr.E_w, pr.Ccal, pr.lam)
 
@@ -212,3 +215,22 @@ def test_sdp_agrees_on_ill_conditioned_metric(seed):
     r = scaling_sdp(*_args(pr))
     assert r.verified and r.alpha_solver == pytest.approx(cf.alpha_star, rel=AGREE / 10)
     assert r.alpha == pytest.approx(cf.alpha_star, rel=AGREE / 10)
+
+
+def test_solver_failure_mid_loop_keeps_the_last_metric_and_checks_it(monkeypatch):
+    import certify.sdp as sdp_module
+
+    pr = random_problem(3, n=80)
+    cf = closed_form_gain(*_args(pr))
+    real, calls = sdp_module._solve_active, []
+
+    def fail_after_first(*a, **k):
+        calls.append(1)
+        return real(*a, **k) if len(calls) == 1 else (SdpStatus.FAILED, {}, "injected")
+
+    monkeypatch.setattr(sdp_module, "_solve_active", fail_after_first)
+    r = scaling_sdp(*_args(pr), initial=[0], k_add=2)
+    assert len(calls) == 2 and r.status is SdpStatus.FAILED and not r.converged
+    # The first metric, re-derived over all 80 points, is a valid (if not optimal) gain.
+    assert r.verified and r.alpha >= cf.alpha_star * (1 - 1e-12)
+    assert full_r1_r2_ok(pr, r.c, r.mu * MARGIN, r.alpha * MARGIN)

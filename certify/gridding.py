@@ -8,16 +8,20 @@ checked numerically), and `E_perp = [[I3, 0], [0, R e1, R e2], [0, 0]]`. Cells l
 `xi = (v (3), roll, pitch, yaw)` with `R = from_euler(rpy)`; `box_from_domain` explains the box.
 
 Cell bound. For a cell with centre `c` and half-widths `h`, `lambda_max(C(xi)) <=
-lambda_max(C(c)) + bound` for every `xi` in it, `bound = min(interval, global) + eig error`:
-- interval (goal, local): enclose every entry of `C` over the cell by interval arithmetic through
-  `R(rpy)`, the network and its directional derivative (`certify.interval`); then
-  `||C(xi) - C(c)||_2 <= || max|C - C(c)| ||_2` (Perron-Frobenius) and Weyl's inequality;
-- global (fallback): `L rho(h)`, with `L` a Lipschitz constant of `xi -> C(xi)` from the weights
+lambda_max(C(c)) + bound` for every `xi` in it, `bound = min(local, global) + eig error`:
+- local (the goal): enclose `C` over the cell, `C(c + h d) in S + sum_k d_k G_k + [-E, E]`,
+  by interval arithmetic with first-order generators through `R(rpy)`, the network and its
+  directional derivative (`certify.interval`); then `||C(xi) - C(c)||_2 <= rho(|S - C(c)| + E)
+  + min(sum_k ||G_k||_2, rho(sum_k |G_k|))` (Perron-Frobenius: `||A|| <= rho(D)` if `|A| <= D`)
+  and Weyl's inequality;
+- global (fallback): `L ||h||_w`, `L` a Lipschitz constant of `xi -> C(xi)` from the weights
   (`|tanh'| <= 1`, `|tanh''| <= 4 / (3 sqrt 3)`) in the norm `||d xi||_w = sqrt(|dv|^2 +
-  4 |d rpy|^2)` (`||d vec R||_F <= 2 |d rpy|`, see `_global_lipschitz`), `rho(h) = ||h||_w`.
-A cell is certified if `lambda_max(C(c)) + bound < threshold` (0 for C1, `1/m_low` for W); a
-point with `lambda_max >= 0` (C1) or `> 1/m_low` (W) is a counterexample. Failing cells get one
-random probe and are split in half along their longest side in the `w`-scaled norm.
+  4 |d rpy|^2)` (`||d vec R||_F <= 2 |d rpy|`, see `_lipschitz_parts`).
+A cell is certified if `lambda_max(C(c)) + bound < threshold` (0 for C1, `1/m_low` for W). A
+point is a counterexample if `lambda_max >= 0` (C1) or `> 1/m_low` (W) holds for the exact
+matrix there, i.e. beyond the eigensolver error and the point's rounding enclosure. Failing cells
+get one random probe (seeded) and are halved along their longest side in the `w`-norm; cells are
+processed breadth first in vectorized batches. Everything runs in float64 under `no_grad`.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ __all__ = [
     "StateBox",
     "box_from_domain",
     "CellStatus",
+    "StopReason",
     "GridResult",
     "C1Condition",
     "MetricCondition",
@@ -138,6 +143,24 @@ class CellStatus(enum.IntEnum):
         }[self]
 
 
+class StopReason(enum.Enum):
+    """Why a gridding run ended."""
+
+    COMPLETE = "complete"
+    TIME_BUDGET = "time_budget"
+    MAX_CELLS = "max_cells"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def hint(self) -> str:
+        return {
+            StopReason.COMPLETE: "every cell was certified or holds a counterexample",
+            StopReason.TIME_BUDGET: "the time budget ran out; undecided cells remain",
+            StopReason.MAX_CELLS: "the cell budget ran out; undecided cells remain",
+            StopReason.INTERRUPTED: "stopped by Ctrl-C; partial result",
+        }[self]
+
+
 @dataclass(frozen=True)
 class GridResult:
     """Outcome of a gridding run. Per-leaf arrays (`N` leaves, partition of the box):
@@ -173,27 +196,26 @@ class GridResult:
     counterexample_values: Tensor
     elapsed_s: float
     cells_per_second: float
-    stopped: str
+    stopped: StopReason
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready numbers (no per-cell arrays); `counterexamples` is the count."""
+        """JSON-ready numbers (no per-cell arrays; non-finite numbers become None);
+        `counterexamples` is the count."""
         keys = ("condition", "threshold", "certified_volume_fraction",
                 "counterexample_volume_fraction", "n_certified", "n_uncertified",
                 "n_counterexample", "n_evaluated", "bound_min", "bound_max", "lipschitz_min",
                 "lipschitz_max", "lipschitz_global", "interval_tighter_fraction",
                 "max_centre_value", "max_certified_upper", "elapsed_s", "cells_per_second",
                 "stopped")
-        out = {k: getattr(self, k) for k in keys}
+        finite = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
+        out = {k: finite(getattr(self, k)) for k in keys}
+        out["stopped"] = self.stopped.value
         out["box"] = {"names": list(_NAMES), "low": list(self.box.low), "high": list(self.box.high)}
         out["counterexamples"] = int(self.counterexample_values.numel())
         out["worst_counterexample"] = (
             self.counterexample_xi[self.counterexample_values.argmax()].tolist()
             if self.counterexample_values.numel() else None)
         return out
-
-
-def _reshape(x: iv.Value, shape: tuple[int, ...]) -> iv.Value:
-    return x.reshape(*shape)
 
 
 class _Network:
@@ -234,8 +256,8 @@ class _Network:
             z = iv.tanh(a)
         weight, bias = self.layers[-1]
         shape = (*z.shape[:-1], self.rows, self.cols)
-        out = _reshape(iv.linear(z, weight, bias), shape)
-        return out, None if dz is None else _reshape(iv.linear(dz, weight, None), shape)
+        out = iv.linear(z, weight, bias).reshape(*shape)
+        return out, None if dz is None else iv.linear(dz, weight, None).reshape(*shape)
 
     def sup_norms(self, box: StateBox, dz: Tensor | None) -> tuple[float, float]:
         """Upper bounds of `||Theta||_F` and `||d_dz Theta||_F` over the box (one enclosure)."""
@@ -284,6 +306,16 @@ class _Condition:
 
     threshold: float
     strict: bool  # counterexample when lambda_max >= threshold (True) or > threshold (False)
+
+    def limits(self) -> tuple[float, float]:
+        """Floats `lo <= threshold <= hi` of the exact threshold (0, or 1/m_low rounded): a
+        single rounded result `fl(y) < lo` proves `y < threshold`, `fl(y) > hi` proves
+        `y > threshold` (round-to-nearest is monotone)."""
+        t = torch.tensor(self.threshold, dtype=_DT)
+        if self.threshold == 0.0:
+            return 0.0, 0.0
+        return (float(torch.nextafter(t, torch.tensor(-math.inf, dtype=_DT))),
+                float(torch.nextafter(t, torch.tensor(math.inf, dtype=_DT))))
     lipschitz: float
     name: str
 
@@ -291,23 +323,36 @@ class _Condition:
         raise NotImplementedError
 
     def values(self, xi: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """`lambda_max (B,)`, its eigensolver error bound `(B,)` and the matrices at `xi (B, 6)`."""
+        """`lambda_max (B,)`, its eigensolver error bound `(B,)` and the (exactly symmetric)
+        float matrices at `xi (B, 6)`."""
         mats = self.matrix(xi)
+        mats = 0.5 * (mats + mats.transpose(-1, -2))
         return torch.linalg.eigvalsh(mats)[..., -1], iv.eig_error_bound(mats), mats
 
-    def violated(self, value: Tensor, err: Tensor) -> Tensor:
+    def violated(self, xi: Tensor, value: Tensor, err: Tensor, mats: Tensor) -> Tensor:
+        """`(B,) bool`: the exact matrix at the float point `xi` provably violates the condition:
+        `lambda_max(mats) - err - ||exact - mats||_2` beyond the threshold, the last term
+        bounded by enclosing the exact matrix at the point (rounding only)."""
+        hi = self.limits()[1]
+        beyond = (lambda y: y >= hi) if self.strict else (lambda y: y > hi)  # noqa: E731
         low = value - err
-        return low >= self.threshold if self.strict else low > self.threshold
+        bad = beyond(low)
+        if bool(bad.any()):
+            point = iv.Interval.point(xi[bad])
+            slack = iv.norm2_upper(iv.max_deviation(self.matrix(point), mats[bad]))
+            bad[bad.clone()] = beyond(low[bad] - slack)
+        return bad
 
-    def evaluate(self, c: Tensor, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Per cell `(B,)`: centre lambda_max, its error, the bound, and interval < global."""
+    def evaluate(self, c: Tensor, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Per cell `(B,)`: centre lambda_max, its error, the bound, interval < global; and the
+        centre matrices."""
         value, err, mats = self.values(c)
         h = iv.round_up(h * (1.0 + _CELL_PAD) + _CELL_PAD * c.abs())
         b_int = _deviation_norm(self.matrix(iv.Interval.cell(c, h)), mats)
         rho = torch.linalg.vector_norm(h * torch.tensor(_WEIGHTS, dtype=_DT), dim=-1)
         b_glob = iv.round_up(self.lipschitz * iv.round_up(rho))
         bound = iv.round_up(torch.fmin(b_int, b_glob) + err)
-        return value, err, bound, b_int < b_glob
+        return value, err, bound, b_int < b_glob, mats
 
 
 def _deviation_norm(enc: iv.Interval, point: Tensor) -> Tensor:
@@ -492,14 +537,14 @@ class _Tally:
 def _batch(cond: _Condition, c: Tensor, h: Tensor, tally: _Tally,
            gen: torch.Generator) -> tuple[Tensor, Tensor]:
     """Evaluate one batch, record its leaves; return the cells to split further."""
-    value, err, bound, won = cond.evaluate(c, h)
-    ok = value + bound < cond.threshold
-    bad = cond.violated(value, err)
+    value, err, bound, won, mats = cond.evaluate(c, h)
+    ok = value + bound < cond.limits()[0]
+    bad = cond.violated(c, value, err, mats)
     rest = ~ok & ~bad
     probe = c[rest] + h[rest] * (2.0 * torch.rand(h[rest].shape, generator=gen, dtype=_DT) - 1.0)
-    p_value, p_err, _ = cond.values(probe)
+    p_value, p_err, p_mats = cond.values(probe)
     p_bad = torch.zeros_like(bad)
-    p_bad[rest] = cond.violated(p_value, p_err)
+    p_bad[rest] = cond.violated(probe, p_value, p_err, p_mats)
     split = rest & ~p_bad & ((h * torch.tensor(_WEIGHTS, dtype=_DT)).amax(dim=1) > 0)
     status = torch.full_like(value, float(CellStatus.UNCERTIFIED))
     status[ok] = float(CellStatus.CERTIFIED)
@@ -533,24 +578,24 @@ def _refine(cond: _Condition, box: StateBox, time_budget_s: float, max_cells: in
     lo, hi = box.tensors()
     pending: deque = deque([(((lo + hi) / 2)[None], ((hi - lo) / 2)[None])])
     tally, gen = _Tally((hi - lo) / 2), torch.Generator().manual_seed(seed)
-    start, stopped = time.perf_counter(), "complete"
+    start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=f"grid {cond.name}",
                                              disable=not progress, leave=False) as bar:
         while pending:
             if interrupted():
-                stopped = "interrupted"
+                stopped = StopReason.INTERRUPTED
             elif time.perf_counter() - start >= time_budget_s:
-                stopped = "time_budget"
+                stopped = StopReason.TIME_BUDGET
             elif tally.evaluated >= max_cells:
-                stopped = "max_cells"
-            if stopped != "complete":
+                stopped = StopReason.MAX_CELLS
+            if stopped is not StopReason.COMPLETE:
                 break
             c, h = _take(pending, min(batch_cells, max_cells - tally.evaluated))
             try:
                 children = _split(*_batch(cond, c, h, tally, gen))
             except KeyboardInterrupt:  # no handler (not the main thread): keep the batch pending
                 pending.appendleft((c, h))
-                stopped = "interrupted"
+                stopped = StopReason.INTERRUPTED
                 break
             if len(children[0]):
                 pending.append(children)
@@ -563,7 +608,7 @@ def _refine(cond: _Condition, box: StateBox, time_budget_s: float, max_cells: in
 
 
 def _result(cond: _Condition, box: StateBox, tally: _Tally, elapsed: float,
-            stopped: str) -> GridResult:
+            stopped: StopReason) -> GridResult:
     c, h, status, value, bound = (torch.cat(parts) for parts in zip(*tally.leaves))
     cex_xi = torch.cat([p for p, _ in tally.cex]) if tally.cex else torch.zeros(0, 6, dtype=_DT)
     cex_val = torch.cat([v for _, v in tally.cex]) if tally.cex else torch.zeros(0, dtype=_DT)

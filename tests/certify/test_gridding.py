@@ -22,6 +22,7 @@ from certify.gridding import (  # private helpers tested for their tightness cla
     CellStatus,
     MetricCondition,
     StateBox,
+    StopReason,
     _WEIGHTS,
     _lipschitz_parts,
     _Network,
@@ -198,7 +199,7 @@ def test_cell_bound_exceeds_observed_deviation(which: str) -> None:
     for h in (1e-3, 3e-2, 0.3):
         c = _uniform(WIDE_BOX, 20, 7)
         hw = h * torch.rand(20, 6, generator=gen, dtype=DT)
-        value, _, bound, _ = cond.evaluate(c, hw)
+        value, _, bound, _, _ = cond.evaluate(c, hw)
         pts = c[:, None] + hw[:, None] * (2 * torch.rand(20, 300, 6, generator=gen, dtype=DT) - 1)
         corners = torch.sign(torch.randn(20, 64, 6, generator=gen, dtype=DT))
         pts[:, :64] = c[:, None] + hw[:, None] * corners
@@ -220,7 +221,7 @@ def test_built_metric_matches_closed_form() -> None:
 def test_provably_contracting_box_is_fully_certified() -> None:
     # On |v_z| <= 0.05: |x_pv| <= 0.06 and x_vv <= -6, so lambda_max(C1) <= -1.99 everywhere.
     result = grid_c1(_built_metric(), Quadrotor(), LAM, SMALL_BOX, time_budget_s=60, progress=False)
-    assert result.stopped == "complete"
+    assert result.stopped is StopReason.COMPLETE
     assert result.certified_volume_fraction == 1.0
     assert result.n_counterexample == 0 and result.max_certified_upper < 0.0
     assert result.centres.dtype == DT and result.bounds.dtype == DT
@@ -243,6 +244,22 @@ def test_violating_box_yields_verified_counterexamples() -> None:
     assert torch.allclose(x[:, 3:6], result.counterexample_xi[:, :3])
 
 
+def test_counterexamples_need_a_verified_violation() -> None:
+    # 1e-13 below the root v_z0 of lambda_max(C1) (closed form, bisection) the float value is
+    # positive but within the eigensolver's error bound (~8e-13): not a verified counterexample;
+    # 0.05 below the root lambda_max > 0.01 clearly is.
+    lo, hi = torch.tensor(-2.0, dtype=DT), torch.tensor(-0.5, dtype=DT)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if _built_c1_lambda_max(mid) < 0 else (mid, hi)
+    cond = C1Condition(_built_metric(), Quadrotor(), LAM, WIDE_BOX)
+    xi = torch.zeros(2, 6, dtype=DT)
+    xi[0, 2], xi[1, 2] = hi - 1e-13, hi - 0.05
+    value, err, mats = cond.values(xi)
+    assert 0.0 < float(value[0]) < float(err[0]) and float(value[1]) > 0.01
+    assert cond.violated(xi, value, err, mats).tolist() == [False, True]
+
+
 def test_metric_upper_bound_certified_and_refuted() -> None:
     # lambda_max(W) = max(3.5 + sqrt(0.25 + 9) (at w = 3), 1.1) ~ 6.54 near v_z = 0.
     ok = grid_metric_upper(_built_metric(), 1.0 / 8.0, SMALL_BOX, time_budget_s=30, progress=False)
@@ -255,7 +272,7 @@ def test_metric_upper_bound_certified_and_refuted() -> None:
 def test_leaves_partition_the_box_and_summary_is_json() -> None:
     result = grid_c1(_built_metric(), Quadrotor(), LAM, WIDE_BOX, time_budget_s=30,
                      max_cells=300, batch_cells=64, progress=False)
-    assert result.stopped == "max_cells" and result.n_evaluated == 300
+    assert result.stopped is StopReason.MAX_CELLS and result.n_evaluated == 300
     lo, hi = WIDE_BOX.tensors()
     volume = torch.prod(2 * result.half_widths / (hi - lo), dim=1)
     assert float(volume.sum()) == pytest.approx(1.0, abs=1e-12)
@@ -263,7 +280,8 @@ def test_leaves_partition_the_box_and_summary_is_json() -> None:
     assert torch.all(result.centres + result.half_widths <= hi + 1e-12)
     counts = result.n_certified + result.n_uncertified + result.n_counterexample
     assert counts == len(result.status) and result.cells_per_second > 0
-    summary = json.loads(json.dumps(result.summary()))
+    summary = json.loads(json.dumps(result.summary(), allow_nan=False))
+    assert summary["stopped"] == "max_cells"
     assert summary["counterexamples"] == len(result.counterexample_values)
 
 
@@ -282,7 +300,7 @@ def test_ctrl_c_returns_partial_result() -> None:
                          batch_cells=256, progress=False)
     finally:
         timer.cancel()
-    assert result.stopped == "interrupted" and result.elapsed_s < 30
+    assert result.stopped is StopReason.INTERRUPTED and result.elapsed_s < 30
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 

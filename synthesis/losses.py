@@ -3,7 +3,8 @@
 `L_PD(A)` penalises the failure of `A - margin I` to be positive semidefinite, per sample:
 - `lpd_exact`: the sum of `ReLU(margin - lambda_i(A))` over the eigenvalues of the symmetric part
   (`torch.linalg.eigvalsh`, whose backward uses eigenvectors only and stays finite at repeated
-  eigenvalues). It is zero exactly when `A >= margin I`.
+  eigenvalues). It is zero exactly when `A >= margin I`. Rows that a Gershgorin bound already
+  proves to satisfy it skip the eigendecomposition (same value and gradient, less work).
 - `lpd_random`: the paper's estimator, the mean over K random unit vectors `v` of
   `ReLU(margin - v^T A v)`. It is blind to violations that live in a thin cone of directions.
 
@@ -23,6 +24,7 @@ __all__ = [
     "LossTerms",
     "Estimator",
     "lpd_exact",
+    "gershgorin_lower",
     "lpd_random",
     "random_unit_vectors",
     "frobenius_sum",
@@ -38,10 +40,30 @@ def _sym(A: Tensor) -> Tensor:
     return 0.5 * (A + A.transpose(-1, -2))
 
 
+def gershgorin_lower(A: Tensor) -> Tensor:
+    """Gershgorin lower bound on `lambda_min` of symmetric `A (B, d, d)`: `min_i (A_ii -
+    sum_{j != i} |A_ij|)`, `(B,)`."""
+    diag = A.diagonal(dim1=-2, dim2=-1)
+    radius = A.abs().sum(dim=-1) - diag.abs()
+    return (diag - radius).amin(dim=-1)
+
+
 def lpd_exact(A: Tensor, margin: float = 0.0) -> Tensor:
-    """Exact `L_PD`: `sum_i ReLU(margin - lambda_i(sym(A)))`, `A (B, d, d)` -> `(B,)`."""
-    eig = torch.linalg.eigvalsh(_sym(A))
-    return torch.relu(margin - eig).sum(dim=-1)
+    """Exact `L_PD`: `sum_i ReLU(margin - lambda_i(sym(A)))`, `A (B, d, d)` -> `(B,)`.
+
+    Rows whose Gershgorin bound already gives `lambda_min >= margin` are exactly 0 (value and
+    gradient) and skip the eigendecomposition; only the others go through `eigvalsh`.
+    """
+    S = _sym(A)
+    todo = gershgorin_lower(S.detach()) < margin
+    out = S.diagonal(dim1=-2, dim2=-1).sum(dim=-1) * 0.0  # zeros that keep the graph
+    if bool(todo.all()):
+        return torch.relu(margin - torch.linalg.eigvalsh(S)).sum(dim=-1)
+    if bool(todo.any()):
+        rows = todo.nonzero().squeeze(-1)
+        vals = torch.relu(margin - torch.linalg.eigvalsh(S[rows])).sum(dim=-1)
+        out = out.index_put((rows,), vals)
+    return out
 
 
 def random_unit_vectors(

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from synthesis.losses import (
-    ccm_loss, frobenius_sum, lpd_exact, lpd_random, random_unit_vectors, rccm_loss,
+    ccm_loss, frobenius_sum, gershgorin_lower, lpd_exact, lpd_random, random_unit_vectors,
+    rccm_loss,
 )
 from synthesis.validation import condition_fractions, condition_holds
 
@@ -207,3 +208,36 @@ def test_block_diagonal_r2_shortcut_equals_the_full_spectrum() -> None:
     assert _rccm(b)["R2"] == pytest.approx(float(full), rel=1e-12, abs=1e-12)
     b.R2[:, 0, Q] = b.R2[:, Q, 0] = 0.7  # not block diagonal any more: full spectrum used
     assert _rccm(b)["R2"] == pytest.approx(float(lpd_exact(b.R2, MARGIN).mean()), rel=1e-12)
+
+
+def test_gershgorin_bound_is_below_the_smallest_eigenvalue() -> None:
+    g = torch.Generator().manual_seed(10)
+    A = _rotated(torch.randn(64, 6, generator=g), g) + 3.0 * torch.diag_embed(torch.rand(64, 6, generator=g))
+    assert bool((gershgorin_lower(A) <= torch.linalg.eigvalsh(A)[:, 0] + 1e-12).all())
+    D = torch.diag_embed(torch.rand(64, 6, generator=g))  # diagonal: the bound is exact
+    torch.testing.assert_close(gershgorin_lower(D), D.diagonal(dim1=-2, dim2=-1).amin(-1))
+
+
+def test_gated_lpd_exact_equals_plain_eigvalsh_in_value_and_gradient() -> None:
+    """A mix of rows the Gershgorin gate skips (diagonally dominant, PD) and rows it keeps."""
+    g = torch.Generator().manual_seed(11)
+    easy = torch.diag_embed(1.0 + torch.rand(6, 5, generator=g)) + 0.01 * _rotated(
+        torch.randn(6, 5, generator=g), g)
+    hard = _rotated(torch.randn(6, 5, generator=g), g)
+    A = torch.cat([easy, hard])[torch.randperm(12, generator=g)].requires_grad_(True)
+    assert 0 < int((gershgorin_lower(A.detach()) >= 0.1).sum()) < 12  # both kinds present
+    plain = torch.relu(0.1 - torch.linalg.eigvalsh(0.5 * (A + A.mT))).sum(-1)
+    gated = lpd_exact(A, 0.1)
+    torch.testing.assert_close(gated, plain, atol=1e-12, rtol=0)
+    weights = torch.rand(12, generator=g)
+    (g_plain,) = torch.autograd.grad((plain * weights).sum(), A)
+    (g_gated,) = torch.autograd.grad((gated * weights).sum(), A)
+    torch.testing.assert_close(g_gated, g_plain, atol=1e-12, rtol=0)
+
+
+def test_lpd_exact_keeps_the_graph_when_every_row_is_skipped() -> None:
+    A = (torch.eye(4) * 2.0).repeat(3, 1, 1).requires_grad_(True)
+    out = lpd_exact(A, 0.1)
+    assert torch.equal(out, torch.zeros(3)) and out.requires_grad
+    (grad,) = torch.autograd.grad(out.sum(), A)
+    assert torch.equal(grad, torch.zeros_like(A))

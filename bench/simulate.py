@@ -58,7 +58,8 @@ def _median_time(fn, repeat: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint", nargs="?", default=str(ROOT / "checkpoints" / "quadrotor_rccm.pt"))
+    parser.add_argument("checkpoint", nargs="?",
+                        default=str(ROOT / "checkpoints" / "quadrotor_rccm.pt"))
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
@@ -67,8 +68,10 @@ def main() -> None:
     reference = PlannedReference(Spiral())
     # x*(0) plus a fixed error of the case study's size (this script cannot import `certify`:
     # bench/certify.py would shadow the package when run as `python bench/simulate.py`).
-    err = torch.tensor([[0.39, 0.21, 0.55, 0.07, 0.12, -0.16, 0.05, -0.03, -0.09]], dtype=torch.float64)
-    x0 = perturb(reference(torch.zeros(1, dtype=torch.float64)).x_star, err[:, 0:3], err[:, 3:6], err[:, 6:9])
+    err = torch.tensor([[0.39, 0.21, 0.55, 0.07, 0.12, -0.16, 0.05, -0.03, -0.09]],
+                       dtype=torch.float64)
+    x_star0 = reference(torch.zeros(1, dtype=torch.float64)).x_star
+    x0 = perturb(x_star0, err[:, 0:3], err[:, 3:6], err[:, 6:9])
     run = lambda controller, estimator=None: simulate(  # noqa: E731
         system, controller, reference, x0, t_final=15.0, dt=0.01,
         disturbance=case_study_disturbance, estimator=estimator)

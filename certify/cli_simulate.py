@@ -19,10 +19,10 @@ __all__ = ["add_arguments", "main", "parse_x0", "alpha_from_certificate"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("checkpoint", help="RCCM checkpoint (.pt); its domain gives the flags")
-    parser.add_argument("--ccm", help="CCM checkpoint for the fourth case (default: shipped, if any)")
-    parser.add_argument("--out", help="output folder (default reports/<checkpoint name>/simulation)")
+    parser.add_argument("--ccm", help="CCM checkpoint of the 4th case (default: shipped, if any)")
+    parser.add_argument("--out", help="output folder (default reports/<checkpoint>/simulation)")
     start = parser.add_mutually_exclusive_group()
-    start.add_argument("--seed", type=int, help="draw the initial error from the box with this seed")
+    start.add_argument("--seed", type=int, help="seed of a random initial error in the box")
     start.add_argument("--x0", help="initial state: 15 comma-separated numbers or a .npy file")
     gain = parser.add_mutually_exclusive_group()
     gain.add_argument("--alpha", type=float, help="alpha* of the tube (overrides the checkpoint's)")
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps per control step (1)")
     parser.add_argument("--lambda-d", type=float, default=0.5, help="UDE bandwidth in 1/s (0.5)")
     parser.add_argument("--no-rate-disturbance", action="store_true",
-                        help="inject only the force disturbance (as the reference implementation's plant)")
+                        help="inject only the force disturbance (as the reference code's plant)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 
@@ -83,8 +83,10 @@ def main(args: argparse.Namespace) -> int:
         beta=args.beta, t_final=args.t_final, dt=args.dt, substeps=args.substeps,
         lambda_d=args.lambda_d, rate_disturbance=not args.no_rate_disturbance,
     )
-    out = Path(args.out) if args.out else Path("reports") / Path(args.checkpoint).stem / "simulation"
+    default_out = Path("reports") / Path(args.checkpoint).stem / "simulation"
+    out = Path(args.out) if args.out else default_out
     write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result))
-    print(f"wrote {out / 'sim.npz'}, {out / 'summary.json'}" + ("" if args.no_figures else f", {out / 'figures'}/"))
+    figures = "" if args.no_figures else f", {out / 'figures'}/"
+    print(f"wrote {out / 'sim.npz'}, {out / 'summary.json'}{figures}")
     return 0

@@ -43,7 +43,8 @@ def _trajectories(result) -> plt.Figure:
     ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.0, label="reference")
     for name, run in result.cases.items():
         p = run.x[0].cpu().numpy()
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=_COLORS.get(name), lw=1.2, label=_LABELS.get(name, name))
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=_COLORS.get(name), lw=1.2,
+                label=_LABELS.get(name, name))
     ax.scatter(*result.x0[0:3], color="k", s=12)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -60,7 +61,8 @@ def _deviation(result) -> plt.Figure:
     ax.axhline(result.radius, color="k", ls="--", lw=1.0,
                label=f"alpha* wbar = {result.radius:.3f} ({result.alpha_source})")
     if result.bound is not None:
-        ax.plot(result.t, result.bound, color="k", ls=":", lw=1.0, label=f"bound, beta = {result.beta:.3g}")
+        ax.plot(result.t, result.bound, color="k", ls=":", lw=1.0,
+                label=f"bound, beta = {result.beta:.3g}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("||z - z*||")
     ax.set_ylim(bottom=0.0)

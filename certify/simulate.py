@@ -234,7 +234,8 @@ def run_case_study(
                 "rate_disturbance": rate_disturbance, "seed": seed, "beta": beta,
                 "trajectory": repr(traj)}
     provenance = {
-        "checkpoint_sha256": rccm.sha256, "ccm_checkpoint_sha256": None if ccm is None else ccm.sha256,
+        "checkpoint_sha256": rccm.sha256,
+        "ccm_checkpoint_sha256": None if ccm is None else ccm.sha256,
         "x0": [float(v) for v in x_init], "settings": settings, "seconds": seconds,
         "versions": package_versions(), "git_commit": git_commit(),
     }
@@ -250,11 +251,13 @@ def format_table(result: CaseStudyResult) -> str:
     """Plain-text table of the summaries (one line per case)."""
     head = (f"alpha* = {result.alpha_star:.4g} ({result.alpha_source}), wbar = {result.wbar:.4f}, "
             f"tube radius alpha* wbar = {result.radius:.4f}")
-    cols = f"{'case':<10} {'max':>8} {'max t>=3':>9} {'max t>=7':>9} {'in tube s':>10} {'out dom s':>10}"
+    cols = (f"{'case':<10} {'max':>8} {'max t>=3':>9} {'max t>=7':>9} {'in tube s':>10} "
+            f"{'out dom s':>10}")
     lines = [head, cols, "-" * len(cols)]
     for name, s in result.summaries.items():
         out = "n/a" if s.time_outside_domain_s is None else f"{s.time_outside_domain_s:.2f}"
-        after = ["n/a" if v is None else f"{v:.4f}" for v in (s.max_dev_after_3s, s.max_dev_after_7s)]
+        after = ["n/a" if v is None else f"{v:.4f}"
+                 for v in (s.max_dev_after_3s, s.max_dev_after_7s)]
         lines.append(f"{name:<10} {s.max_dev:>8.4f} {after[0]:>9} {after[1]:>9} "
                      f"{s.time_in_tube_s:>10.2f} {out:>10}")
     return "\n".join(lines)
@@ -277,7 +280,9 @@ def _arrays(result: CaseStudyResult) -> dict[str, np.ndarray]:
     return out
 
 
-def write_outputs(result: CaseStudyResult, out_dir: str | Path, *, figures: bool = True) -> list[Path]:
+def write_outputs(
+    result: CaseStudyResult, out_dir: str | Path, *, figures: bool = True
+) -> list[Path]:
     """Write `sim.npz`, `summary.json` and (optionally) `figures/*.png|svg` atomically."""
     out = Path(out_dir)
     arrays = _arrays(result)

@@ -80,7 +80,7 @@ def geometric_control(
 
 @dataclass(frozen=True)
 class GeometricController:
-    """The simulator's interface `u = controller(t, x, x_star, u_star)` around `geometric_control`."""
+    """`u = controller(t, x, x_star, u_star)` (the simulator's interface) of `geometric_control`."""
 
     gains: GeometricGains = GeometricGains()
 

@@ -158,7 +158,9 @@ def _per_time(value: Tensor | None, like: Tensor, name: str) -> Tensor:
         return torch.zeros_like(like)
     value = torch.as_tensor(value, dtype=like.dtype, device=like.device)
     if value.shape not in ((3,), like.shape):
-        raise InputError(f"{name} must have shape (3,) or {tuple(like.shape)}, got {tuple(value.shape)}")
+        raise InputError(
+            f"{name} must have shape (3,) or {tuple(like.shape)}, got {tuple(value.shape)}"
+        )
     return value.expand_as(like)
 
 

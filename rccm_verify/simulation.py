@@ -27,7 +27,14 @@ from torch import Tensor
 
 from rccm_verify.errors import InputError
 from rccm_verify.planner import FlatTrajectory, Reference, plan
-from rccm_verify.so3 import exp, from_euler, is_rotation, project_to_rotation, right_jacobian_inv, vee
+from rccm_verify.so3 import (
+    exp,
+    from_euler,
+    is_rotation,
+    project_to_rotation,
+    right_jacobian_inv,
+    vee,
+)
 from rccm_verify.ude import UDE
 
 __all__ = [
@@ -225,7 +232,8 @@ def simulate(
         tt = torch.full((batch,), t, dtype=dtype, device=device)
         f_hat = estimator.estimate(x, xi) if estimator is not None else None
         if k is not None and pre_ref is not None:
-            ref = tuple(r[k].expand(batch, -1) for r in (pre_ref.x_star, pre_ref.u_star, pre_ref.w_star))
+            held = (pre_ref.x_star, pre_ref.u_star, pre_ref.w_star)
+            ref = tuple(r[k].expand(batch, -1) for r in held)
         else:
             r = reference(tt, f_hat)
             ref = (r.x_star, r.u_star, r.w_star)

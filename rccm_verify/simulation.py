@@ -216,7 +216,8 @@ def simulate(
     hold: bool = True,
 ) -> SimulationResult:
     """Simulate `round(t_final/dt)` control steps from `x0 (B, 15)` (or `(15,)`); see the module
-    docstring for the sampling and integration scheme. With an `estimator` its force estimate is
+    docstring for the sampling and integration scheme. The rotation block of `x0` must be a
+    rotation to 1e-6 and is then projected onto SO(3). With an `estimator` its force estimate is
     passed to `reference` at every sample (re-planning). Bad input raises `InputError`."""
     x0 = _check_x0(x0)
     steps = _step_count(t_final, dt, substeps)
@@ -272,8 +273,10 @@ def simulate(
 
 
 def _collect(system, rec, times, x_final, estimator, domain) -> SimulationResult:
-    """Stack the records `(B, T, .)` and evaluate outputs, drift and domain flags in one batch."""
+    """Stack the records `(B, T, .)` and evaluate outputs, drift and domain flags in one batch.
+    Runs outside inference mode, so the returned tensors are ordinary (editable) tensors."""
     s = {k: torch.stack(v, 1) for k, v in rec.items() if v}
+    x_final = x_final.clone()
     batch, steps = s["x"].shape[:2]
     flat = lambda a: a.reshape(batch * steps, -1)  # noqa: E731
     with torch.no_grad():

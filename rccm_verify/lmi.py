@@ -20,7 +20,7 @@ runs in float64 under `torch.no_grad()` for certification.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import torch
 from torch import Tensor
@@ -41,17 +41,19 @@ class SystemTerms:
 
     `fields (B, F, n)`: `f, b_1..b_m[, b_w1..b_wp]` (`F = 1 + m [+ p]`, the `b_w` only when
     `robust`); `xi (B, F, q) = P_S^T fields` (their intrinsic coordinates, `fields = S xi`);
-    `field_jac (B, F, n, n)`: `dv_k/dx`; `S_fields (B, F, q, q)`: `S_vk`; `S (B, n, q)`,
-    `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`, `E_w (B, q, p)` (zero when not `robust`),
-    `E_perp (B, q, q - m)`.
+    `field_jac (B, F, n, n)`: `dv_k/dx` (`dv_k/dx S P_S^T` unless `full_jacobian`);
+    `S_fields (B, F, q, q)`: `S_vk`; `perp_S_fields (B, F, q-m, q)`: `E_perp^T S_vk`; `S (B, n, q)`, `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`,
+    `E_w (B, q, p)` (zero when not `robust`), `E_perp (B, q, q - m)`.
     """
 
     x: Tensor
     robust: bool
+    full_jacobian: bool
     fields: Tensor
     xi: Tensor
     field_jac: Tensor
     S_fields: Tensor
+    perp_S_fields: Tensor
     S: Tensor
     P_ST: Tensor
     E: Tensor
@@ -94,12 +96,23 @@ def _sym(X: Tensor) -> Tensor:
     return 0.5 * (X + X.transpose(-1, -2))
 
 
-def _directional(fn: Callable[[Tensor], Tensor], x: Tensor, dirs: Tensor) -> Tensor:
-    """`d fn(x)[dirs[:, k]]` for every direction `k`: `dirs (B, F, n)` -> `(B, F, *out)`."""
+def _combine(c: Tensor, X: Tensor) -> Tensor:
+    """`sum_k c[:, k] X[:, k]` for `c (B, F)`, `X (B, F, *shape)` (one batched matmul)."""
+    B, F = c.shape
+    return (c.unsqueeze(1) @ X.reshape(B, F, -1)).reshape(B, *X.shape[2:])
+
+
+def _directional(fn: Callable[[Tensor], Any], x: Tensor, dirs: Tensor) -> Any:
+    """`d fn(x)[dirs[:, k]]` for every direction `k`: `dirs (B, F, n)` -> `(B, F, *out)`.
+
+    `fn` may return a tuple of tensors; the result is then a tuple.
+    """
     # out_dims=0 then movedim: vmap's expansion of an unbatched (constant-function) tangent
     # to a non-zero out_dim fails in torch 2.13.
-    tangent = vmap(lambda v: jvp(fn, (x,), (v,))[1], in_dims=1)
-    return tangent(dirs).movedim(0, 1)
+    out = vmap(lambda v: jvp(fn, (x,), (v,))[1], in_dims=1)(dirs)
+    if isinstance(out, tuple):
+        return tuple(t.movedim(0, 1) for t in out)
+    return out.movedim(0, 1)
 
 
 def _stack_fields(system, x: Tensor, robust: bool) -> Tensor:
@@ -110,30 +123,46 @@ def _stack_fields(system, x: Tensor, robust: bool) -> Tensor:
     return torch.cat(parts, dim=1)
 
 
-def system_terms(system, x: Tensor, robust: bool = True) -> SystemTerms:
+def system_terms(system, x: Tensor, robust: bool = True,
+                 full_jacobian: bool = True) -> SystemTerms:
     """The network-independent terms at `x (B, n)`; pass to `assemble(terms=...)` to reuse.
 
-    `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as `P_S^T (dv/dx S - d_v S)`, equal
-    because `P_S^T S = I_q` identically gives `(d_v P_S^T) S = -P_S^T d_v S`; this avoids
-    differentiating through the solve inside `P_S`.
+    One forward-mode pass gives `dv_k/dx` and `dS/dx`: along the `n` coordinate axes when
+    `full_jacobian` (so `field_jac` is the full `(B, F, n, n)`), else along the `q` columns of
+    `S` only (cheaper; `field_jac` is then `dv_k/dx S P_S^T`, the Jacobian on tangent vectors,
+    which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as
+    `P_S^T (dv/dx S - d_v S)`, equal because `P_S^T S = I_q` identically gives
+    `(d_v P_S^T) S = -P_S^T d_v S`; this avoids differentiating through the solve in `P_S`.
     """
     _check_state_batch(system, x, "x")
-    n = system.n
-    S, P_ST = system.S(x), system.P_S(x).transpose(1, 2)
+    B, n, q = x.shape[0], system.n, system.q
+    S, P_ST, E_perp = system.S(x), system.P_S(x).transpose(1, 2), system.E_perp(x)
     fields = _stack_fields(system, x, robust)
-    eye = torch.eye(n, dtype=x.dtype, device=x.device).expand(x.shape[0], n, n)
-    # jac[b, d, k, :] = d v_k / d x_d  ->  field_jac[b, k] = dv_k/dx (rows: components).
-    jac = _directional(lambda y: _stack_fields(system, y, robust), x, eye)
-    field_jac = jac.permute(0, 2, 3, 1)
-    dS = _directional(system.S, x, fields)  # (B, F, n, q): d_vk S
-    S_fields = P_ST.unsqueeze(1) @ (field_jac @ S.unsqueeze(1) - dS)
+    xi = fields @ P_ST.transpose(1, 2)
+    F = fields.shape[1]
+    if full_jacobian:
+        dirs, coords = torch.eye(n, dtype=x.dtype, device=x.device).expand(B, n, n), fields
+    else:
+        dirs, coords = S.transpose(1, 2), xi  # fields = S xi: d_v S = sum_j xi_j d_{S e_j} S
+    # jac_v[b, d, k, i] = d v_ki along dirs[b, d];  jac_S[b, d] = d S along dirs[b, d].
+    jac_v, jac_S = _directional(lambda y: (_stack_fields(system, y, robust), system.S(y)), x, dirs)
+    r = dirs.shape[1]
+    dS = (coords @ jac_S.reshape(B, r, n * q)).reshape(B, F, n, q)  # d_vk S
+    if full_jacobian:
+        field_jac = jac_v.permute(0, 2, 3, 1).contiguous()
+        JS = field_jac @ S.unsqueeze(1)
+    else:
+        JS = jac_v.permute(0, 2, 3, 1)
+        field_jac = JS @ P_ST.unsqueeze(1)
+    S_fields = P_ST.unsqueeze(1) @ (JS - dS)
     E_w = system.E_w(x)
     if not robust:
         E_w = torch.zeros_like(E_w)
     return SystemTerms(
-        x=x, robust=robust, fields=fields, xi=fields @ P_ST.transpose(1, 2),
-        field_jac=field_jac, S_fields=S_fields, S=S, P_ST=P_ST, E=system.E(x), E_w=E_w,
-        E_perp=system.E_perp(x),
+        x=x, robust=robust, full_jacobian=full_jacobian, fields=fields, xi=xi,
+        field_jac=field_jac, S_fields=S_fields,
+        perp_S_fields=E_perp.transpose(1, 2).unsqueeze(1) @ S_fields, S=S, P_ST=P_ST,
+        E=system.E(x), E_w=E_w, E_perp=E_perp,
     )
 
 
@@ -144,27 +173,51 @@ def _controller_and_gain(controller: ControllerFn, x: Tensor, x_star: Tensor,
     if u.shape != (x.shape[0], m):
         raise InputError(f"controller must return (B, m) = {(x.shape[0], m)}, got {tuple(u.shape)}")
     rows = torch.eye(m, dtype=u.dtype, device=u.device).unsqueeze(1).expand(m, *u.shape)
-    (K,) = vmap(pullback, out_dims=1)(rows)
-    return u, K
+    (K,) = vmap(pullback)(rows)
+    return u, K.movedim(0, 1)
 
 
-def _metric_and_derivatives(metric: Metric, x: Tensor, terms: SystemTerms,
-                            q: int) -> tuple[Tensor, Tensor]:
-    """`W (B, q, q)` and `d_vk W (B, F, q, q)` for every field `v_k` of `terms`.
+def _input_indices(metric: Metric, n: int) -> list[int] | None:
+    """State entries the metric reads, if it declares them (`metric.spec.in_indices`, unpaired,
+    as `networks.DualMetric`, whose forward reads only `x[:, in_indices]`); else None."""
+    spec = getattr(metric, "spec", None)
+    idx = getattr(spec, "in_indices", None)
+    if getattr(spec, "paired", True) or not isinstance(idx, tuple):
+        return None
+    if not all(isinstance(i, int) and 0 <= i < n for i in idx):
+        return None
+    return list(idx)
 
-    Forward directions cost one network pass each, so the cheaper of two exact routes is
-    taken: the `F` fields themselves, or (when `F > q`) the `q` columns of `S` combined as
-    `d_v W = sum_j xi_j d_{S e_j} W`, valid because every field is tangent (`v = S xi`).
+
+def _metric_directions(metric: Metric, terms: SystemTerms) -> tuple[Tensor, Tensor | None]:
+    """Directions `dirs (B, r, n)` and `coef (B, F, r)` with `d_vk W = sum_j coef_kj d_dirs_j W`.
+
+    Each direction costs one network pass, so the cheapest exact set is used: the `F` fields
+    (`coef = None`, identity), or the columns `S e_j` combined by `xi` (every field is tangent,
+    `v = S xi`), dropping columns that vanish on all the metric's declared inputs (their
+    derivative is exactly zero; for the quadrotor's W(v, R) the three position columns).
     """
-    F = terms.fields.shape[1]
-    dirs = terms.fields if F <= q else terms.S.transpose(1, 2)
+    S, F, q = terms.S, terms.fields.shape[1], terms.S.shape[2]
+    idx = _input_indices(metric, S.shape[1])
+    cols = torch.ones(q, dtype=torch.bool, device=S.device)
+    if idx is not None:
+        cols = S[:, idx, :].abs().amax(dim=(0, 1)) > 0
+    if F <= int(cols.sum()):
+        return terms.fields, None
+    return S[:, :, cols].transpose(1, 2), terms.xi[:, :, cols]
+
+
+def _metric_and_derivatives(metric: Metric, x: Tensor, dirs: Tensor,
+                            q: int) -> tuple[Tensor, Tensor]:
+    """`W (B, q, q)` (symmetric part) and `d_dirs_j W (r, B, q, q)` along `dirs (B, r, n)`.
+
+    The derivatives stay direction-major (vmap's layout, no copy) and unsymmetrised: every
+    use is linear, so the symmetric part is taken after the (smaller) reductions.
+    """
     W, dW = vmap(lambda v: jvp(metric, (x,), (v,)), in_dims=1, out_dims=(None, 0))(dirs)
-    dW = dW.movedim(0, 1)
     if W.shape != (x.shape[0], q, q):
         raise InputError(f"metric must return (B, q, q) = {(x.shape[0], q, q)}, got {tuple(W.shape)}")
-    if F > q:
-        dW = torch.einsum("bkj,bjrc->bkrc", terms.xi, dW)
-    return _sym(W), _sym(dW)
+    return _sym(W), dW
 
 
 def _as_scalar(value: Scalar, name: str, like: Tensor) -> Tensor:
@@ -202,41 +255,41 @@ def _block(a: Tensor, b: Tensor, c: Tensor, d: Tensor) -> Tensor:
     return torch.cat([torch.cat([a, b], dim=-1), torch.cat([c, d], dim=-1)], dim=-2)
 
 
-def _projected(E_perp: Tensor, X: Tensor) -> Tensor:
-    """`E_perp^T X E_perp` with `X (B, ..., q, q)`."""
-    Ep = E_perp.reshape(E_perp.shape[0], *([1] * (X.ndim - 3)), *E_perp.shape[1:])
-    return Ep.transpose(-1, -2) @ X @ Ep
-
-
 def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star: Tensor,
              u_star: Tensor, w: Tensor, lam: Scalar, alpha: Scalar, mu: Scalar,
-             robust: bool = True, terms: SystemTerms | None = None) -> RCCMBlocks:
+             robust: bool = True, terms: SystemTerms | None = None,
+             full_jacobian: bool = True) -> RCCMBlocks:
     """All RCCM blocks at `x, x_star (B, n)`, `u_star (B, m)`, `w (B, p)`.
 
     `metric(x) -> W (B, q, q)` (symmetric positive definite; its symmetric part is used),
     `controller(x, x_star, u_star) -> u (B, m)`. `lam, alpha, mu`: scalars or `(B,)` tensors
-    (gradients flow through them). `robust=False` treats `B_w` as zero (plain CCM). `terms`:
-    a `system_terms(system, x, robust)` result for these same `x`, to skip recomputing it.
+    (gradients flow through them). `robust=False` treats `B_w` as zero (plain CCM).
+    `full_jacobian=False` skips the normal directions: `A` is then `A S P_S^T` (exact on tangent
+    vectors) and every other block is unchanged; training should use it. `terms`: a
+    `system_terms(system, x, robust, full_jacobian)` result for these same `x`, to reuse it.
     """
     _check_inputs(system, x, x_star, u_star, w)
     if terms is None:
-        terms = system_terms(system, x, robust)
-    elif terms.robust != robust or terms.x.shape != x.shape or not torch.equal(terms.x, x):
-        raise InputError("terms were computed for other points or another robust flag")
+        terms = system_terms(system, x, robust, full_jacobian)
+    elif (terms.robust != robust or terms.full_jacobian != full_jacobian
+          or terms.x.shape != x.shape or not torch.equal(terms.x, x)):
+        raise InputError("terms were computed for other points or other robust/full_jacobian flags")
     lam_, alpha_, mu_ = (_as_scalar(v, k, x) for v, k in ((lam, "lam"), (alpha, "alpha"), (mu, "mu")))
     if bool((alpha_ <= 0).any()):
         raise InputError("alpha must be positive")
     B, q, m, p = x.shape[0], system.q, system.m, system.p
 
     u, K = _controller_and_gain(controller, x, x_star, u_star, m)
-    W, dW = _metric_and_derivatives(metric, x, terms, q)
-    coef = [torch.ones(B, 1, dtype=x.dtype, device=x.device), u] + ([w] if robust else [])
-    c = torch.cat(coef, dim=1)  # (B, F)
+    dirs, coef = _metric_directions(metric, terms)
+    W, dW_dirs = _metric_and_derivatives(metric, x, dirs, q)
+    ones = torch.ones(B, 1, dtype=x.dtype, device=x.device)
+    c = torch.cat([ones, u, w] if robust else [ones, u], dim=1)  # (B, F): xdot = sum c_k v_k
 
-    xdot = torch.einsum("bk,bkn->bn", c, terms.fields)
-    A = torch.einsum("bk,bkij->bij", c, terms.field_jac)
-    Acal = torch.einsum("bk,bkij->bij", c, terms.S_fields) + terms.E @ (K @ terms.S)
-    Wdot = torch.einsum("bk,bkij->bij", c, dW)
+    xdot = _combine(c, terms.fields)
+    A = _combine(c, terms.field_jac)
+    Acal = _combine(c, terms.S_fields) + terms.E @ (K @ terms.S)
+    c_dirs = c if coef is None else (c.unsqueeze(1) @ coef).squeeze(1)  # xdot on the dirs
+    Wdot = _sym(torch.einsum("bj,jbpq->bpq", c_dirs, dW_dirs))
     M = _sym(torch.linalg.inv(W))
     Mdot = _sym(-M @ Wdot @ M)
     Ccal = (system.C(x, u) + system.D(x, u) @ K) @ terms.S
@@ -254,9 +307,17 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
     dual_ccm = -Wdot + AcalW + AcalW.transpose(-1, -2) + 2 * lam_ * W
     dual_R1 = _block(dual_ccm, terms.E_w, terms.E_w.transpose(-1, -2), -mu_ * eye_p)
 
-    SW = terms.S_fields @ W.unsqueeze(1)  # (B, F, q, q)
-    C_all = _projected(terms.E_perp, -dW + SW + SW.transpose(-1, -2))
-    C1 = C_all[:, 0] + 2 * lam_ * _projected(terms.E_perp, W)
+    # E_perp^T (-d_v W + S_v W + W S_v^T) E_perp for every field, on (q-m)-sized blocks.
+    Ep = terms.E_perp
+    WEp = W @ Ep
+    H = terms.perp_S_fields @ WEp.unsqueeze(1)  # (B, F, q-m, q-m)
+    dW_perp = Ep.transpose(1, 2) @ dW_dirs @ Ep  # (r, B, q-m, q-m)
+    if coef is None:
+        dW_perp = dW_perp.transpose(0, 1)
+    else:
+        dW_perp = torch.einsum("bkj,jbpq->bkpq", coef, dW_perp)
+    C_all = H + H.transpose(-1, -2) - _sym(dW_perp)
+    C1 = C_all[:, 0] + 2 * lam_ * (Ep.transpose(1, 2) @ WEp)
     C2 = C_all[:, 1:1 + m]
     C3 = C_all[:, 1 + m:] if robust else torch.zeros(B, p, *C1.shape[1:], dtype=x.dtype,
                                                      device=x.device)
@@ -269,8 +330,8 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
 
 def assemble_chunks(system, metric: Metric, controller: ControllerFn, x: Tensor,
                     x_star: Tensor, u_star: Tensor, w: Tensor, lam: Scalar, alpha: Scalar,
-                    mu: Scalar, robust: bool = True,
-                    chunk_size: int = 4096) -> Iterator[tuple[slice, RCCMBlocks]]:
+                    mu: Scalar, robust: bool = True, chunk_size: int = 4096,
+                    full_jacobian: bool = True) -> Iterator[tuple[slice, RCCMBlocks]]:
     """`assemble` on consecutive row chunks: yields `(rows, blocks)` with `rows` a slice of B.
 
     Memory grows with the chunk (about 20 kB per point in float64 for the quadrotor), so
@@ -287,4 +348,5 @@ def assemble_chunks(system, metric: Metric, controller: ControllerFn, x: Tensor,
     for start in range(0, B, chunk_size):
         sl = slice(start, min(start + chunk_size, B))
         yield sl, assemble(system, metric, controller, x[sl], x_star[sl], u_star[sl], w[sl],
-                           rows_of(lam, sl), rows_of(alpha, sl), rows_of(mu, sl), robust)
+                           rows_of(lam, sl), rows_of(alpha, sl), rows_of(mu, sl), robust,
+                           full_jacobian=full_jacobian)

@@ -19,7 +19,7 @@ import torch
 
 from rccm_verify.errors import InputError
 from rccm_verify.linear_system import LinearSystem
-from rccm_verify.lmi import RCCMBlocks, assemble, assemble_chunks, system_terms
+from rccm_verify.lmi import RCCMBlocks, _metric_directions, assemble, assemble_chunks, system_terms
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
 from rccm_verify.quadrotor import Quadrotor, QuadrotorParams, state_from
 from rccm_verify.so3 import exp, vee
@@ -125,10 +125,11 @@ def test_linear_system_matches_closed_forms(robust: bool) -> None:
 # --------------------------------------------------------------------------------------------
 # Quadrotor: random networks and points
 # --------------------------------------------------------------------------------------------
-def _quad_nets(system: Quadrotor, hidden=(16, 16), seed: int = 0):
+def _quad_nets(system: Quadrotor, hidden=(16, 16), seed: int = 0, metric_inputs=tuple(range(15))):
+    """Small random networks; by default both read the whole state, so every direction matters."""
     torch.manual_seed(seed)
-    everything = tuple(range(15))  # feed the whole state, so every direction matters
-    metric = DualMetric(MLPSpec(everything, hidden, 9, 9), system.q, m_up=5.0)
+    everything = tuple(range(15))
+    metric = DualMetric(MLPSpec(metric_inputs, hidden, 9, 9), system.q, m_up=5.0)
     k1 = MLPSpec(everything, hidden, 4, 6, paired=True)
     k2 = MLPSpec(everything, hidden, 6, 9, paired=True)
     return metric.double(), Controller(k1, k2, system).double()
@@ -189,8 +190,15 @@ def test_field_terms_match_finite_differences(quad) -> None:
 
 
 @pytest.mark.parametrize("robust", [True, False])
-def test_quadrotor_blocks_match_finite_differences(quad, robust: bool) -> None:
+@pytest.mark.parametrize("metric_inputs", ["all", "paper"])
+def test_quadrotor_blocks_match_finite_differences(quad, robust: bool, metric_inputs: str) -> None:
+    """"paper": W reads x[3:15] only, so the metric is differentiated along the 6 columns of S
+    that touch v and R (robust, 11 fields) or along the 5 fields (plain), not all 9 columns."""
     system, metric, controller, (x, xs, us, w) = quad
+    if metric_inputs == "paper":
+        metric = _quad_nets(system, seed=13, metric_inputs=tuple(range(3, 15)))[0]
+        dirs, _ = _metric_directions(metric, system_terms(system, x, robust))
+        assert dirs.shape[1] == (6 if robust else 5)
     blocks = assemble(system, metric, controller, x, xs, us, w, LAM, ALPHA, MU, robust=robust)
     w_eff = w if robust else torch.zeros_like(w)
     u = controller(x, xs, us)
@@ -235,6 +243,22 @@ def test_full_jacobians_match_ambient_differences(quad) -> None:
         [(fn(x + FD_H * e) - fn(x - FD_H * e)) / (2 * FD_H) for e in eye], 2)
     assert _close(blocks.K, diff(lambda y: controller(y, xs, us)), FD_TOL)
     assert _close(blocks.A, diff(lambda y: system.xdot(y, blocks.u, w)), FD_TOL)
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_tangent_only_jacobian_changes_nothing_but_A(quad, robust: bool) -> None:
+    """full_jacobian=False differentiates along S only: A becomes A S P_S^T, the rest is equal."""
+    system, metric, controller, pts = quad
+    full = assemble(system, metric, controller, *pts, LAM, ALPHA, MU, robust=robust)
+    tangent = assemble(system, metric, controller, *pts, LAM, ALPHA, MU, robust=robust,
+                       full_jacobian=False)
+    x = pts[0]
+    A_tan = full.A @ system.S(x) @ system.P_S(x).transpose(1, 2)
+    assert _close(tangent.A, A_tan, TOL_IDENTITY)
+    assert not _close(tangent.A, full.A, 1e-6)  # the normal part really was dropped
+    for name in BLOCK_NAMES:
+        if name != "A":
+            assert _close(getattr(tangent, name), getattr(full, name), TOL_IDENTITY), name
 
 
 def test_dual_contraction_splits_into_C1_C2_C3(quad) -> None:
@@ -391,7 +415,7 @@ def test_reused_terms_and_per_point_scalars(quad) -> None:
     single = assemble(system, metric, controller, *(t[1:2] for t in pts), 0.1, ALPHA, MU)
     assert _close(per_point.R1[1:2], single.R1, TOL_IDENTITY)
     assert _close(per_point.C1[1:2], single.C1, TOL_IDENTITY)
-    with pytest.raises(InputError, match="terms were computed"):
+    with pytest.raises(InputError, match="terms were computed for other points"):
         assemble(system, metric, controller, *pts, LAM, ALPHA, MU, robust=False, terms=terms)
 
 

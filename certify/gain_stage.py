@@ -8,8 +8,9 @@ each vertex state, its worst vertex of the `(u*, w)` box (largest `mu0`, or larg
 over the box is at a vertex, so the pool's `U0` equals the maximum over every point and every
 vertex: the closed form on the pool is exact for the vertex-exact statement.
 
-The rate is chosen (`lambda_mode="auto"`) on the pool built at `lam0`; everything is then
-recomputed exactly at the chosen rate, vertices included.
+The rate is chosen (`lambda_mode="auto"`) by `choose_lambda` on a separate design sample;
+everything is then computed exactly at the chosen rate on the certificate's points, vertices
+included.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
 from certify.lambda_search import LambdaSearchResult, lambda_search
 from certify.sdp import SdpResult, rich_sdp, scaling_sdp
 
-__all__ = ["Pool", "GainStageResult", "build_pool", "run_gain_stage", "quantiles", "METHODS_RTOL"]
+__all__ = ["Pool", "GainStageResult", "build_pool", "choose_lambda", "run_gain_stage", "quantiles",
+           "METHODS_RTOL"]
 
 METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference (issue 4)
 
@@ -111,15 +113,17 @@ class GainStageResult:
         return abs(a - b) / max(abs(a), abs(b), 1e-300)
 
 
-def _choose_lambda(pd: PointData, vd: VertexData | None, mode: str, value: float | None,
-                   lam0: float, progress: bool) -> tuple[float, LambdaSearchResult | None]:
-    if mode == "fixed":
-        return float(value if value is not None else lam0), None
-    pool0 = build_pool(pd, vd, lam0, progress=progress)
-    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, lam0)
-    if not search.feasible:
-        return lam0, search
-    return float(search.lam_star), search
+def choose_lambda(pd: PointData, vd: VertexData | None, *,
+                  progress: bool = False) -> tuple[float, LambdaSearchResult]:
+    """Rate with the smallest closed-form alpha* on the pool of `(pd, vd)` at their rate.
+
+    `certify run` calls this on a separate design sample, so that the certificate's own points
+    are independent of the chosen rate (the scenario bound then needs no union bound). Falls
+    back to the data's rate when no positive rate makes Ccm < 0 at every point.
+    """
+    pool0 = build_pool(pd, vd, pd.lam, progress=progress)
+    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam)
+    return (float(search.lam_star) if search.feasible else pd.lam), search
 
 
 def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, lam_t: float,
@@ -149,16 +153,16 @@ def _rich_vertex_ok(vd: VertexData | None, res: SdpResult, lam: float) -> bool |
     return bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= res.mu * (1 + 1e-9)).all())
 
 
-def run_gain_stage(pd: PointData, vd: VertexData | None, *, alpha_trained: float,
-                   mu_trained: float, lam_trained: float, lambda_mode: str = "auto",
-                   lambda_value: float | None = None, sdp: bool = True,
+def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_trained: float,
+                   mu_trained: float, lam_trained: float, lambda_mode: str = "fixed",
+                   search: LambdaSearchResult | None = None, sdp: bool = True,
                    metric_correction: bool = True, sdp_max_active: int = 300,
                    progress: bool = True) -> GainStageResult:
-    """Choose lambda, compute the closed-form gain, cross-check by SDP, try the corrected family."""
+    """Closed-form gain at rate `lam`, cross-checked by SDP, and the corrected family.
+
+    `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`).
+    """
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    lam, search = _choose_lambda(pd, vd, lambda_mode, lambda_value, pd.lam, progress)
-    timings["lambda_search"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     pool = build_pool(pd, vd, lam, progress=progress)
     closed = closed_form_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam)

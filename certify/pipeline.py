@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from certify.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
-from certify.gain_stage import GainStageResult, run_gain_stage
+from certify.gain_stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
 from certify.status import Verdict
@@ -28,6 +28,7 @@ from rccm_verify.errors import InputError
 __all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict"]
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
+DESIGN_SEED_OFFSET = 2  # the lambda design sample uses the certification seed + 2
 # W >= I/m_up holds by construction; eigvalsh of a 9x9 symmetric matrix is accurate to about
 # 9 * 2.2e-16 * ||W||, so the bounds are checked with a relative slack of 1e-12 of the bound.
 METRIC_BOUND_RTOL = 1e-12
@@ -102,17 +103,31 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks) -> tuple[Verdict,
     return verdict, failures
 
 
+def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
+                   domain: QuadrotorDomain) -> tuple[float, Any]:
+    """Choose lambda on a design sample drawn with another seed, independent of the points."""
+    n = min(config.lambda_design_points, config.points)
+    gen = torch.Generator().manual_seed(config.seed + DESIGN_SEED_OFFSET)
+    design = domain.sample(n, gen, torch.float64)
+    pd = evaluate_points(ckpt, design, ckpt.lam, chunk=config.chunk, progress=config.progress)
+    vd = None
+    k = min(config.lambda_design_vertex_states, n) if config.vertices else 0
+    if k > 0:
+        vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress)
+    return choose_lambda(pd, vd, progress=config.progress)
+
+
 def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
-    n_hyp = gain.search.n_tried if (gain.search is not None and gain.search.feasible) else 1
     return {
         "N": config.points, "d": SCENARIO_D, "confidence": config.confidence,
-        "n_hypotheses": int(max(n_hyp, 1)),
-        "eps": scenario_eps(config.points, SCENARIO_D, config.confidence, max(n_hyp, 1)),
+        "n_hypotheses": 1,
+        "eps": scenario_eps(config.points, SCENARIO_D, config.confidence, 1),
         "assumptions": [
             "points are drawn i.i.d. and uniformly from the stated domain (the seed is recorded)",
-            "the decision (c, mu, alpha) for a fixed lambda is the unique optimum of a convex "
+            "the decision (c, mu, alpha) for the fixed lambda is the unique optimum of a convex "
             "program over the sampled constraints, with zero violated samples",
-            "the lambda search is accounted for by a union bound over every lambda evaluated",
+            "lambda is chosen on a separate design sample (another seed) before the points are "
+            "used, so no union bound over lambda is needed",
             "the statement concerns a fresh point of the same distribution, not the worst case",
         ],
     }
@@ -145,10 +160,15 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         vd = evaluate_vertices(ckpt, samples, index, ckpt.lam, progress=config.progress)
         timings["vertex_assembly"] = time.perf_counter() - t0
 
-    lam_fixed = config.lambda_value if config.lambda_value > 0 else ckpt.lam
-    gain = run_gain_stage(pd, vd, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
+    search = None
+    lam = config.lambda_value if config.lambda_value > 0 else ckpt.lam
+    if config.lambda_mode == "auto":
+        t0 = time.perf_counter()
+        lam, search = _design_lambda(ckpt, config, domain)
+        timings["lambda_search"] = time.perf_counter() - t0
+    gain = run_gain_stage(pd, vd, lam=lam, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
                           lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
-                          lambda_value=lam_fixed, sdp=config.sdp,
+                          search=search, sdp=config.sdp,
                           metric_correction=config.metric_correction,
                           sdp_max_active=config.sdp_max_active, progress=config.progress)
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})

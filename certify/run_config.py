@@ -22,6 +22,8 @@ class CertifyConfig:
     seed: int = 20261212  # sampling seed; differs from every training seed we use
     lambda_mode: str = "auto"  # "auto": golden-section search for the smallest alpha*; "fixed"
     lambda_value: float = 0.0  # rate for lambda_mode = "fixed" (0: the checkpoint's lambda)
+    lambda_design_points: int = 20_000  # separate sample (seed + 2) on which lambda is chosen
+    lambda_design_vertex_states: int = 1000  # of those, states whose box vertices count too
     vertices: bool = True  # vertex-exact check of the (u*, w) box at a subset of states
     vertex_states: int = 5000  # how many of the sampled states get the vertex check
     chunk: int = 2048  # points assembled at once (memory ~ 20 kB per point)
@@ -43,12 +45,15 @@ class CertifyConfig:
         for name, value in positive_int.items():
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
-        for name in ("vertex_states", "tube_random", "seed"):
+        for name in ("vertex_states", "tube_random", "seed", "lambda_design_points",
+                     "lambda_design_vertex_states"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name}: expected a non-negative integer, got {value!r}")
         if self.lambda_mode not in ("auto", "fixed"):
             raise ConfigError(f"lambda_mode: expected 'auto' or 'fixed', got {self.lambda_mode!r}")
+        if self.lambda_mode == "auto" and self.lambda_design_points < 1:
+            raise ConfigError("lambda_design_points: lambda_mode = 'auto' needs at least 1")
         if not (math.isfinite(self.lambda_value) and self.lambda_value >= 0):
             raise ConfigError(f"lambda_value: expected a number >= 0, got {self.lambda_value!r}")
         if not (0.0 < self.confidence < 1.0):

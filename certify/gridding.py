@@ -167,7 +167,9 @@ class GridResult:
     `centres, half_widths (N, 6)` in `xi`, `status (N,)` (`CellStatus` values), `centre_values,
     bounds (N,)` (NaN for cells never evaluated). Counterexamples: `counterexample_xi (K, 6)`,
     `counterexample_states (K, 15)` (`p = 0`), `counterexample_values (K,)` (lambda_max there).
-    `lipschitz_*` are `bound / ||h||_w` over evaluated cells; `lipschitz_global` the fallback's."""
+    `lipschitz_*` are `bound / ||h||_w` over evaluated cells; `lipschitz_global` the fallback's;
+    `interval_tighter_fraction`: share of cells where the local enclosure beat it. `stopped` says
+    why the run ended; `cells_per_second` counts cell evaluations over the wall time."""
 
     condition: str
     threshold: float
@@ -207,7 +209,9 @@ class GridResult:
                 "lipschitz_max", "lipschitz_global", "interval_tighter_fraction",
                 "max_centre_value", "max_certified_upper", "elapsed_s", "cells_per_second",
                 "stopped")
-        finite = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
+        def finite(v: Any) -> Any:
+            return None if isinstance(v, float) and not math.isfinite(v) else v
+
         out = {k: finite(getattr(self, k)) for k in keys}
         out["stopped"] = self.stopped.value
         out["box"] = {"names": list(_NAMES), "low": list(self.box.low), "high": list(self.box.high)}

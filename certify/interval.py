@@ -271,19 +271,34 @@ def _range(lo: Tensor, hi: Tensor, pad: float, floor: float, ceil: float) -> Int
     return Interval.from_bounds((lo - pad).clamp(floor, ceil), (hi + pad).clamp(floor, ceil))
 
 
+def _linearized(x: Interval, value: Tensor, slope: Tensor, rem: Tensor, slope_err: float
+                ) -> Interval:
+    """`f(y) in value + slope (y - m) + [-rem, rem]` turned into an interval with generators
+    (`value` within `_ULPS eps` of `f(m)`, `slope` within `slope_err` of `f'(m)`)."""
+    gen = slope * x.gen
+    rad = _up(slope.abs() * x.rad + slope_err * x.radius() + rem + _ULPS * _EPS
+              + _gamma(2) * _spread(gen), 8)
+    return Interval(value, rad, gen)
+
+
+def _narrower(a: Interval, b: Interval) -> Interval:
+    """Entrywise the enclosure with the smaller remainder `rad` (both valid)."""
+    use = a.rad <= b.rad
+    gb = torch.zeros_like(a.gen) if b.gen is None else b.gen
+    return Interval(torch.where(use, a.mid, b.mid), torch.where(use, a.rad, b.rad),
+                    torch.where(use, a.gen, gb))
+
+
 def _unary(x: Interval, f: Callable[[Tensor], Tensor], df: Callable[[Tensor], Tensor],
-           rng: Interval, curvature: Callable[[Interval], Tensor], slope_err: float) -> Interval:
-    """`f(m) + f'(m) (y - m) + R`, `|R| <= 0.5 sup|f''| t^2`, or the range `rng` where `R` alone
-    is wider than it (the generators carry the first-order dependence on the cell)."""
+           rng: Interval, curvature: Tensor, slope_rng: Interval, slope_err: float) -> Interval:
+    """`f(m) + f'(m) (y - m) + R` with `|R| <= min(0.5 sup|f''| t^2, sup|f' - f'(m)| t)` (Taylor;
+    mean value with the slope range), or the range `rng` where `R` alone is wider than it."""
     if x.gen is None:
         return rng
-    t = x.radius()
-    slope = df(x.mid)
-    rad = _up(slope.abs() * x.rad + slope_err * t + 0.5 * curvature(rng) * t * t
-              + _ULPS * _EPS + _gamma(2) * _spread(slope * x.gen), 8)
-    use = rad < rng.rad  # keep the generators unless the remainder alone exceeds the range
-    return Interval(torch.where(use, f(x.mid), rng.mid), torch.where(use, rad, rng.rad),
-                    torch.where(use, slope * x.gen, 0.0))
+    t, slope = x.radius(), df(x.mid)
+    off = torch.maximum(slope - slope_rng.lower(), slope_rng.upper() - slope).clamp_min(0.0)
+    rem = torch.minimum(0.5 * curvature * t * t, _up(off + slope_err, 2) * t)
+    return _narrower(_linearized(x, f(x.mid), slope, rem, slope_err), rng)
 
 
 def _tanh_parts(x: Interval) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -293,6 +308,25 @@ def _tanh_parts(x: Interval) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     return lo, hi, abs_min, torch.maximum(lo.abs(), hi.abs())
 
 
+def _sech2_range(abs_min: Tensor, abs_max: Tensor) -> Interval:
+    pad = 4.0 * _ULPS * _EPS  # |t^2 - t_hat^2| <= 2 ULPS eps plus two roundings
+    return _range(1.0 - torch.tanh(abs_max) ** 2, 1.0 - torch.tanh(abs_min) ** 2, pad, 0.0, 1.0)
+
+
+def _tanh_chord(x: Interval, lo: Tensor, hi: Tensor) -> Interval:
+    """`tanh(y) = lam y + g(y)` with `lam <=` the least slope on `[lo, hi]` (an endpoint's, as
+    tanh' is unimodal), so `g` increases and `g(y) in [g(lo), g(hi)]` (the DeepZ relaxation)."""
+    slope_lo, slope_hi = 1.0 - torch.tanh(lo) ** 2, 1.0 - torch.tanh(hi) ** 2
+    lam = (torch.minimum(slope_lo, slope_hi) - 4.0 * _ULPS * _EPS).clamp_min(0.0)
+    g_lo, g_hi = torch.tanh(lo) - lam * lo, torch.tanh(hi) - lam * hi
+    g_lo = g_lo - _ULPS * _EPS - 2 * _U * (lam * lo).abs() - 2 * _U * g_lo.abs()
+    g_hi = g_hi + _ULPS * _EPS + 2 * _U * (lam * hi).abs() + 2 * _U * g_hi.abs()
+    mid = lam * x.mid + 0.5 * (g_lo + g_hi)
+    gen = lam * x.gen
+    rad = lam * x.rad + 0.5 * (g_hi - g_lo) + 2 * _U * (mid.abs() + (lam * x.mid).abs())
+    return Interval(mid, _up(rad + _U * _spread(gen), 6), gen)
+
+
 def tanh(x: Value) -> Value:
     """Entrywise tanh (increasing); `|tanh''| = 2 |t| (1 - t^2) <= 4 / (3 sqrt 3)`."""
     if not isinstance(x, Interval):
@@ -300,25 +334,33 @@ def tanh(x: Value) -> Value:
     lo, hi, abs_min, abs_max = _tanh_parts(x)
     pad = _ULPS * _EPS
     rng = _range(torch.tanh(lo), torch.tanh(hi), pad, -1.0, 1.0)
-    t_max, s_max = torch.tanh(abs_max) + pad, 1.0 - torch.tanh(abs_min) ** 2 + 4 * pad
-    top = 4.0 / (3.0 * math.sqrt(3.0)) + pad
-    curv = lambda _: torch.clamp(2.0 * t_max * s_max, max=top)  # noqa: E731
-    return _unary(x, torch.tanh, lambda m: 1.0 - torch.tanh(m) ** 2, rng, curv, 4 * pad)
+    if x.gen is None:
+        return rng
+    slope_rng = _sech2_range(abs_min, abs_max)
+    curv = torch.clamp(2.0 * (torch.tanh(abs_max) + pad) * slope_rng.upper(),
+                       max=4.0 / (3.0 * math.sqrt(3.0)) + pad)
+    taylor = _unary(x, torch.tanh, lambda m: 1.0 - torch.tanh(m) ** 2, rng, curv, slope_rng,
+                    4 * pad)
+    return _narrower(taylor, _tanh_chord(x, lo, hi))
 
 
 def dtanh(x: Value) -> Value:
-    """Entrywise tanh'(x) = 1 - tanh(x)^2 (decreasing in |x|); its second derivative is
-    `-2 s (1 - 3 t^2)` with `s = 1 - t^2`, bounded on the range by `2 s_max max|1 - 3 t^2|`."""
+    """Entrywise tanh'(x) = 1 - tanh(x)^2 (decreasing in |x|); its derivative is `-2 t s` and
+    its second derivative `-2 s (1 - 3 t^2)` (`t = tanh`, `s = 1 - t^2`)."""
     if not isinstance(x, Interval):
         return 1.0 - torch.tanh(x) ** 2
     lo, hi, abs_min, abs_max = _tanh_parts(x)
-    pad = 4.0 * _ULPS * _EPS  # |t^2 - t_hat^2| <= 2 ULPS eps plus two roundings
+    rng = _sech2_range(abs_min, abs_max)
+    if x.gen is None:
+        return rng
+    pad = 4.0 * _ULPS * _EPS
     t_min, t_max = torch.tanh(abs_min), torch.tanh(abs_max)
-    rng = _range(1.0 - t_max**2, 1.0 - t_min**2, pad, 0.0, 1.0)
     worst = torch.maximum((1.0 - 3.0 * t_min**2).abs(), (1.0 - 3.0 * t_max**2).abs())
-    curv = lambda r: 2.0 * r.upper() * (worst + pad) + pad  # noqa: E731
+    curv = 2.0 * rng.upper() * (worst + pad) + pad
+    t_rng = _range(torch.tanh(lo), torch.tanh(hi), _ULPS * _EPS, -1.0, 1.0)
+    slope_rng = mul(mul(t_rng, rng), -2.0)
     slope = lambda m: -2.0 * torch.tanh(m) * (1.0 - torch.tanh(m) ** 2)  # noqa: E731
-    return _unary(x, lambda m: 1.0 - torch.tanh(m) ** 2, slope, rng, curv, 4 * pad)
+    return _unary(x, lambda m: 1.0 - torch.tanh(m) ** 2, slope, rng, curv, slope_rng, 4 * pad)
 
 
 def _periodic_range(x: Interval, f: Callable[[Tensor], Tensor], peak: float,
@@ -343,9 +385,14 @@ def _periodic_range(x: Interval, f: Callable[[Tensor], Tensor], peak: float,
 
 def _trig(x: Interval, f: Callable[[Tensor], Tensor], df: Callable[[Tensor], Tensor],
           peak: float) -> Interval:
+    """sin (peak pi/2) or cos (peak 0); the derivative's range is the same function's shifted
+    by a quarter period, and `|f''| = |f|`."""
     rng = _periodic_range(x, f, peak, peak + math.pi)
-    curv = lambda r: torch.maximum(r.lower().abs(), r.upper().abs())  # noqa: E731 - f'' = -f
-    return _unary(x, f, df, rng, curv, _ULPS * _EPS)
+    if x.gen is None:
+        return rng
+    slope_rng = _periodic_range(x, df, peak - 0.5 * math.pi, peak + 0.5 * math.pi)
+    curv = torch.maximum(rng.lower().abs(), rng.upper().abs())
+    return _unary(x, f, df, rng, curv, slope_rng, _ULPS * _EPS)
 
 
 def sin(x: Value) -> Value:

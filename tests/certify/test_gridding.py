@@ -134,7 +134,8 @@ def test_global_lipschitz_exceeds_difference_quotients(which: str) -> None:
 
 def test_rotation_weight_bounds_euler_derivative_tightly() -> None:
     # ||d vec R||_F <= 2 |d rpy| = ||d xi||_w on the angles (module weights); equality is
-    # approached at pitch -> pi/2 along (1, 0, -1) (top eigenvector of the Gram matrix [[1,0,-s],[0,1,0],[-s,0,1]]).
+    # approached at pitch -> pi/2 along (1, 0, -1), the top eigenvector of the Gram matrix
+    # [[1, 0, -s], [0, 1, 0], [-s, 0, 1]], s = sin(pitch).
     gen = torch.Generator().manual_seed(10)
     span = torch.tensor([3.0, 1.57, 3.0], dtype=DT)
     rpy = (2 * torch.rand(3000, 3, generator=gen, dtype=DT) - 1) * span

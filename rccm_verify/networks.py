@@ -144,9 +144,9 @@ class MLP(nn.Module):
             raise InputError(
                 f"MLP expects input (B, {self.spec.in_features}), got {tuple(z.shape)}"
             )
-        for layer in self.layers[:-1]:
-            z = self._act(layer(z))
-        z = self.layers[-1](z)
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            z = layer(z) if i == last else self._act(layer(z))
         return z.reshape(z.shape[0], self.spec.out_rows, self.spec.out_cols)
 
 

@@ -4,7 +4,7 @@
 - the cutting-plane SDP time at N = 10^5 points;
 - gridding cells per second (C1 over the state box, fixed short budget).
 
-Usage: `python bench/certify.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
+Usage: `python bench/certify_speed.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
 the shipped `checkpoints/quadrotor_rccm.pt`. The last line is one JSON object
 `{"points_per_s": ..., "sdp_s_at_1e5": ..., "cells_per_s": ...}`.
 """

@@ -41,7 +41,7 @@ class SystemTerms:
 
     `fields (B, F, n)`: `f, b_1..b_m[, b_w1..b_wp]` (`F = 1 + m [+ p]`, the `b_w` only when
     `robust`); `xi (B, F, q) = P_S^T fields` (their intrinsic coordinates, `fields = S xi`);
-    `field_jac (B, F, n, n)`: `dv_k/dx` (`dv_k/dx S P_S^T` unless `full_jacobian`);
+    `field_jac`: `dv_k/dx (B, F, n, n)` if `full_jacobian`, else `dv_k/dx S (B, F, n, q)`;
     `S_fields (B, F, q, q)`: `S_vk`; `perp_S_fields (B, F, q-m, q)`: `E_perp^T S_vk`; `S (B, n, q)`, `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`,
     `E_w (B, q, p)` (zero when not `robust`), `E_perp (B, q, q - m)`.
     """
@@ -129,8 +129,8 @@ def system_terms(system, x: Tensor, robust: bool = True,
 
     One forward-mode pass gives `dv_k/dx` and `dS/dx`: along the `n` coordinate axes when
     `full_jacobian` (so `field_jac` is the full `(B, F, n, n)`), else along the `q` columns of
-    `S` only (cheaper; `field_jac` is then `dv_k/dx S P_S^T`, the Jacobian on tangent vectors,
-    which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as
+    `S` only (cheaper; `field_jac` is then `dv_k/dx S (B, F, n, q)`, the Jacobian on tangent
+    vectors, which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as
     `P_S^T (dv/dx S - d_v S)`, equal because `P_S^T S = I_q` identically gives
     `(d_v P_S^T) S = -P_S^T d_v S`; this avoids differentiating through the solve in `P_S`.
     """
@@ -144,17 +144,17 @@ def system_terms(system, x: Tensor, robust: bool = True,
         dirs, coords = torch.eye(n, dtype=x.dtype, device=x.device).expand(B, n, n), fields
     else:
         dirs, coords = S.transpose(1, 2), xi  # fields = S xi: d_v S = sum_j xi_j d_{S e_j} S
-    # jac_v[b, d, k, i] = d v_ki along dirs[b, d];  jac_S[b, d] = d S along dirs[b, d].
-    jac_v, jac_S = _directional(lambda y: (_stack_fields(system, y, robust), system.S(y)), x, dirs)
+    # Direction-major (vmap's layout): jac_v[j, b, k] = d v_k, jac_S[j, b] = d S along dirs[b, j].
+    both = lambda y: (_stack_fields(system, y, robust), system.S(y))  # noqa: E731
+    jac_v, jac_S = vmap(lambda v: jvp(both, (x,), (v,))[1], in_dims=1)(dirs)
     r = dirs.shape[1]
-    dS = (coords @ jac_S.reshape(B, r, n * q)).reshape(B, F, n, q)  # d_vk S
+    P_dS = torch.einsum("bai,jbic->bjac", P_ST, jac_S)  # P_S^T d_dir_j S  (B, r, q, q)
+    P_dS = (coords @ P_dS.reshape(B, r, q * q)).reshape(B, F, q, q)  # P_S^T d_vk S
+    P_J = torch.einsum("bai,jbki->bkaj", P_ST, jac_v)  # P_S^T dv_k/dx [dirs]  (B, F, q, r)
+    field_jac = jac_v.permute(1, 2, 3, 0).contiguous()  # (B, F, n, n) or (B, F, n, q)
     if full_jacobian:
-        field_jac = jac_v.permute(0, 2, 3, 1).contiguous()
-        JS = field_jac @ S.unsqueeze(1)
-    else:
-        JS = jac_v.permute(0, 2, 3, 1)
-        field_jac = JS @ P_ST.unsqueeze(1)
-    S_fields = P_ST.unsqueeze(1) @ (JS - dS)
+        P_J = torch.einsum("bkai,bic->bkac", P_J, S)
+    S_fields = P_J - P_dS
     E_w = system.E_w(x)
     if not robust:
         E_w = torch.zeros_like(E_w)
@@ -287,6 +287,8 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
 
     xdot = _combine(c, terms.fields)
     A = _combine(c, terms.field_jac)
+    if not terms.full_jacobian:
+        A = A @ terms.P_ST  # A S P_S^T: A on tangent vectors, zero on the normal complement
     Acal = _combine(c, terms.S_fields) + terms.E @ (K @ terms.S)
     c_dirs = c if coef is None else (c.unsqueeze(1) @ coef).squeeze(1)  # xdot on the dirs
     Wdot = _sym(torch.einsum("bj,jbpq->bpq", c_dirs, dW_dirs))

@@ -179,6 +179,7 @@ def test_field_terms_match_finite_differences(quad) -> None:
     """S_v = (d_v P_S^T + P_S^T dv/dx) S from differences of P_S^T along v and of v along S e_k."""
     system, _, _, (x, *_) = quad
     terms = system_terms(system, x)
+    tangent = system_terms(system, x, full_jacobian=False)  # along the columns of S only
     fields = torch.cat([system.f(x)[:, :, None], system.B(x), system.B_w(x)], 2)
     S, PST = system.S(x), system.P_S(x).transpose(1, 2)
     for k in range(fields.shape[2]):
@@ -187,6 +188,8 @@ def test_field_terms_match_finite_differences(quad) -> None:
         JS = torch.stack([_fd(field, x, S[:, :, j]) for j in range(system.q)], 2)
         assert _close(terms.S_fields[:, k], dPST @ S + PST @ JS, FD_TOL), k
         assert _close(terms.field_jac[:, k] @ S, JS, FD_TOL), k
+        assert _close(tangent.S_fields[:, k], dPST @ S + PST @ JS, FD_TOL), k
+        assert _close(tangent.field_jac[:, k], JS, FD_TOL), k
 
 
 @pytest.mark.parametrize("robust", [True, False])

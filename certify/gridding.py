@@ -269,6 +269,7 @@ class _Network:
         cell = iv.Interval.from_bounds(lo, hi)[None]
         R = iv.rotation_from_euler(cell[..., 3:6])
         theta, dtheta = self.theta(self.inputs(cell[..., 0:3], R), dz)
+
         def norm(t: iv.Interval) -> float:
             return float(iv.round_up(torch.linalg.vector_norm(iv.max_deviation(t, 0.0 * t.mid))))
 
@@ -310,6 +311,8 @@ class _Condition:
 
     threshold: float
     strict: bool  # counterexample when lambda_max >= threshold (True) or > threshold (False)
+    lipschitz: float  # global Lipschitz constant of xi -> matrix in the w-norm (fallback)
+    name: str
 
     def limits(self) -> tuple[float, float]:
         """Floats `lo <= threshold <= hi` of the exact threshold (0, or 1/m_low rounded): a
@@ -320,8 +323,6 @@ class _Condition:
             return 0.0, 0.0
         return (float(torch.nextafter(t, torch.tensor(-math.inf, dtype=_DT))),
                 float(torch.nextafter(t, torch.tensor(math.inf, dtype=_DT))))
-    lipschitz: float
-    name: str
 
     def matrix(self, xi: iv.Value) -> iv.Value:
         raise NotImplementedError
@@ -343,7 +344,9 @@ class _Condition:
         bad = beyond(low)
         if bool(bad.any()):
             point = iv.Interval.point(xi[bad])
-            slack = iv.norm2_upper(iv.max_deviation(self.matrix(point), mats[bad]))
+            dev = iv.max_deviation(self.matrix(point), mats[bad])
+            # exact - mats is symmetric, so |entry (i, j)| <= min(dev_ij, dev_ji)
+            slack = iv.norm2_upper(torch.minimum(dev, dev.transpose(-1, -2)))
             bad[bad.clone()] = beyond(low[bad] - slack)
         return bad
 

@@ -332,12 +332,13 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
 
 def assemble_chunks(system, metric: Metric, controller: ControllerFn, x: Tensor,
                     x_star: Tensor, u_star: Tensor, w: Tensor, lam: Scalar, alpha: Scalar,
-                    mu: Scalar, robust: bool = True, chunk_size: int = 4096,
+                    mu: Scalar, robust: bool = True, chunk_size: int = 2048,
                     full_jacobian: bool = True) -> Iterator[tuple[slice, RCCMBlocks]]:
     """`assemble` on consecutive row chunks: yields `(rows, blocks)` with `rows` a slice of B.
 
-    Memory grows with the chunk (about 20 kB per point in float64 for the quadrotor), so
-    certification of 1e5 points runs chunk by chunk; per-point `(B,)` scalars are sliced too.
+    Peak memory grows with the chunk (measured: about 130 kB per point in float64 for the
+    quadrotor with the paper's networks, so ~270 MB at the default 2048), so certification of
+    1e5 points runs chunk by chunk; per-point `(B,)` scalars are sliced too.
     """
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError(f"chunk_size must be a positive integer, got {chunk_size!r}")

@@ -27,6 +27,7 @@ processed breadth first in vectorized batches. Everything runs in float64 under 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import math
 import signal
@@ -166,7 +167,10 @@ class GridResult:
     """Outcome of a gridding run. Per-leaf arrays (`N` leaves, partition of the box):
     `centres, half_widths (N, 6)` in `xi`, `status (N,)` (`CellStatus` values), `centre_values,
     bounds (N,)` (NaN for cells never evaluated). Counterexamples: `counterexample_xi (K, 6)`,
-    `counterexample_states (K, 15)` (`p = 0`), `counterexample_values (K,)` (lambda_max there).
+    `counterexample_states (K, 15)` (`p = 0`), `counterexample_values (K,)` (lambda_max there),
+    `counterexample_in_domain (K,) bool` when gridding a domain's box: True where a reference
+    state was found that puts the point inside the domain (the box is a superset, so False means
+    "no witness found", not "outside").
     `lipschitz_*` are `bound / ||h||_w` over evaluated cells; `lipschitz_global` the fallback's;
     `interval_tighter_fraction`: share of cells where the local enclosure beat it. `stopped` says
     why the run ended; `cells_per_second` counts cell evaluations over the wall time."""
@@ -196,6 +200,7 @@ class GridResult:
     counterexample_xi: Tensor
     counterexample_states: Tensor
     counterexample_values: Tensor
+    counterexample_in_domain: Tensor | None
     elapsed_s: float
     cells_per_second: float
     stopped: StopReason
@@ -216,6 +221,8 @@ class GridResult:
         out["stopped"] = self.stopped.value
         out["box"] = {"names": list(_NAMES), "low": list(self.box.low), "high": list(self.box.high)}
         out["counterexamples"] = int(self.counterexample_values.numel())
+        inside = self.counterexample_in_domain
+        out["counterexamples_in_domain"] = None if inside is None else int(inside.sum())
         out["worst_counterexample"] = (
             self.counterexample_xi[self.counterexample_values.argmax()].tolist()
             if self.counterexample_values.numel() else None)
@@ -573,7 +580,7 @@ def _batch(cond: _Condition, c: Tensor, h: Tensor, tally: _Tally,
 
 
 def _refine(cond: _Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
-            batch_cells: int, progress: bool) -> GridResult:
+            batch_cells: int, progress: bool, domain: Any = None) -> GridResult:
     """Breadth-first adaptive refinement of the box within the budget (see module docstring)."""
     time_budget_s = _finite(time_budget_s, "time_budget_s")
     for name, value, least in (("max_cells", max_cells, 1), ("batch_cells", batch_cells, 1),
@@ -611,7 +618,35 @@ def _refine(cond: _Condition, box: StateBox, time_budget_s: float, max_cells: in
     for c, h in pending:
         nan = torch.full((len(c),), math.nan, dtype=_DT)
         tally.leaf(c, h, torch.full((len(c),), int(CellStatus.UNCERTIFIED)), nan, nan)
-    return _result(cond, box, tally, time.perf_counter() - start, stopped)
+    result = _result(cond, box, tally, time.perf_counter() - start, stopped)
+    if domain is None:
+        return result
+    inside = _domain_witness(domain, result.counterexample_states, gen)
+    return dataclasses.replace(result, counterexample_in_domain=inside)
+
+
+def _domain_witness(domain: Any, x: Tensor, gen: torch.Generator, tries: int = 64) -> Tensor:
+    """`(K,) bool`: some reference `x*` (attitude error from the clamped zero and `tries - 1`
+    random draws of `err_rpy`, the nearest admissible `v*`, box centres for p, u*, w) makes
+    `domain.contains(x, x*, u*, w)` true for the state `x (K, 15)`."""
+    k = len(x)
+    if k == 0:
+        return torch.zeros(0, dtype=torch.bool)
+    centre = lambda b: 0.5 * (b.tensors(_DT)[0] + b.tensors(_DT)[1])  # noqa: E731
+    e_lo, e_hi = domain.err_rpy.tensors(_DT)
+    err = torch.cat([torch.zeros(1, 3, dtype=_DT).clamp(e_lo, e_hi),
+                     e_lo + (e_hi - e_lo) * torch.rand(tries - 1, 3, generator=gen, dtype=_DT)])
+    rot = x[:, 6:15].reshape(k, 1, 3, 3) @ iv.rotation_from_euler(err).transpose(-1, -2)
+    v_lo, v_hi = domain.ref_vel.tensors(_DT)
+    v_star = (x[:, 3:6] - centre(domain.err_vel)).clamp(v_lo, v_hi)
+    p_star = centre(domain.ref_pos).expand(k, 3)
+    x_star = torch.cat([p_star, v_star], dim=1)[:, None].expand(k, tries, 6)
+    x_star = torch.cat([x_star, rot.reshape(k, tries, 9)], dim=2).reshape(k * tries, 15)
+    states = torch.cat([p_star + centre(domain.err_pos), x[:, 3:15]], dim=1)
+    states = states[:, None].expand(k, tries, 15).reshape(k * tries, 15)
+    u_star = centre(domain.u_star).expand(k * tries, -1)
+    w = centre(domain.w).expand(k * tries, -1)
+    return domain.contains(states, x_star, u_star, w).reshape(k, tries).any(dim=1)
 
 
 def _result(cond: _Condition, box: StateBox, tally: _Tally, elapsed: float,
@@ -638,12 +673,13 @@ def _result(cond: _Condition, box: StateBox, tally: _Tally, elapsed: float,
         max_centre_value=tally.max_value, max_certified_upper=tally.max_upper,
         centres=c, half_widths=h, status=status, centre_values=value, bounds=bound,
         counterexample_xi=cex_xi, counterexample_states=states, counterexample_values=cex_val,
-        elapsed_s=elapsed, cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
+        counterexample_in_domain=None, elapsed_s=elapsed, cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
     )
 
 
-def _as_box(box: Any) -> StateBox:
-    return box if isinstance(box, StateBox) else box_from_domain(box)
+def _as_box(box: Any) -> tuple[StateBox, Any]:
+    """`(StateBox, domain or None)` from a `StateBox` or a `QuadrotorDomain`."""
+    return (box, None) if isinstance(box, StateBox) else (box_from_domain(box), box)
 
 
 def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: float = 600.0,
@@ -653,12 +689,14 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
     decided, after `time_budget_s`, after `max_cells` cell evaluations, or at Ctrl-C (partial
-    result, `stopped` says which). `seed` drives the random probes of failing cells.
+    result, `stopped` says which). `seed` drives the random probes of failing cells (and the
+    domain-membership witnesses of counterexamples when `box` is a domain).
     """
     with torch.no_grad():
-        box = _as_box(box)
-        cond = C1Condition(metric, system, lam, box)
-        return _refine(cond, box, time_budget_s, max_cells, seed, batch_cells, progress)
+        state_box, domain = _as_box(box)
+        cond = C1Condition(metric, system, lam, state_box)
+        return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
+                       domain)
 
 
 def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: float = 600.0,
@@ -667,6 +705,7 @@ def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: flo
     """Certify `lambda_max(W) <= 1/m_low` on the whole `box` (the lower bound `W >= I/m_up`
     holds by construction). Options as in `grid_c1`."""
     with torch.no_grad():
-        box = _as_box(box)
-        cond = MetricCondition(metric, m_low, box)
-        return _refine(cond, box, time_budget_s, max_cells, seed, batch_cells, progress)
+        state_box, domain = _as_box(box)
+        cond = MetricCondition(metric, m_low, state_box)
+        return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
+                       domain)

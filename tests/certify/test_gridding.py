@@ -24,6 +24,7 @@ from certify.gridding import (  # private helpers tested for their tightness cla
     StateBox,
     StopReason,
     _WEIGHTS,
+    _domain_witness,
     _lipschitz_parts,
     _Network,
     box_from_domain,
@@ -259,6 +260,27 @@ def test_counterexamples_need_a_verified_violation() -> None:
     value, err, mats = cond.values(xi)
     assert 0.0 < float(value[0]) < float(err[0]) and float(value[1]) > 0.01
     assert cond.violated(xi, value, err, mats).tolist() == [False, True]
+
+
+def test_domain_counterexamples_get_membership_witnesses() -> None:
+    # Gridding a domain: v_z in [-2.5, 0.5] reaches the violating region (v_z < -1.24); points
+    # found there with small tilt are inside the domain (witness R* = R, zero error).
+    sym = lambda *r: Box(tuple(-v for v in r), tuple(r))  # noqa: E731
+    domain = QuadrotorDomain(
+        ref_pos=sym(1.0, 1.0, 1.0), ref_vel=Box((-0.05, -0.05, -2.4), (0.05, 0.05, 0.4)),
+        ref_rpy=sym(0.1, 0.1, math.pi), err_pos=sym(0.1, 0.1, 0.1), err_vel=sym(0.05, 0.05, 0.1),
+        err_rpy=sym(0.02, 0.02, 0.02), u_star=sym(1.0, 1.0, 1.0, 1.0), w=sym(0, 0, 0, 0, 0, 0))
+    result = grid_c1(_built_metric(), Quadrotor(), LAM, domain, time_budget_s=60,
+                     max_cells=2000, progress=False)
+    assert result.counterexample_in_domain is not None and len(result.counterexample_values) > 0
+    inside = result.counterexample_in_domain
+    assert bool(inside.any())
+    x = result.counterexample_states[inside]
+    assert torch.all(x[:, 5] < -1.2) and torch.all(_built_c1_lambda_max(x[:, 5]) >= 0)
+    far = x[:1].clone()
+    far[:, 3] = 1.0  # v_x = 1 is outside v* + e_v
+    assert not bool(_domain_witness(domain, far, torch.Generator().manual_seed(0)).any())
+    assert result.summary()["counterexamples_in_domain"] == int(inside.sum())
 
 
 def test_metric_upper_bound_certified_and_refuted() -> None:

@@ -673,7 +673,8 @@ def _result(cond: _Condition, box: StateBox, tally: _Tally, elapsed: float,
         max_centre_value=tally.max_value, max_certified_upper=tally.max_upper,
         centres=c, half_widths=h, status=status, centre_values=value, bounds=bound,
         counterexample_xi=cex_xi, counterexample_states=states, counterexample_values=cex_val,
-        counterexample_in_domain=None, elapsed_s=elapsed, cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
+        counterexample_in_domain=None, elapsed_s=elapsed,
+        cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
     )
 
 

@@ -24,9 +24,12 @@ from matplotlib.scale import SymmetricalLogTransform
 from matplotlib.ticker import NullLocator
 
 __all__ = ["ReportFigure", "MissingData", "make_figures", "FIGURE_SPECS", "coverage_image",
-           "histogram_bins"]
+           "histogram_bins", "classify_against_bound", "ROUNDING_RTOL"]
 
 _DPI = 100
+# "At the bound": past it by float64 rounding only. The pipeline accepts 1e-11 relative to the sum
+# of the blocks' norms (certify.gain), which the largest plotted magnitude can undercut ~100-fold.
+ROUNDING_RTOL = 1e-9
 _OK, _BAD, _WARN = "#4878a8", "#cf222e", "#d4a72c"
 _STATUS_COLOURS = ("#2da44e", _WARN, _BAD)  # certified, uncertified, counterexample
 
@@ -127,6 +130,20 @@ def _eigen_panels(data: Mapping[str, Any]) -> list[tuple[str, str, float | None,
             ("w_max_eig", "λmax(W), needs ≤ 1/m_low", bounds.get("upper"), "max")]
 
 
+def classify_against_bound(values: np.ndarray, bound: float | None, side: str,
+                           rtol: float = ROUNDING_RTOL) -> np.ndarray:
+    """`(N,) int` per value: 0 on the required side of `bound`, 1 past it by at most
+    `rtol * max(|values|, |bound|, 1)` (float64 rounding at an active constraint, where the
+    pipeline's tolerance-aware check passes; the 1 covers values that are all ~0, as for a
+    block whose smallest eigenvalue is 0 at every point), 2 past it by more. `side`: "max"
+    (must stay below) or "min" (above); no bound: all 0."""
+    if bound is None:
+        return np.zeros(values.shape, dtype=np.int64)
+    excess = values - bound if side == "max" else bound - values
+    atol = rtol * max(float(np.abs(values).max(initial=0.0)), abs(float(bound)), 1.0)
+    return np.where(excess < 0, 0, np.where(excess <= atol, 1, 2))
+
+
 def eigenvalue_histograms(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
     panels = [(p, arrays.get(p[0])) for p in _eigen_panels(data)]
     if all(v is None for _, v in panels):
@@ -144,10 +161,9 @@ def eigenvalue_histograms(data: Mapping[str, Any], arrays: Mapping[str, np.ndarr
         refs = () if bound is None else (float(bound),)
         scale, linthresh = _scale(values, refs)
         bins = histogram_bins(np.concatenate([values, refs]), scale, linthresh)
-        bad = np.zeros(values.shape, bool) if bound is None else (
-            values > bound if side == "max" else values < bound)
-        ax.hist([values[~bad], values[bad]], bins=bins, stacked=True, log=True,
-                color=[_OK, _BAD], label=["holds", "fails"])
+        kind = classify_against_bound(values, bound, side)
+        ax.hist([values[kind == k] for k in range(3)], bins=bins, stacked=True, log=True,
+                color=[_OK, _WARN, _BAD], label=["holds", "at the bound (rounding)", "fails"])
         if bound is not None:
             ax.axvline(bound, color=_BAD, linestyle="--", linewidth=1.2)
         _apply_scale(ax, scale, linthresh, bins)
@@ -176,7 +192,8 @@ def _distribution_panel(ax: Any, values: np.ndarray, quantiles: Mapping[str, Any
     ax.plot([values[worst]], [1], marker="v", color=_BAD, markersize=9, clip_on=False)
     ax.set_xlabel(label)
     ax.set_ylabel("points (log)")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.set_ylim(top=ax.get_ylim()[1] * 8)  # head room for the legend above the bars
+    ax.legend(fontsize=8, loc="upper left", ncols=3)
 
 
 def gain_distributions(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
@@ -210,6 +227,10 @@ def alpha_of_lambda(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -
     lam_trained = _get(data, "gain", "lambda_trained")
     if lam_trained is not None:
         ax.axvline(lam_trained, color="#888888", linestyle=":", label="trained λ")
+    if _scale(lam, ())[0] == "log":  # positive and spanning more than two decades
+        ax.set_xscale("log")
+    if ok.any() and _scale(alpha[ok], ())[0] == "log":
+        ax.set_yscale("log")
     ax.set_xlabel("λ")
     ax.set_ylabel("α*")
     ax.legend(fontsize=8)
@@ -320,33 +341,45 @@ def tube(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
     return fig
 
 
+def _domain_flags(arrays: Mapping[str, np.ndarray], case: str, length: int) -> np.ndarray:
+    """`(T,)` 0 inside the certified domain, 1 outside, 2 not recorded."""
+    flags = arrays.get(f"sim_{case}_in_domain")
+    if flags is None:
+        return np.full(length, 2)
+    if np.shape(flags) != (length,):
+        raise MissingData(f"sim_{case}_in_domain has shape {np.shape(flags)}, expected ({length},)")
+    return (~np.asarray(flags, bool)).astype(int)
+
+
 def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
     cases = list((_get(data, "simulation", "cases") or {}).keys())
     if not cases:
         raise MissingData("no simulation in this certificate (run `certify run --simulate`)")
     t = np.asarray(_array(arrays, "sim_t"), float)
     devs = [np.asarray(_array(arrays, f"sim_{c}_dev"), float) for c in cases]
-    inside = [np.asarray(_array(arrays, f"sim_{c}_in_domain"), bool) for c in cases]
-    if any(d.shape != t.shape for d in devs + inside):
-        raise MissingData("simulation arrays do not match sim_t in length")
+    if any(d.shape != t.shape for d in devs):
+        raise MissingData("simulated deviations do not match sim_t in length")
+    flags = np.stack([_domain_flags(arrays, c, t.size) for c in cases])
     fig = Figure(figsize=(10, 5.4), dpi=_DPI, layout="constrained")
     ax, strip = fig.subplots(2, 1, sharex=True, height_ratios=(3.2, 1))
-    for case, dev in zip(cases, devs):
-        ax.plot(t, dev, linewidth=1.2, label=case)
-    radius = _get(data, "tube", "asymptotic_radius")
+    colours = itertools.cycle(("#0969da", "#8250df", "#1a7f37", "#bc4c00", "#6e7781"))
+    for case, dev, colour in zip(cases, devs, colours):  # no red: red is the tube
+        ax.plot(t, dev, linewidth=1.2, label=case, color=colour)
+    radius = arrays.get("sim_radius", _get(data, "tube", "asymptotic_radius"))
     if radius is not None:
-        ax.axhline(radius, color=_BAD, linestyle="--", label="tube radius α*·w̄")
-    if "tube_t" in arrays and np.shape(arrays["tube_t"]) == np.shape(arrays.get("tube_bound")):
-        ax.plot(arrays["tube_t"], arrays["tube_bound"], color=_BAD, linewidth=0.9, alpha=0.6,
+        ax.axhline(float(radius), color=_BAD, linestyle="--", label="tube radius α*·w̄")
+    bound_t, bound = ("sim_t", "sim_bound") if "sim_bound" in arrays else ("tube_t", "tube_bound")
+    if bound_t in arrays and np.shape(arrays[bound_t]) == np.shape(arrays.get(bound)):
+        ax.plot(arrays[bound_t], arrays[bound], color=_BAD, linewidth=0.9, alpha=0.6,
                 label="bound with β (benchmark start)")
     ax.set_ylabel("‖z − z*‖")
     _floor_at_zero(ax)
     ax.legend(fontsize=8, ncols=2)
-    strip.imshow(np.stack([~s for s in inside]).astype(int), aspect="auto", origin="upper",
-                 cmap=ListedColormap(["#dafbe1", _BAD]), vmin=0, vmax=1,
-                 extent=(t[0], t[-1], len(cases) - 0.5, -0.5), interpolation="nearest")
+    strip.imshow(flags, aspect="auto", origin="upper", vmin=0, vmax=2,
+                 cmap=ListedColormap(["#dafbe1", _BAD, "#d0d7de"]), interpolation="nearest",
+                 extent=(t[0], t[-1], len(cases) - 0.5, -0.5))
     strip.set_yticks(range(len(cases)), cases, fontsize=8)
-    strip.set_xlabel("t [s]   (red: outside the certified domain)")
+    strip.set_xlabel("t [s]   (red: outside the certified domain; grey: not recorded)")
     return fig
 
 
@@ -354,7 +387,8 @@ FigureBuilder = Callable[[Mapping[str, Any], Mapping[str, np.ndarray]], Figure]
 FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
     ("eigenvalues", "Worst eigenvalue per point and condition",
      "Histograms over the sampled points; the red dashed line is the bound each condition must "
-     "respect, failing points are red.", eigenvalue_histograms),
+     "respect; failing points are red, amber ones lie past the bound by float64 rounding only "
+     "(1e-9 relative: active constraints at the optimum).", eigenvalue_histograms),
     ("gain_distribution", "Distribution of μ0 and α0",
      "The worst point (red) sets the gain; grey lines are the quantiles from certificate.json.",
      gain_distributions),

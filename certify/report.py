@@ -141,19 +141,24 @@ _NOT_APPLICABLE = "—"  # a column that does not apply to a row (null data show
 
 def _row(name: str, kind: CheckKind, checked: Iterable[tuple[Any, str]],
          fraction: Any = _NOT_APPLICABLE, worst: Iterable[tuple[str, Any, str]] = (),
-         where: str = _NOT_APPLICABLE, note: str = "") -> dict:
-    return {"name": name, "kind": kind, "checked": list(checked), "fraction": fraction,
-            "worst": list(worst), "where": where, "note": note}
+         where: str = _NOT_APPLICABLE, note: str = "", join: str = " × ") -> dict:
+    return {"name": name, "kind": kind, "checked": list(checked), "join": join,
+            "fraction": fraction, "worst": list(worst), "where": where, "note": note}
 
 
 def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
     cells = _get(grid, "cells") or {}
-    return _row(name, CheckKind.WORST_CASE_OVER_CELLS, [(cells.get("total"), "cells")],
+    stopped = _get(grid, "stopped")
+    return _row(name, CheckKind.WORST_CASE_OVER_CELLS,
+                [(cells.get(k), f"{k} cells" if k == "counterexample" else k)
+                 for k in ("certified", "uncertified", "counterexample")],
                 _get(grid, "certified_volume_fraction"),
                 [("counterexamples", _get(grid, "counterexamples"), "count")],
-                note=f"fraction is of the box volume; cell bound from "
+                note=f"satisfied = certified share of the box volume; cell bound from "
                      f"{fmt(_get(grid, 'bound', 'tightest'), 'sci')} to "
-                     f"{fmt(_get(grid, 'bound', 'loosest'), 'sci')}")
+                     f"{fmt(_get(grid, 'bound', 'loosest'), 'sci')}"
+                     + ("" if stopped is None else f"; refinement stopped: {stopped}"),
+                join=" + ")
 
 
 def _condition_rows(data: Mapping[str, Any]) -> list[dict]:

@@ -105,6 +105,8 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
     alpha_lam[-1] = np.nan  # Ccm fails at the largest rate
     return {
         "lambda": 1.5, "alpha_star": alpha_star, "mu_star": mu_star, "scale_c": c,
+        "status": "passing_subset" if violated else "ok",
+        "status_hint": "synthetic closed-form status hint",
         "alpha_sdp": alpha_star * (1 + 3e-8), "mu_sdp": mu_star * (1 - 2e-8),
         "scale_c_sdp": c * (1 + 1e-8), "sdp_status": "optimal", "sdp_verified": True,
         "sdp_seconds": 4.25, "sdp_active_points": 12,
@@ -126,7 +128,9 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
 
 def _simulation(alpha: float, wbar: float, rng: np.random.Generator) -> tuple[dict, dict]:
     t = np.arange(0.0, 15.0, 0.01)
-    arrays, cases = {"sim_t": t}, {}
+    arrays = {"sim_t": t, "sim_radius": np.float64(alpha * wbar),  # what `certify run` adds
+              "sim_bound": np.sqrt(alpha**2 * wbar**2 + 0.75 * np.exp(-3.0 * t))}
+    cases = {}
     for k, case in enumerate(SIM_CASES):
         dev = (0.3 + 0.15 * k) * np.exp(-0.4 * t) + 0.05 * (k + 1) + 0.01 * rng.random(t.size)
         inside = np.ones(t.size, dtype=bool)
@@ -164,6 +168,7 @@ def make_certificate(verdict: str = "CERTIFIED_ON_SAMPLES", *, n: int = 400,
     data = {
         "schema_version": 1, "verdict": verdict,
         "verdict_hint": "synthetic hint: " + ("a condition failed" if violated else "all held"),
+        "failures": ["Ccm < 0 fails at 3 of the sampled points"] if violated else [],
         "checkpoint_sha256": "ab12" * 16,
         "checkpoint": {"path": "checkpoints/quad_rccm.pt", "name": "quad_rccm",
                        "system": "quadrotor", "robust": True, "tangent_scale": "unit",

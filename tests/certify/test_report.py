@@ -21,8 +21,8 @@ from matplotlib.scale import SymmetricalLogTransform
 from PIL import Image
 
 from certify import cli_report, figures
-from certify.figures import (FIGURE_SPECS, MissingData, ReportFigure, coverage_image,
-                             histogram_bins, make_figures)
+from certify.figures import (FIGURE_SPECS, MissingData, ReportFigure, classify_against_bound,
+                             coverage_image, histogram_bins, make_figures)
 from certify.report import SECTIONS, fmt, render_documents, render_report
 from rccm_verify.errors import InputError
 from tests.certify.report_fixtures import make_certificate, write_certificate
@@ -161,6 +161,13 @@ def test_violated_renders_red_banner_and_worst_points(violated: Path) -> None:
     assert "it does not apply" in md and "it does not apply" in html
 
 
+def test_violated_lists_the_failed_checks(violated: Path) -> None:
+    md, html = _texts(violated)
+    failure = json.loads((violated / "certificate.json").read_text("utf-8"))["failures"][0]
+    assert f"Failed checks:\n- {failure}\n" in md
+    assert f'<ul class="failures">\n<li>{html_lib.escape(failure)}</li>' in html
+
+
 def test_certified_renders_green_banner(certified: Path) -> None:
     md, html = _texts(certified)
     assert '<div class="banner certified"' in html and "banner violated" not in html
@@ -219,11 +226,47 @@ def test_missing_npz_gives_notes_and_removes_stale_pngs(tmp_path: Path, certifie
     assert "<img " not in html and list((root / "figures").glob("*.png")) == []
 
 
+def test_tube_numbers_are_in_the_domain_section(certified: Path) -> None:
+    md, html = _texts(certified)
+    tube = json.loads((certified / "certificate.json").read_text("utf-8"))["tube"]
+    row = (f"| {tube['wbar']:.4g} | {tube['asymptotic_radius']:.4g} | "
+           f"{tube['default']['beta']:.4g} | {tube['default']['energy']:.4g} |")
+    assert row in md.split("## 6.")[1].split("## 7.")[0]
+    assert "Random initial errors (1 geodesics), β: [0.45]" in md
+    assert "<caption>Tracking tube" in html.split('id="domain"')[1]
+
+
+def test_simulation_figure_uses_the_recorded_radius_and_greys_missing_flags() -> None:
+    data, arrays = make_certificate(CERTIFIED)
+    arrays["sim_radius"] = np.float64(1.25)
+    del arrays["sim_rccm_in_domain"]
+    fig = figures.simulation(data, arrays)
+    radius = [line for line in fig.axes[0].get_lines() if line.get_label().startswith("tube")]
+    assert radius[0].get_ydata()[0] == 1.25
+    strip = np.asarray(fig.axes[1].images[0].get_array())
+    inside = arrays["sim_ccm_in_domain"]
+    assert (strip[0] == 2).all() and (strip[3] == (~inside).astype(int)).all()
+
+
+def test_classify_against_bound_separates_rounding_from_failure() -> None:
+    values = np.array([-1.0, -1e-3, 0.0, 5e-10, 2e-9, 0.3])
+    assert classify_against_bound(values, 0.0, "max").tolist() == [0, 0, 1, 1, 2, 2]
+    assert classify_against_bound(-values, 0.0, "min").tolist() == [0, 0, 1, 1, 2, 2]
+    big = np.array([-1e3, 5e-7, 2e-6])  # the band scales with the magnitudes: 1e-9 * 1e3
+    assert classify_against_bound(big, 0.0, "max").tolist() == [0, 1, 2]
+    assert classify_against_bound(np.array([0.1 - 1e-12, 0.2]), 0.1, "min").tolist() == [1, 0]
+    assert classify_against_bound(values, None, "max").tolist() == [0] * 6
+
+
 def test_eigenvalue_histogram_marks_failing_points_red() -> None:
     data, arrays = make_certificate(VIOLATED)
+    arrays["r1_max_eig"][:2] = [1e-16, 0.0]  # an active R1 at the optimum: rounding, amber
     fig = figures.eigenvalue_histograms(data, arrays)
+    r1_holds, r1_rounding, r1_fails = fig.axes[1].containers[:3]
+    assert sum(p.get_height() for p in r1_rounding) == 2
+    assert sum(p.get_height() for p in r1_fails) == 0
     ccm_axis = fig.axes[0]
-    holds, fails = ccm_axis.containers[:2]
+    holds, _, fails = ccm_axis.containers[:3]
     assert sum(p.get_height() for p in fails) == int((arrays["ccm_max_eig"] >= 0).sum()) == 3
     assert sum(p.get_height() for p in holds) == int((arrays["ccm_max_eig"] < 0).sum())
     assert all(p.get_facecolor()[:3] == pytest.approx((0xcf / 255, 0x22 / 255, 0x2e / 255))
@@ -238,6 +281,18 @@ def test_gain_distribution_marks_the_worst_point() -> None:
     assert f"worst point #{data['gain']['argmax_mu0']}" in labels
     worst = [line for line in ax.get_lines() if line.get_label().startswith("worst")][0]
     assert worst.get_xdata()[0] == pytest.approx(data["gain"]["U0"], rel=1e-12)
+
+
+def test_alpha_of_lambda_uses_log_axes_only_for_wide_ranges() -> None:
+    data, arrays = make_certificate(CERTIFIED)
+    ax = figures.alpha_of_lambda(data, arrays).axes[0]
+    assert (ax.get_xscale(), ax.get_yscale()) == ("linear", "linear")  # 0.5..3, 1.7..2.9
+    arrays["lambda_grid"] = np.geomspace(1e-5, 0.12, 11)
+    arrays["alpha_of_lambda"] = np.geomspace(700.0, 14.0, 11)
+    ax = figures.alpha_of_lambda(data, arrays).axes[0]
+    assert (ax.get_xscale(), ax.get_yscale()) == ("log", "linear")  # alpha spans < 100x
+    arrays["alpha_of_lambda"][-1] = 6600.0
+    assert figures.alpha_of_lambda(data, arrays).axes[0].get_yscale() == "log"
 
 
 def test_tube_figure_is_not_clipped_at_the_top() -> None:

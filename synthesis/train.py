@@ -66,8 +66,11 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
                generator: torch.Generator | None = None) -> tuple[LossTerms, RCCMBlocks]:
     """Assemble the blocks at `batch` and evaluate the (R)CCM loss (`cfg.loss`, or `estimator`)."""
     r = cfg.rccm
+    # full_jacobian=False: derivatives along tangent directions only; every condition block
+    # is unchanged (only `A` is restricted to tangent vectors, and no loss uses `A`).
     blocks = assemble(system, model.metric, model.controller, batch.x, batch.x_star,
-                      batch.u_star, batch.w, r.lam, model.alpha, model.mu, robust=r.robust)
+                      batch.u_star, batch.w, r.lam, model.alpha, model.mu, robust=r.robust,
+                      full_jacobian=False)
     kw = {"m_low": r.m_low, "margin": cfg.loss.margin, "estimator": estimator or cfg.loss.estimator,
           "num_dirs": cfg.loss.num_dirs, "generator": generator}
     if r.robust:

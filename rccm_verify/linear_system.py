@@ -69,7 +69,8 @@ class LinearSystem(ControlAffineSystem):
             raise SystemParamsError("LinearSystem.B must have full column rank")
         self.n = self.q = n
         self.m, self.p, self.l = m, p, l  # noqa: E741
-        self._mats = {**mats, "E_perp": U[:, m:].contiguous(), "I": torch.eye(n, dtype=torch.float64)}
+        eye = torch.eye(n, dtype=torch.float64)
+        self._mats = {**mats, "E_perp": U[:, m:].contiguous(), "I": eye}
         self._cache: dict[tuple[str, torch.dtype, torch.device], Tensor] = {}
 
     def __repr__(self) -> str:
@@ -163,7 +164,8 @@ def _from_params(params: Mapping[str, Any]) -> LinearSystem:
     unknown = sorted(set(params) - set(_NAMES))
     missing = [k for k in _NAMES if k not in params]
     if unknown:
-        raise SystemParamsError(f"unknown linear-system parameter {unknown[0]!r} (known: A, B, Bw, C, D)")
+        raise SystemParamsError(
+            f"unknown linear-system parameter {unknown[0]!r} (known: A, B, Bw, C, D)")
     if missing:
         raise SystemParamsError(f"linear system needs parameter {missing[0]!r} (A, B, Bw, C, D)")
     return LinearSystem(**{k: params[k] for k in _NAMES})

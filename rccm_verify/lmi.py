@@ -42,8 +42,9 @@ class SystemTerms:
     `fields (B, F, n)`: `f, b_1..b_m[, b_w1..b_wp]` (`F = 1 + m [+ p]`, the `b_w` only when
     `robust`); `xi (B, F, q) = P_S^T fields` (their intrinsic coordinates, `fields = S xi`);
     `field_jac`: `dv_k/dx (B, F, n, n)` if `full_jacobian`, else `dv_k/dx S (B, F, n, q)`;
-    `S_fields (B, F, q, q)`: `S_vk`; `perp_S_fields (B, F, q-m, q)`: `E_perp^T S_vk`; `S (B, n, q)`, `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`,
-    `E_w (B, q, p)` (zero when not `robust`), `E_perp (B, q, q - m)`.
+    `S_fields (B, F, q, q)`: `S_vk`; `perp_S_fields (B, F, q-m, q)`: `E_perp^T S_vk`;
+    `S (B, n, q)`, `P_ST (B, q, n)` (`P_S^T`), `E (B, q, m)`, `E_w (B, q, p)` (zero when not
+    `robust`), `E_perp (B, q, q - m)`.
     """
 
     x: Tensor
@@ -130,8 +131,8 @@ def system_terms(system, x: Tensor, robust: bool = True,
     One forward-mode pass gives `dv_k/dx` and `dS/dx`: along the `n` coordinate axes when
     `full_jacobian` (so `field_jac` is the full `(B, F, n, n)`), else along the `q` columns of
     `S` only (cheaper; `field_jac` is then `dv_k/dx S (B, F, n, q)`, the Jacobian on tangent
-    vectors, which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as
-    `P_S^T (dv/dx S - d_v S)`, equal because `P_S^T S = I_q` identically gives
+    vectors, which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is
+    evaluated as `P_S^T (dv/dx S - d_v S)`, equal because `P_S^T S = I_q` identically gives
     `(d_v P_S^T) S = -P_S^T d_v S`; this avoids differentiating through the solve in `P_S`.
     """
     _check_state_batch(system, x, "x")
@@ -171,7 +172,8 @@ def _controller_and_gain(controller: ControllerFn, x: Tensor, x_star: Tensor,
     """`u (B, m)` and `K = du/dx (B, m, n)`: one reverse pass per row, batched by vmap."""
     u, pullback = vjp(lambda y: controller(y, x_star, u_star), x)
     if u.shape != (x.shape[0], m):
-        raise InputError(f"controller must return (B, m) = {(x.shape[0], m)}, got {tuple(u.shape)}")
+        raise InputError(
+            f"controller must return (B, m) = {(x.shape[0], m)}, got {tuple(u.shape)}")
     rows = torch.eye(m, dtype=u.dtype, device=u.device).unsqueeze(1).expand(m, *u.shape)
     (K,) = vmap(pullback)(rows)
     return u, K.movedim(0, 1)
@@ -216,7 +218,8 @@ def _metric_and_derivatives(metric: Metric, x: Tensor, dirs: Tensor,
     """
     W, dW = vmap(lambda v: jvp(metric, (x,), (v,)), in_dims=1, out_dims=(None, 0))(dirs)
     if W.shape != (x.shape[0], q, q):
-        raise InputError(f"metric must return (B, q, q) = {(x.shape[0], q, q)}, got {tuple(W.shape)}")
+        raise InputError(
+            f"metric must return (B, q, q) = {(x.shape[0], q, q)}, got {tuple(W.shape)}")
     return _sym(W), dW
 
 
@@ -274,7 +277,8 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
     elif (terms.robust != robust or terms.full_jacobian != full_jacobian
           or terms.x.shape != x.shape or not torch.equal(terms.x, x)):
         raise InputError("terms were computed for other points or other robust/full_jacobian flags")
-    lam_, alpha_, mu_ = (_as_scalar(v, k, x) for v, k in ((lam, "lam"), (alpha, "alpha"), (mu, "mu")))
+    lam_, alpha_, mu_ = (_as_scalar(v, k, x)
+                         for v, k in ((lam, "lam"), (alpha, "alpha"), (mu, "mu")))
     if bool((alpha_ <= 0).any()):
         raise InputError("alpha must be positive")
     B, q, m, p = x.shape[0], system.q, system.m, system.p

@@ -30,10 +30,12 @@ def system() -> LinearSystem:
 
 
 def test_dimensions_and_shapes(system: LinearSystem) -> None:
-    assert (system.name, system.n, system.q, system.m, system.p, system.l) == ("linear", N, N, M, P, L)
+    dims = (system.name, system.n, system.q, system.m, system.p, system.l)
+    assert dims == ("linear", N, N, M, P, L)
     x, u = torch.randn(7, N), torch.randn(7, M)
     shapes = {
-        "f": (system.f(x), (7, N)), "B": (system.B(x), (7, N, M)), "B_w": (system.B_w(x), (7, N, P)),
+        "f": (system.f(x), (7, N)), "B": (system.B(x), (7, N, M)),
+        "B_w": (system.B_w(x), (7, N, P)),
         "g": (system.g(x, u), (7, L)), "C": (system.C(x, u), (7, L, N)),
         "D": (system.D(x, u), (7, L, M)), "S": (system.S(x), (7, N, N)),
         "P_S": (system.P_S(x), (7, N, N)), "E": (system.E(x), (7, N, M)),

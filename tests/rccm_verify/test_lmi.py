@@ -183,7 +183,9 @@ def test_field_terms_match_finite_differences(quad) -> None:
     fields = torch.cat([system.f(x)[:, :, None], system.B(x), system.B_w(x)], 2)
     S, PST = system.S(x), system.P_S(x).transpose(1, 2)
     for k in range(fields.shape[2]):
-        field = lambda y: torch.cat([system.f(y)[:, :, None], system.B(y), system.B_w(y)], 2)[:, :, k]  # noqa: E731,E501
+        def field(y: torch.Tensor, k: int = k) -> torch.Tensor:
+            return torch.cat([system.f(y)[:, :, None], system.B(y), system.B_w(y)], 2)[:, :, k]
+
         dPST = _fd(lambda y: system.P_S(y).transpose(1, 2), x, fields[:, :, k])
         JS = torch.stack([_fd(field, x, S[:, :, j]) for j in range(system.q)], 2)
         assert _close(terms.S_fields[:, k], dPST @ S + PST @ JS, FD_TOL), k
@@ -341,18 +343,21 @@ def _functional(blocks: RCCMBlocks, seed: int = 11) -> torch.Tensor:
     total = 0.0
     for name in BLOCK_NAMES:
         t = getattr(blocks, name)
-        total = total + (t * torch.randn(t.shape, generator=g, dtype=torch.float64).to(t.dtype)).sum()
+        weights = torch.randn(t.shape, generator=g, dtype=torch.float64).to(t.dtype)
+        total = total + (t * weights).sum()
     return total
 
 
-def test_gradients_reach_parameters_and_match_finite_difference() -> None:
+@pytest.mark.parametrize("full_jacobian", [True, False])
+def test_gradients_reach_parameters_and_match_finite_difference(full_jacobian: bool) -> None:
     system = Quadrotor()
-    metric, controller = _quad_nets(system, seed=8)
+    metric, controller = _quad_nets(system, seed=8, metric_inputs=tuple(range(3, 15)))
     pts = _quad_points(6, seed=9)
     alpha = torch.tensor(ALPHA, requires_grad=True)
 
     def loss() -> torch.Tensor:
-        return _functional(assemble(system, metric, controller, *pts, LAM, alpha, MU))
+        return _functional(assemble(system, metric, controller, *pts, LAM, alpha, MU,
+                                    full_jacobian=full_jacobian))
 
     loss().backward()
     params = [*metric.parameters(), *controller.parameters(), alpha]
@@ -387,7 +392,8 @@ def test_float32_matches_float64_including_gradients() -> None:
         assert _close(t32.double(), getattr(b64, name).detach(), 1e-4), name
     _functional(b64).backward()
     _functional(b32).backward()
-    for p64, p32 in zip([*m64.parameters(), *c64.parameters()], [*m32.parameters(), *c32.parameters()]):
+    params64 = [*m64.parameters(), *c64.parameters()]
+    for p64, p32 in zip(params64, [*m32.parameters(), *c32.parameters()]):
         assert float((p32.grad.double() - p64.grad).norm()) <= 1e-3 * float(p64.grad.norm()) + 1e-6
 
 
@@ -442,4 +448,5 @@ def test_bad_inputs_raise_input_error(quad) -> None:
     with pytest.raises(InputError, match="controller must return"):
         assemble(system, metric, lambda a, b, c: c[:, :3], x, xs, us, w, LAM, ALPHA, MU)
     with pytest.raises(InputError, match="chunk_size"):
-        next(assemble_chunks(system, metric, controller, x, xs, us, w, LAM, ALPHA, MU, chunk_size=0))
+        next(assemble_chunks(system, metric, controller, x, xs, us, w, LAM, ALPHA, MU,
+                             chunk_size=0))

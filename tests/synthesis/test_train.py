@@ -42,6 +42,24 @@ def test_stream_seeds_are_distinct_and_reproducible() -> None:
     assert len(seeds) == 10 and stream_seed(3, 2, 7) == stream_seed(3, 2, 7)
 
 
+def test_training_blocks_equal_the_full_jacobian_assembly() -> None:
+    """batch_loss assembles with full_jacobian=False; the condition blocks must not change."""
+    from rccm_verify.lmi import assemble
+    from synthesis.train import batch_loss
+
+    cfg, system = _tiny(), make_system("quadrotor", {})
+    model = build_model(cfg, system, 0)
+    batch = make_datasets(cfg)[1]
+    _, lean = batch_loss(model, system, batch, cfg)
+    full = assemble(system, model.metric, model.controller, *batch, cfg.rccm.lam, model.alpha,
+                    model.mu, robust=True, full_jacobian=True)
+    for name in ("W", "Ccm", "R1", "R2", "C1", "C2", "C3"):
+        ref = getattr(full, name)
+        # float32, different contraction order: ~1e3 roundings of 6e-8 relative to the scale
+        torch.testing.assert_close(getattr(lean, name), ref, rtol=0,
+                                   atol=1e-4 * float(ref.abs().max()), msg=name)
+
+
 def test_training_and_validation_sets_differ() -> None:
     train_set, val_set = make_datasets(_tiny())
     assert train_set.x.dtype == torch.float32

@@ -134,6 +134,7 @@ def _grid(gr: Any) -> dict[str, Any] | None:
     return {
         "certified_volume_fraction": s["certified_volume_fraction"],
         "counterexamples": s["counterexamples"],
+        "counterexamples_in_domain": s.get("counterexamples_in_domain"),
         "cells": {"certified": s["n_certified"], "uncertified": s["n_uncertified"],
                   "counterexample": s["n_counterexample"], "evaluated": s["n_evaluated"]},
         "bound": {"tightest": s["bound_min"], "loosest": s["bound_max"]},

@@ -47,6 +47,7 @@ from rccm_verify.errors import InputError
 __all__ = [
     "StateBox",
     "box_from_domain",
+    "error_angle_bound",
     "CellStatus",
     "StopReason",
     "GridResult",
@@ -87,18 +88,42 @@ class StateBox:
         return torch.tensor(self.low, dtype=_DT), torch.tensor(self.high, dtype=_DT)
 
 
+def error_angle_bound(err_lo: Any, err_hi: Any) -> float:
+    """Upper bound of the rotation angle of `R_e = Rz(c) Ry(b) Rx(a)` over the error box.
+
+    With half-angle cosines/sines the quaternion's scalar part is
+    `w = ca cb cc + sa sb sc`, so `|w| >= prod cos(A_i / 2) - prod sin(A_i / 2)` with `A_i` the
+    largest |angle| of each axis (each <= pi), and the angle is `2 acos|w|`. The triangle
+    inequality `sum A_i` is a second bound; the smaller one is returned.
+    """
+    amax = [min(max(abs(a), abs(b)), math.pi) for a, b in zip(err_lo, err_hi)]
+    lower_w = math.prod(math.cos(a / 2) for a in amax) - math.prod(math.sin(a / 2) for a in amax)
+    quat = 2.0 * math.acos(min(max(lower_w, 0.0), 1.0))
+    return min(quat, sum(amax), math.pi)
+
+
+def _longitude_widening(theta: float, lat_max: float) -> float:
+    """Largest longitude change of a unit vector moved by angle `theta` while its latitude stays
+    within `+-lat_max` (haversine: `sin(dlon/2) <= sin(theta/2) / cos(lat_max)`); inf if none."""
+    cos_min = math.cos(min(lat_max, 0.5 * math.pi))
+    ratio = math.sin(0.5 * min(theta, math.pi)) / cos_min if cos_min > 0.0 else math.inf
+    return 2.0 * math.asin(ratio) if ratio < 1.0 else math.inf
+
+
 def box_from_domain(domain: Any) -> StateBox:
     """The `xi` box covering every `(v, R)` that `QuadrotorDomain.sample` can produce.
 
     `v = v* + e_v`: `[ref_vel.low + err_vel.low, ref_vel.high + err_vel.high]`. Attitude
-    `R = R* R_e`: the rotation angle of `R_e` is at most `theta = sum_i max|err_rpy_i|` (three
-    elementary rotations, triangle inequality). Roll and pitch of `R` are the spherical coordinates
-    of `b = R^T e3 = (-sin p, cos p sin r, cos p cos r)` (latitude `-p`, longitude `r` about the
-    x axis), and `b = R_e^T b*` lies within angle `theta` of `b*`. Latitude is 1-Lipschitz, so
-    pitch is widened by `theta`; by the haversine formula the longitude moves by at most
-    `2 asin(sin(theta/2) / cos(p_max))`, `p_max` the largest |pitch| of the widened range, so roll
-    is widened by that (full circle if undefined). Yaw is the full circle. A reference pitch box
-    outside `[-pi/2, pi/2]` gives full roll and pitch. Ranges are padded by 1e-12 for rounding.
+    `R = R* R_e`: the rotation angle of `R_e` is at most `theta` (`error_angle_bound`), so every
+    unit vector moves by at most `theta`. Roll and pitch of `R` are the spherical coordinates of
+    `b = R^T e3 = (-sin p, cos p sin r, cos p cos r)` (latitude `-p`, longitude `r` about the x
+    axis), with `b = R_e^T b*`; yaw and pitch are those of `R e1 = (cy cp, sy cp, -sp)`
+    (longitude `y` about the z axis, latitude `-p`), with `R e1 = R* (R_e e1)`. Latitude is
+    1-Lipschitz, so pitch is widened by `theta`; by the haversine formula a longitude moves by
+    at most `2 asin(sin(theta/2) / cos(p_max))`, `p_max` the largest |pitch| of the widened
+    range, so roll and yaw are widened by that (full circle when undefined or wider than 2 pi).
+    A reference pitch box outside `[-pi/2, pi/2]` gives full roll, pitch and yaw. Ranges are
+    padded by 1e-12 for rounding.
     """
     try:
         parts = (domain.ref_vel, domain.err_vel, domain.ref_rpy, domain.err_rpy)
@@ -108,24 +133,21 @@ def box_from_domain(domain: Any) -> StateBox:
     (rv_lo, rv_hi), (ev_lo, ev_hi), (rr_lo, rr_hi), (er_lo, er_hi) = boxes
     v_lo = [a + b for a, b in zip(rv_lo, ev_lo)]
     v_hi = [a + b for a, b in zip(rv_hi, ev_hi)]
-    theta = sum(max(abs(a), abs(b)) for a, b in zip(er_lo, er_hi))
+    theta = error_angle_bound(er_lo, er_hi)
     half_pi, pad = 0.5 * math.pi, 1e-12
     full = (-math.pi - pad, math.pi + pad)
     if rr_lo[1] < -half_pi or rr_hi[1] > half_pi:
-        pitch, roll = (-half_pi - pad, half_pi + pad), full
-    else:
-        pitch = (max(rr_lo[1] - theta, -half_pi) - pad, min(rr_hi[1] + theta, half_pi) + pad)
-        cos_min = math.cos(min(max(abs(pitch[0]), abs(pitch[1])), half_pi))
-        ratio = math.sin(0.5 * min(theta, math.pi)) / cos_min if cos_min > 0.0 else math.inf
-        if ratio >= 1.0:
-            roll = full
-        else:
-            delta = 2.0 * math.asin(ratio) + pad
-            roll = (rr_lo[0] - delta, rr_hi[0] + delta)
-            roll = full if roll[1] - roll[0] >= 2.0 * math.pi else roll
-    low = (*v_lo, roll[0], pitch[0], full[0])
-    high = (*v_hi, roll[1], pitch[1], full[1])
-    return StateBox(low, high)
+        return StateBox((*v_lo, full[0], -half_pi - pad, full[0]),
+                        (*v_hi, full[1], half_pi + pad, full[1]))
+    pitch = (max(rr_lo[1] - theta, -half_pi) - pad, min(rr_hi[1] + theta, half_pi) + pad)
+    delta = _longitude_widening(theta, max(abs(pitch[0]), abs(pitch[1]))) + pad
+
+    def widen(axis: int) -> tuple[float, float]:
+        lo, hi = rr_lo[axis] - delta, rr_hi[axis] + delta
+        return full if not math.isfinite(delta) or hi - lo >= 2.0 * math.pi else (lo, hi)
+
+    roll, yaw = widen(0), widen(2)
+    return StateBox((*v_lo, roll[0], pitch[0], yaw[0]), (*v_hi, roll[1], pitch[1], yaw[1]))
 
 
 class CellStatus(enum.IntEnum):

@@ -203,9 +203,9 @@ def _run_optional_stages(result: CertifyResult, ccm_path: str | None) -> None:
 
     config, ckpt, timings = result.config, result.ckpt, result.timings
     if config.grid:
-        from certify.gridding import box_from_domain, grid_c1, grid_metric_upper
+        from certify.gridding import grid_c1, grid_metric_upper
 
-        box = box_from_domain(result.domain)
+        box = result.domain  # gridded on box_from_domain(domain); counterexamples get witnesses
         t0 = time.perf_counter()
         result.c1_grid = grid_c1(ckpt.metric, ckpt.system, result.gain.lam, box,
                                  time_budget_s=config.grid_time_s, seed=config.seed,

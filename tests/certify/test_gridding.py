@@ -28,6 +28,7 @@ from certify.gridding import (  # private helpers tested for their tightness cla
     _lipschitz_parts,
     _Network,
     box_from_domain,
+    error_angle_bound,
     grid_c1,
     grid_metric_upper,
 )
@@ -335,9 +336,12 @@ def test_box_from_domain_covers_sampled_states() -> None:
         err_vel=sym(0.2, 0.2, 0.2), err_rpy=sym(0.2, 0.1, 0.3), u_star=sym(1.0, 1.0, 1.0, 1.0),
         w=sym(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     box = box_from_domain(domain)
-    assert box.low[4] == pytest.approx(-0.9, abs=1e-9)  # pitch widened by 0.2 + 0.1 + 0.3
-    assert box.high[4] == pytest.approx(1.1, abs=1e-9)
+    theta = error_angle_bound((-0.2, -0.1, -0.3), (0.2, 0.1, 0.3))
+    assert theta < 0.6  # tighter than the triangle inequality 0.2 + 0.1 + 0.3
+    assert box.low[4] == pytest.approx(-0.3 - theta, abs=1e-9)  # pitch widened by theta
+    assert box.high[4] == pytest.approx(0.5 + theta, abs=1e-9)
     assert box.low[3] > -math.pi and box.high[3] < math.pi  # roll range is finite here
+    assert box.high[5] - box.low[5] < 2 * math.pi  # and so is yaw
     x = domain.sample(20000, torch.Generator().manual_seed(9)).x
     rpy = to_euler(x[:, 6:15].reshape(-1, 3, 3))
     lo, hi = box.tensors()
@@ -347,6 +351,23 @@ def test_box_from_domain_covers_sampled_states() -> None:
     assert torch.all(shifted <= hi[3:])
     exact = box_from_domain(QuadrotorDomain(**{**domain.boxes(), "err_rpy": sym(0.0, 0.0, 0.0)}))
     assert exact.low[3:5] == pytest.approx((-0.4, -0.3), abs=1e-9)
+
+
+def test_error_angle_bound_is_never_below_sampled_angles() -> None:
+    """Against the angle of the actual rotations (scipy, independent of so3) on a dense sample
+    including the box corners."""
+    from scipy.spatial.transform import Rotation
+
+    for amax in ((0.3, 0.3, 0.3), (0.2, 0.1, 0.3), (1.0, 0.5, 2.0), (3.0, 3.0, 3.0)):
+        gen = torch.Generator().manual_seed(4)
+        u = torch.rand(20000, 3, generator=gen, dtype=torch.float64) * 2 - 1
+        corners = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                                for sz in (-1, 1)], dtype=torch.float64)
+        rpy = torch.cat([u, corners]) * torch.tensor(amax, dtype=torch.float64)
+        angles = Rotation.from_euler("ZYX", rpy.flip(-1).numpy()).magnitude()
+        bound = error_angle_bound(tuple(-a for a in amax), amax)
+        assert angles.max() <= bound + 1e-12
+        assert bound <= sum(amax) + 1e-12
 
 
 def test_box_from_domain_large_pitch_gives_full_attitude() -> None:

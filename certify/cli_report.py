@@ -23,7 +23,8 @@ def main(args: argparse.Namespace) -> int:
     if not out_dir.is_dir():
         raise InputError(f"{out_dir} is not a directory")
     paths = render_report(out_dir)
-    print(f"{paths.verdict.value}: wrote {paths.markdown}, {paths.html} and {len(paths.figures)} figures")
+    print(f"{paths.verdict.value}: wrote {paths.markdown}, {paths.html} and "
+          f"{len(paths.figures)} figures")
     for name, note in paths.notes.items():
         print(f"  figure {name} not drawn: {note}")
     return 0

@@ -398,8 +398,8 @@ FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
      "2-D projections over pairs of the six grid coordinates: colour is the certified share of "
      "the cell volume above each pixel (green all certified, amber none); red marks pixels "
      "with a counterexample cell above them.", grid_coverage),
-    ("tube", "Certified tube", "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.",
-     tube),
+    ("tube", "Certified tube",
+     "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.", tube),
     ("simulation", "Simulated output deviations",
      "‖z − z*‖ of each case against the tube; the strip marks when a trajectory leaves the "
      "certified domain.", simulation),

@@ -131,6 +131,17 @@ def test_numbers_formatted_with_stated_precision() -> None:
         assert "1.2345678" not in text and "0.000123456" not in text  # no raw floats leak
 
 
+def test_user_text_is_escaped_in_both_documents() -> None:
+    data, _ = make_certificate(CERTIFIED)
+    data["checkpoint"]["name"] = "<script>alert(1)</script>"
+    data["command"] = "certify run `a` | tee log"
+    data["settings"]["note"] = "a | b"
+    md, html = render_documents(data, _note_only_figures())
+    assert "<script" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+    assert "``certify run `a` | tee log``" in md  # a code span that survives the backticks
+    assert "| note | a \\| b |" in md  # a pipe inside a table cell is escaped
+
+
 def test_scenario_statement_in_words_and_numbers(certified: Path) -> None:
     md, html = _texts(certified)
     data = json.loads((certified / "certificate.json").read_text("utf-8"))
@@ -161,10 +172,14 @@ def test_violated_renders_red_banner_and_worst_points(violated: Path) -> None:
     assert "it does not apply" in md and "it does not apply" in html
 
 
+def _verdict_hint(root: Path) -> str:
+    return json.loads((root / "certificate.json").read_text("utf-8"))["verdict_hint"]
+
+
 def test_violated_lists_the_failed_checks(violated: Path) -> None:
     md, html = _texts(violated)
     failure = json.loads((violated / "certificate.json").read_text("utf-8"))["failures"][0]
-    assert f"Failed checks:\n- {failure}\n" in md
+    assert f"> **VIOLATED**: {_verdict_hint(violated)}\n>\n> Failed checks:\n> - {failure}\n" in md
     assert f'<ul class="failures">\n<li>{html_lib.escape(failure)}</li>' in html
 
 

@@ -146,6 +146,20 @@ def _grid(gr: Any) -> dict[str, Any] | None:
     }
 
 
+def _metric_grid(res: CertifyResult) -> dict[str, Any] | None:
+    """The metric-bound gridding, or the weight-only global bound when that already suffices."""
+    bound = res.metric_global_bound
+    if res.metric_grid is None and bound is not None and bound <= 1.0 / res.ckpt.m_low:
+        return {"method": "global bound from the weights (tanh saturation)",
+                "certified_volume_fraction": 1.0, "counterexamples": 0,
+                "global_bound": bound, "threshold": 1.0 / res.ckpt.m_low}
+    out = _grid(res.metric_grid)
+    if out is not None:
+        out["method"] = "gridding"
+        out["global_bound"] = bound
+    return out
+
+
 def _worst_points(res: CertifyResult) -> list[dict[str, Any]]:
     eig = res.checks.ccm_max_eig
     idx = torch.argsort(eig, descending=True)[:N_WORST]
@@ -169,7 +183,7 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": command, "gain": _gain(res), "points": _points(res),
         "vertices": _vertices(res), "scenario": res.scenario,
-        "c1_grid": _grid(res.c1_grid), "metric_grid": _grid(res.metric_grid),
+        "c1_grid": _grid(res.c1_grid), "metric_grid": _metric_grid(res),
         "tube": res.tube,
         "simulation": None if res.simulation is None else res.simulation,
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),

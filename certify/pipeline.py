@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from certify.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
+from certify.metric_bound import metric_saturation_bound
 from certify.gain_stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
@@ -67,6 +68,7 @@ class CertifyResult:
     tube: dict[str, Any] | None = None
     simulation: Any = None
     simulation_arrays: dict[str, Any] | None = None
+    metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -212,9 +214,11 @@ def _run_optional_stages(result: CertifyResult, ccm_path: str | None) -> None:
                                  progress=config.progress)
         timings["c1_grid"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        result.metric_grid = grid_metric_upper(ckpt.metric, ckpt.m_low, box,
-                                               time_budget_s=config.metric_grid_time_s,
-                                               seed=config.seed, progress=config.progress)
+        result.metric_global_bound = metric_saturation_bound(ckpt.metric)
+        if not result.metric_global_bound <= 1.0 / ckpt.m_low:
+            result.metric_grid = grid_metric_upper(ckpt.metric, ckpt.m_low, box,
+                                                   time_budget_s=config.metric_grid_time_s,
+                                                   seed=config.seed, progress=config.progress)
         timings["metric_grid"] = time.perf_counter() - t0
     if config.tube and np.isfinite(result.gain.closed.alpha_star):
         t0 = time.perf_counter()

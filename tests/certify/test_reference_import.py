@@ -144,12 +144,13 @@ def test_truncated_file_is_refused_in_one_line(reference_fixtures, tmp_path):
 
 
 def test_foreign_pickle_objects_are_refused(tmp_path):
-    import collections
+    import fractions
 
     bad = tmp_path / "foreign.pt"
-    torch.save({"model_W": collections.OrderedDict(), "evil": collections.Counter("ab")}, bad)
-    with pytest.raises(CheckpointError, match="refused|unexpected key"):
+    torch.save({"model_W": {}, "alpha": fractions.Fraction(1, 3)}, bad)
+    with pytest.raises(CheckpointError, match="refused") as info:
         load_reference_file(bad)
+    assert "\n" not in str(info.value)
 
 
 def test_unexpected_key_and_shape_are_named(reference_fixtures, tmp_path):

@@ -103,6 +103,8 @@ def _points(res: CertifyResult) -> dict[str, Any]:
         "worst_ccm_eig": float(ch.ccm_max_eig.max()), "worst_ccm_index": worst,
         "r1_fraction_ok": None if chk is None else float(chk.r1_ok[:n].double().mean()),
         "r2_fraction_ok": None if chk is None else float(chk.r2_ok[:n].double().mean()),
+        "r1_worst_eig": None if chk is None else float(chk.max_eig_r1[:n].max()),
+        "r2_worst_eig": None if chk is None else float(chk.min_eig_r2[:n].min()),
         "metric_bounds": {"fraction_ok": float(ch.metric_ok.double().mean()),
                           "min_eig_W": float(ch.w_min_eig.min()),
                           "max_eig_W": float(ch.w_max_eig.max()),

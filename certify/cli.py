@@ -20,6 +20,7 @@ _COMMANDS = {
     "tube": ("cli_tube", "geodesic energy and tracking tube for one initial condition"),
     "simulate": ("cli_simulate", "closed-loop simulation of the case study"),
     "import-reference": ("cli_import", "convert a checkpoint of the public reference code"),
+    "report": ("cli_report", "re-render the Markdown/HTML report from DIR/certificate.json"),
 }
 
 

@@ -134,6 +134,8 @@ def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, l
     chk = check_gain(Ccm_t, pool.M[:n], pool.E_w[:n], pool.Ccal[:n], lam_t, 1.0, mu, alpha)
     if vd is None or vd.n_states == 0:
         return chk, None
+    if not chk.all_ok:
+        return chk, None  # already refuted at the points; the vertex pass would add nothing
     vw = vertex_worst(ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam_t), vd.dCcm, vd.M, vd.E_w,
                       progress=progress)
     ok = bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= mu).all())

@@ -1,3 +1,13 @@
 """Training of neural RCCMs / CCMs and their controllers, built on `rccm_verify`."""
 
-__all__: list[str] = []
+from synthesis.config import TrainConfig, load_train_config
+from synthesis.losses import LossTerms, ccm_loss, lpd_exact, lpd_random, rccm_loss
+from synthesis.model import RCCMModel, build_model
+from synthesis.train import TrainResult, batch_loss, train, validate
+from synthesis.validation import condition_fractions
+
+__all__ = [
+    "TrainConfig", "load_train_config", "LossTerms", "ccm_loss", "lpd_exact", "lpd_random",
+    "rccm_loss", "RCCMModel", "build_model", "TrainResult", "batch_loss", "train", "validate",
+    "condition_fractions",
+]

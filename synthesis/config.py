@@ -22,7 +22,7 @@ from rccm_verify.system import make_system
 
 __all__ = [
     "SystemConfig", "NetConfig", "ModelConfig", "RCCMConfig", "LossConfig", "DataConfig",
-    "OptimConfig", "RuntimeConfig", "TrainConfig", "load_train_config",
+    "MineConfig", "OptimConfig", "RuntimeConfig", "TrainConfig", "load_train_config",
 ]
 
 _VEL_ROT = tuple(range(3, 15))  # quadrotor x[3:15]: velocity and vec(R) (translation invariance)
@@ -105,17 +105,41 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class DataConfig:
-    """Sizes of the training and validation sets (drawn with different seeds) and batches."""
+    """Sizes of the training and validation sets (drawn with different seeds) and batches;
+    `vertex_fraction` of the training rows get `(u*, w)` at random box vertices (validation
+    stays uniform)."""
 
     n_train: int = 131072
     n_val: int = 32768
     batch_size: int = 1024
     val_batch_size: int = 4096
+    vertex_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "n_train", "n_val", "batch_size", "val_batch_size")
+        if not 0.0 <= self.vertex_fraction <= 1.0:
+            raise ConfigError(f"vertex_fraction must lie in [0, 1], got {self.vertex_fraction!r}")
         if self.batch_size > self.n_train:
             raise ConfigError(f"batch_size ({self.batch_size}) exceeds n_train ({self.n_train})")
+
+
+@dataclass(frozen=True)
+class MineConfig:
+    """Hard-example mining after every epoch but the last (`pool = 0`: off): the `keep` worst of
+    `pool` fresh samples, after `steps` sign-gradient steps of `step_size` x box width in
+    `(u*, w)`, overwrite `keep` random training rows (`synthesis.hard_examples`)."""
+
+    pool: int = 0
+    keep: int = 4096
+    steps: int = 3
+    step_size: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive(self, "keep", "step_size")
+        if self.pool < 0 or self.steps < 0:
+            raise ConfigError(f"pool and steps must be non-negative, got {self.pool}, {self.steps}")
+        if 0 < self.pool < self.keep:
+            raise ConfigError(f"mine.keep ({self.keep}) exceeds mine.pool ({self.pool})")
 
 
 @dataclass(frozen=True)
@@ -158,6 +182,7 @@ class TrainConfig:
     rccm: RCCMConfig = field(default_factory=RCCMConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    mine: MineConfig = field(default_factory=MineConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     domain: QuadrotorDomain = field(default_factory=default_domain)
@@ -165,6 +190,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.seed < 0:
             raise ConfigError(f"seed must be non-negative, got {self.seed}")
+        if self.mine.pool and self.mine.keep > self.data.n_train:
+            raise ConfigError(f"mine.keep ({self.mine.keep}) exceeds n_train ({self.data.n_train})")
         if self.loss.margin is None:  # resolve the documented default once, here
             resolved = dataclasses.replace(self.loss, margin=0.1 * self.rccm.lam)
             object.__setattr__(self, "loss", resolved)

@@ -83,8 +83,10 @@ def save_model(path: Path, model: RCCMModel, system, cfg: TrainConfig,
 def save_state(path: Path, *, cfg: TrainConfig, model: RCCMModel,
                optimizer: torch.optim.Optimizer, scheduler: Any, epoch: int, step: int,
                sums: dict[str, float], best: float | None, best_epoch: int | None,
-               history: list[dict[str, Any]], elapsed_s: float) -> None:
-    """Everything needed to continue the run exactly where it stopped."""
+               history: list[dict[str, Any]], elapsed_s: float,
+               train_set: dict[str, torch.Tensor] | None = None) -> None:
+    """Everything needed to continue the run exactly where it stopped (`train_set`: the
+    training tensors by `Samples` field, kept when mining changes them)."""
     data = {
         "format": STATE_FORMAT, "version": _STATE_VERSION, "config": cfg.to_dict(),
         "epoch": epoch, "step": step, "sums": dict(sums), "best": best, "best_epoch": best_epoch,
@@ -92,6 +94,8 @@ def save_state(path: Path, *, cfg: TrainConfig, model: RCCMModel,
         "model": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
     }
+    if train_set is not None:
+        data["train_set"] = {k: v.detach().cpu().clone() for k, v in train_set.items()}
     with atomic_path(path) as tmp:
         torch.save(data, tmp)
 

@@ -8,6 +8,9 @@ StepLR (x `lr_gamma` every `lr_step_epochs` epochs). After every epoch the valid
 evaluated with exact eigenvalues (loss terms and the fraction of points meeting each condition),
 and `metrics.jsonl`, `last.pt`, `ckpt.pt` (best on validation) and `state.pt` are written (see
 `synthesis.run_files`). Ctrl-C stops after the current step and saves a resumable state.
+Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the training rows get
+`(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points
+overwrite random training rows (the training set is then kept in `state.pt` for resuming).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
+from torch import Tensor
 from tqdm import tqdm
 
 from rccm_verify.domain import Samples
@@ -29,6 +33,7 @@ from rccm_verify.errors import ConfigError, UserError
 from rccm_verify.lmi import RCCMBlocks, assemble
 from rccm_verify.system import make_system
 from synthesis.config import TrainConfig
+from synthesis.hard_examples import mine_hard, snap_to_vertices
 from synthesis.losses import LossTerms, ccm_loss, rccm_loss
 from synthesis.model import RCCMModel, build_model
 from synthesis.run_files import (
@@ -40,7 +45,7 @@ __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_
            "validate", "train"]
 
 TRAIN_DTYPE = torch.float32
-_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS = range(5)  # seed streams
+_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE = range(7)  # seed streams
 _MAY_CHANGE_ON_RESUME = ("optim.epochs", "runtime.device")
 
 
@@ -55,8 +60,12 @@ def _generator(seed: int, *keys: int, device: str = "cpu") -> torch.Generator:
 
 
 def make_datasets(cfg: TrainConfig, device: str = "cpu") -> tuple[Samples, Samples]:
-    """Training and validation samples from `cfg.domain`, on independent seed streams."""
+    """Training and validation samples from `cfg.domain`, on independent seed streams; the
+    training set's `data.vertex_fraction` rows are snapped to `(u*, w)` box vertices."""
     train_set = cfg.domain.sample(cfg.data.n_train, _generator(cfg.seed, _TRAIN), TRAIN_DTYPE, device)
+    if cfg.data.vertex_fraction > 0:
+        train_set = snap_to_vertices(train_set, cfg.domain, cfg.data.vertex_fraction,
+                                     _generator(cfg.seed, _VERTEX))
     val_set = cfg.domain.sample(cfg.data.n_val, _generator(cfg.seed, _VAL), TRAIN_DTYPE, device)
     return train_set, val_set
 
@@ -185,18 +194,23 @@ def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progre
     paths.root.mkdir(parents=True, exist_ok=True)
     write_config(paths.config, cfg)
     train_set, val_set = make_datasets(cfg, device)
+    if state is not None and state.get("train_set") is not None:  # mined rows included
+        train_set = Samples(*(state["train_set"][k].to(device) for k in Samples._fields))
     started = time.perf_counter() - run["elapsed_s"]
 
     def snapshot() -> None:
         run["elapsed_s"] = time.perf_counter() - started
-        save_state(paths.state, cfg=cfg, model=model, optimizer=optimizer, scheduler=scheduler, **run)
+        kept = train_set._asdict() if cfg.mine.pool > 0 else None
+        save_state(paths.state, cfg=cfg, model=model, optimizer=optimizer, scheduler=scheduler,
+                   train_set=kept, **run)
 
     try:
         with _deferred_sigint() as interrupted:
             while run["epoch"] < cfg.optim.epochs:
                 _train_epoch(cfg, model, system, optimizer, train_set, run, progress, on_step,
                              interrupted)
-                _finish_epoch(cfg, model, system, scheduler, val_set, run, paths, started, progress)
+                _finish_epoch(cfg, model, system, scheduler, val_set, run, paths, started, progress,
+                              train_set)
                 snapshot()
                 if interrupted():  # Ctrl-C during validation: stop at the epoch boundary
                     raise KeyboardInterrupt
@@ -241,17 +255,39 @@ def _train_epoch(cfg: TrainConfig, model: RCCMModel, system, optimizer, train_se
                 raise KeyboardInterrupt
 
 
+def _mine(cfg: TrainConfig, model: RCCMModel, system, epoch: int,
+          n_train: int) -> tuple[Tensor, Samples, dict[str, float]] | None:
+    """Mined points for the next epoch and the training rows they replace, or None."""
+    if cfg.mine.pool == 0 or epoch + 1 >= cfg.optim.epochs:
+        return None
+    gen = _generator(cfg.seed, _MINE, epoch)
+    mined, scores = mine_hard(model, system, cfg.domain, pool=cfg.mine.pool, keep=cfg.mine.keep,
+                              lam=cfg.rccm.lam, robust=cfg.rccm.robust, generator=gen,
+                              dtype=TRAIN_DTYPE, vertex_fraction=cfg.data.vertex_fraction,
+                              steps=cfg.mine.steps, step_size=cfg.mine.step_size,
+                              chunk=cfg.data.val_batch_size, device=cfg.runtime.device)
+    rows = torch.randperm(n_train, generator=gen)[:cfg.mine.keep]
+    stats = {"max": float(scores.max()), "mean": float(scores.mean()),
+             "violated": float((scores > 0).double().mean())}
+    return rows, mined, stats
+
+
 def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set: Samples,
-                  run: dict[str, Any], paths: RunPaths, started: float, progress: bool) -> None:
-    """Validate, write the epoch's files, then advance `run` (mutated last, in one go, so an
-    interruption anywhere before leaves a state that simply redoes this function)."""
+                  run: dict[str, Any], paths: RunPaths, started: float, progress: bool,
+                  train_set: Samples) -> None:
+    """Validate, mine, write the epoch's files, then advance `run` and overwrite the mined rows
+    of `train_set` (mutated last, in one go, so an interruption anywhere before leaves a state
+    that simply redoes this function)."""
     steps = max(run["step"], 1)
     val = validate(model, system, val_set, cfg)
+    mined = _mine(cfg, model, system, run["epoch"], train_set.x.shape[0])
     record = {"epoch": run["epoch"] + 1, "lr": scheduler.get_last_lr()[0],
               "train": {k: v / steps for k, v in run["sums"].items()},
               "val": val["loss"], "val_fraction": val["fraction"],
               "alpha": float(model.alpha.detach()), "mu": float(model.mu.detach()),
               "elapsed_s": time.perf_counter() - started}
+    if mined is not None:
+        record["mine"] = mined[2]
     history = [*run["history"], record]
     provenance = {"epoch": record["epoch"], "selected_on": cfg.runtime.select_on}
     save_model(paths.last, model, system, cfg, history, provenance)
@@ -261,6 +297,10 @@ def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set
         save_model(paths.best, model, system, cfg, history, {**provenance, "score": score})
     write_metrics(paths.metrics, history)
     scheduler.step()
+    if mined is not None:
+        rows = mined[0].to(train_set.x.device)
+        for target, source in zip(train_set, mined[1]):
+            target[rows] = source
     run.update(epoch=run["epoch"] + 1, step=0, sums={}, history=history, best=best,
                best_epoch=best_epoch)
     if progress:

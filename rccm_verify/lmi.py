@@ -27,6 +27,7 @@ from torch import Tensor
 from torch.func import jvp, vjp, vmap
 
 from rccm_verify.errors import InputError
+from rccm_verify.system import FieldTerms
 
 __all__ = ["RCCMBlocks", "SystemTerms", "system_terms", "assemble", "assemble_chunks"]
 
@@ -124,27 +125,22 @@ def _stack_fields(system, x: Tensor, robust: bool) -> Tensor:
     return torch.cat(parts, dim=1)
 
 
-def system_terms(system, x: Tensor, robust: bool = True,
-                 full_jacobian: bool = True) -> SystemTerms:
-    """The network-independent terms at `x (B, n)`; pass to `assemble(terms=...)` to reuse.
+def _jvp_field_terms(system, x: Tensor, robust: bool, full_jacobian: bool) -> FieldTerms:
+    """Generic `FieldTerms` by forward mode: one `jvp` of the fields and of `S` per direction.
 
-    One forward-mode pass gives `dv_k/dx` and `dS/dx`: along the `n` coordinate axes when
-    `full_jacobian` (so `field_jac` is the full `(B, F, n, n)`), else along the `q` columns of
-    `S` only (cheaper; `field_jac` is then `dv_k/dx S (B, F, n, q)`, the Jacobian on tangent
-    vectors, which is all the RCCM conditions use). `S_v = (d_v P_S^T + P_S^T dv/dx) S` is
-    evaluated as `P_S^T (dv/dx S - d_v S)`, equal because `P_S^T S = I_q` identically gives
-    `(d_v P_S^T) S = -P_S^T d_v S`; this avoids differentiating through the solve in `P_S`.
+    Directions: the `n` coordinate axes when `full_jacobian`, else the `q` columns of `S`.
+    `S_v = (d_v P_S^T + P_S^T dv/dx) S` is evaluated as `P_S^T (dv/dx S - d_v S)`, equal because
+    `P_S^T S = I_q` identically gives `(d_v P_S^T) S = -P_S^T d_v S`; this avoids
+    differentiating through the solve in `P_S`.
     """
-    _check_state_batch(system, x, "x")
     B, n, q = x.shape[0], system.n, system.q
-    S, P_ST, E_perp = system.S(x), system.P_S(x).transpose(1, 2), system.E_perp(x)
+    S, P_ST = system.S(x), system.P_S(x).transpose(1, 2)
     fields = _stack_fields(system, x, robust)
-    xi = fields @ P_ST.transpose(1, 2)
     F = fields.shape[1]
     if full_jacobian:
         dirs, coords = torch.eye(n, dtype=x.dtype, device=x.device).expand(B, n, n), fields
-    else:
-        dirs, coords = S.transpose(1, 2), xi  # fields = S xi: d_v S = sum_j xi_j d_{S e_j} S
+    else:  # fields = S xi: d_v S = sum_j xi_j d_{S e_j} S
+        dirs, coords = S.transpose(1, 2), fields @ P_ST.transpose(1, 2)
     # Direction-major (vmap's layout): jac_v[j, b, k] = d v_k, jac_S[j, b] = d S along dirs[b, j].
     both = lambda y: (_stack_fields(system, y, robust), system.S(y))  # noqa: E731
     jac_v, jac_S = vmap(lambda v: jvp(both, (x,), (v,))[1], in_dims=1)(dirs)
@@ -155,14 +151,32 @@ def system_terms(system, x: Tensor, robust: bool = True,
     field_jac = jac_v.permute(1, 2, 3, 0).contiguous()  # (B, F, n, n) or (B, F, n, q)
     if full_jacobian:
         P_J = torch.einsum("bkai,bic->bkac", P_J, S)
-    S_fields = P_J - P_dS
+    return FieldTerms(fields, field_jac, P_J - P_dS)
+
+
+def system_terms(system, x: Tensor, robust: bool = True,
+                 full_jacobian: bool = True) -> SystemTerms:
+    """The network-independent terms at `x (B, n)`; pass to `assemble(terms=...)` to reuse.
+
+    The fields' Jacobians and `S_v` come from `system.field_terms` when the system has closed
+    forms (the quadrotor), else from forward mode (`_jvp_field_terms`): along the `n` coordinate
+    axes when `full_jacobian` (`field_jac` is then the full `(B, F, n, n)`), else along the `q`
+    columns of `S` only (cheaper; `field_jac` is then `dv_k/dx S (B, F, n, q)`, the Jacobian on
+    tangent vectors, which is all the RCCM conditions use).
+    """
+    _check_state_batch(system, x, "x")
+    hook = getattr(system, "field_terms", None)
+    ft = hook(x, robust, full_jacobian) if hook is not None else None
+    if ft is None:
+        ft = _jvp_field_terms(system, x, robust, full_jacobian)
+    S, P_ST, E_perp = system.S(x), system.P_S(x).transpose(1, 2), system.E_perp(x)
     E_w = system.E_w(x)
     if not robust:
         E_w = torch.zeros_like(E_w)
     return SystemTerms(
-        x=x, robust=robust, full_jacobian=full_jacobian, fields=fields, xi=xi,
-        field_jac=field_jac, S_fields=S_fields,
-        perp_S_fields=E_perp.transpose(1, 2).unsqueeze(1) @ S_fields, S=S, P_ST=P_ST,
+        x=x, robust=robust, full_jacobian=full_jacobian, fields=ft.fields,
+        xi=ft.fields @ P_ST.transpose(1, 2), field_jac=ft.field_jac, S_fields=ft.S_fields,
+        perp_S_fields=torch.einsum("bia,bkic->bkac", E_perp, ft.S_fields), S=S, P_ST=P_ST,
         E=system.E(x), E_w=E_w, E_perp=E_perp,
     )
 

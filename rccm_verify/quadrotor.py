@@ -7,6 +7,9 @@ gravity `g_I = (0, 0, -gravity)`. Dynamics `pdot = v`, `vdot = g_I + (u_0) R e3 
 Tangent basis `S = diag(I6, c S_r)`, `S_r = [vec(R hat e1), vec(R hat e2), vec(R hat e3)]`, with
 `c = 1/sqrt(2)` ("unit", `S^T S = I`) or `c = 1` ("paper", `S_r^T S_r = 2 I`); `E`, `E_w` carry
 `s_rot = 1/c` in their rotation rows so that `B = S E`, `B_w = S E_w`.
+Every field is affine in `(v, R)`, so `field_terms` gives their Jacobians and `S_v` in closed
+form (`S_f`: I3 in the (p, v) block; `S_b0`: `-c R hat(e3)` in the (v, omega) block; the
+rotation fields `vec(R hat e_k)`: `-hat(e_k)` in the (omega, omega) block).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from torch import Tensor
 from rccm_verify.so3 import attitude_error, hat, is_rotation, project_to_rotation
 from rccm_verify.system import (
     ControlAffineSystem,
+    FieldTerms,
     StateError,
     SystemParamsError,
     _row_list,
@@ -142,6 +146,48 @@ class Quadrotor(ControlAffineSystem):
             [[z(x, 3, 3), z(x, 3, 3)], [self._eye(x, 3), z(x, 3, 3)], [z(x, 9, 3), self.S_r(x)]]
         )
 
+    def xdot(self, x: Tensor, u: Tensor, w: Tensor | None = None) -> Tensor:
+        """`[v; g_I + u_0 R e3 (+ f_d/m); vec(R hat(omega_B (+ omega_d)))]` `(B, 15)`."""
+        v, R = x[..., VEL], x[..., ROT].unflatten(-1, (3, 3))
+        acc = u[..., :1] * R[..., :, 2]
+        acc = acc + x.new_tensor((0.0, 0.0, -self.params.gravity))
+        omega = u[..., 1:]
+        if w is not None:
+            acc, omega = acc + w[..., :3], omega + w[..., 3:]
+        return torch.cat((v, acc, (R @ hat(omega)).flatten(-2)), -1)
+
+    def field_terms(self, x: Tensor, robust: bool = True,
+                    full_jacobian: bool = True) -> FieldTerms:
+        """Closed-form `FieldTerms` (see `system.FieldTerms`); fields `f, b_0..b_3[, b_w0..b_w5]`.
+
+        `dv/dx` is constant (the fields are affine in `v` and `vec(R)`); on tangent vectors it
+        is `dv/dx S`, with `S = diag(I6, c S_r)`.
+        """
+        R = x[..., ROT].unflatten(-1, (3, 3))
+        Sr_t = self.S_r(x).transpose(-1, -2)  # (B, 3, 9): rows vec(R hat e_k)
+        B, F = x.shape[0], 1 + self.m + (self.p if robust else 0)
+        g = x.new_tensor((0.0, 0.0, -self.params.gravity)).expand(B, 1, 3)
+        pos = torch.cat((x[:, None, VEL], x.new_zeros(B, F - 1, 3)), 1)
+        vel = [g, R[:, None, :, 2], x.new_zeros(B, 3, 3)]
+        rot = [x.new_zeros(B, 2, 9), Sr_t]
+        if robust:
+            vel += [torch.eye(3, dtype=x.dtype, device=x.device).expand(B, 3, 3), x.new_zeros(B, 3, 3)]
+            rot += [x.new_zeros(B, 3, 9), Sr_t]
+        fields = torch.cat((pos, torch.cat(vel, 1), torch.cat(rot, 1)), -1)
+        J = _field_jacobian(F, x.dtype, x.device)  # (F, 15, 15)
+        if full_jacobian:
+            field_jac = J.expand(B, F, 15, 15)
+        else:  # dv/dx S with S = diag(I6, c S_r): the rotation columns go through c S_r
+            rot_cols = torch.einsum("fik,bjk->bfij", J[:, :, ROT], self.basis_scale * Sr_t)
+            field_jac = torch.cat((J[:, :, :6].expand(B, F, 15, 6), rot_cols), -1)
+        # S_b0 = P_S^T d(R e3)/dx S: rows v, columns omega_k: c R hat(e_k) e3 = -c R hat(e3) e_k.
+        e3 = x.new_tensor((0.0, 0.0, 1.0))
+        S_b0 = torch.nn.functional.pad(-self.basis_scale * (R @ hat(e3)), (6, 0, 3, 3))
+        const = _constant_S_fields(F, x.dtype, x.device)  # (F, 9, 9), zero for b_0
+        S_fields = torch.cat((const[:1].expand(B, 1, 9, 9), S_b0.unsqueeze(1),
+                              const[2:].expand(B, F - 2, 9, 9)), 1)
+        return FieldTerms(fields, field_jac, S_fields)
+
     # -- output --------------------------------------------------------------------------
     def g(self, x: Tensor, u: Tensor) -> Tensor:
         """`z = [diag(Q) p; diag(Rw) u]` `(B, 7)`."""
@@ -165,6 +211,14 @@ class Quadrotor(ControlAffineSystem):
         return _blocks(
             [[self._eye(x, 6), z(x, 6, 3)], [z(x, 9, 6), self.basis_scale * self.S_r(x)]]
         )
+
+    def P_S(self, x: Tensor) -> Tensor:
+        """`S (S^T S)^-1 = diag(I6, S_r / (2 c))` `(B, 15, 9)` (`S_r^T S_r = 2 I3`); exactly
+        `S` for "unit", where `S^T S = I`."""
+        if self.params.tangent_scale == "unit":
+            return self.S(x)
+        z = self._zeros
+        return _blocks([[self._eye(x, 6), z(x, 6, 3)], [z(x, 9, 6), 0.5 * self.S_r(x)]])
 
     def E(self, x: Tensor) -> Tensor:
         """`[[0, 0], [R e3, 0], [0, s_rot I3]]` `(B, 9, 4)`."""
@@ -227,6 +281,35 @@ class Quadrotor(ControlAffineSystem):
             value = getattr(self.params, fl.name)
             out[fl.name] = list(value) if isinstance(value, tuple) else value
         return out
+
+
+def _rotation_field_jacobian(k: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """`d vec(R hat e_k) / d vec(R)` `(9, 9)` (row-major vec): `kron(I3, hat(e_k)^T)`."""
+    e_k = torch.eye(3, dtype=dtype, device=device)[k]
+    return torch.kron(torch.eye(3, dtype=dtype, device=device), hat(e_k).T.contiguous())
+
+
+def _field_jacobian(F: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """Constant `dv_k/dx (F, 15, 15)` of the fields `f, b_0..b_3[, b_w0..b_w5]`."""
+    J = torch.zeros(F, 15, 15, dtype=dtype, device=device)
+    J[0, POS, VEL] = torch.eye(3, dtype=dtype, device=device)  # f = [v; g; 0]
+    J[1, (3, 4, 5), (8, 11, 14)] = 1.0  # b_0 = [0; R e3; 0]: R[i, 2] = x[6 + 3 i + 2]
+    for k in range(3):  # b_{1+k} (and b_w{3+k}), field rows 2 + k (and 8 + k) = [0; 0; vec(R hat e_k)]
+        for i in (2 + k, 8 + k)[: 1 if F == 5 else 2]:
+            J[i, ROT, ROT] = _rotation_field_jacobian(k, dtype, device)
+    return J
+
+
+def _constant_S_fields(F: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """`S_v (F, 9, 9)` of every field but `b_0` (left zero): `S_f` has I3 in the (p, v) block;
+    `vec(R hat e_k)` gives `P_S^T c vec(R hat(e_j x e_k))` in column j, i.e. `-hat(e_k)`."""
+    out = torch.zeros(F, 9, 9, dtype=dtype, device=device)
+    out[0, 0:3, 3:6] = torch.eye(3, dtype=dtype, device=device)
+    eye = torch.eye(3, dtype=dtype, device=device)
+    for k in range(3):
+        for i in (2 + k, 8 + k)[: 1 if F == 5 else 2]:
+            out[i, 6:9, 6:9] = -hat(eye[k])
+    return out
 
 
 def _from_params(params: Mapping[str, Any]) -> Quadrotor:

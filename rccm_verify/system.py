@@ -12,7 +12,7 @@ from __future__ import annotations
 import abc
 import importlib
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -21,6 +21,7 @@ from rccm_verify.errors import ConfigError, InputError
 
 __all__ = [
     "ControlAffineSystem",
+    "FieldTerms",
     "StateError",
     "SystemParamsError",
     "make_system",
@@ -44,11 +45,23 @@ def _row_list(bad: Tensor, limit: int = 10) -> str:
     return shown + (f" and {len(rows) - limit} more" if len(rows) > limit else "")
 
 
+class FieldTerms(NamedTuple):
+    """Derivatives of the stacked fields `v_k = f, b_1..b_m[, b_w1..b_wp]` (`F = 1 + m [+ p]`).
+
+    `fields (B, F, n)`; `field_jac`: `dv_k/dx (B, F, n, n)` (full) or `dv_k/dx S (B, F, n, q)`
+    (tangent only); `S_fields (B, F, q, q)`: `S_vk = (d_vk P_S^T + P_S^T dv_k/dx) S`.
+    """
+
+    fields: Tensor
+    field_jac: Tensor
+    S_fields: Tensor
+
+
 class ControlAffineSystem(abc.ABC):
     """Batched control-affine system; subclasses set `name, n, q, m, p, l` and the fields.
 
-    Defaults provided here: `xdot`, `P_S = S (S^T S)^-1` and `check_state` (shape, finiteness,
-    `max |h(x)| <= tol`).
+    Defaults provided here: `xdot`, `P_S = S (S^T S)^-1`, `check_state` (shape, finiteness,
+    `max |h(x)| <= tol`) and `field_terms` (None: no closed form, use forward mode).
     """
 
     name: str
@@ -103,6 +116,16 @@ class ControlAffineSystem(abc.ABC):
         St = S.transpose(-1, -2)
         L = torch.linalg.cholesky(St @ S)
         return torch.cholesky_solve(St, L).transpose(-1, -2)
+
+    def field_terms(self, x: Tensor, robust: bool = True,
+                    full_jacobian: bool = True) -> FieldTerms | None:
+        """Optional analytic `FieldTerms` at `x (B, n)` (the `b_w` only when `robust`).
+
+        The default returns None: `rccm_verify.lmi.system_terms` then differentiates the fields
+        and `S` by forward mode. Systems with closed forms override this (it is on the
+        training path); an override must agree with that generic computation.
+        """
+        return None
 
     @abc.abstractmethod
     def E(self, x: Tensor) -> Tensor:

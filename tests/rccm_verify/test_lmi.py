@@ -19,7 +19,14 @@ import torch
 
 from rccm_verify.errors import InputError
 from rccm_verify.linear_system import LinearSystem
-from rccm_verify.lmi import RCCMBlocks, _metric_directions, assemble, assemble_chunks, system_terms
+from rccm_verify.lmi import (
+    RCCMBlocks,
+    _jvp_field_terms,
+    _metric_directions,
+    assemble,
+    assemble_chunks,
+    system_terms,
+)
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
 from rccm_verify.quadrotor import Quadrotor, QuadrotorParams, state_from
 from rccm_verify.so3 import exp, vee
@@ -192,6 +199,25 @@ def test_field_terms_match_finite_differences(quad) -> None:
         assert _close(terms.field_jac[:, k] @ S, JS, FD_TOL), k
         assert _close(tangent.S_fields[:, k], dPST @ S + PST @ JS, FD_TOL), k
         assert _close(tangent.field_jac[:, k], JS, FD_TOL), k
+
+
+@pytest.mark.parametrize("scale", ["unit", "paper"])
+@pytest.mark.parametrize("robust", [True, False])
+@pytest.mark.parametrize("full_jacobian", [True, False])
+def test_quadrotor_closed_form_field_terms_equal_forward_mode(scale: str, robust: bool,
+                                                             full_jacobian: bool) -> None:
+    """Quadrotor.field_terms (what system_terms uses) against the generic jvp path."""
+    system = Quadrotor(QuadrotorParams(tangent_scale=scale))
+    x = _quad_points(32, seed=21)[0]
+    closed = system.field_terms(x, robust, full_jacobian)
+    generic = _jvp_field_terms(system, x, robust, full_jacobian)
+    F = 1 + system.m + (system.p if robust else 0)
+    assert closed.S_fields.shape == (32, F, 9, 9)
+    for name, got, ref in zip(closed._fields, closed, generic):
+        assert got.shape == ref.shape, name
+        assert _close(got, ref, TOL_IDENTITY), name
+    # S_v is not trivially zero: b_0 and the rotation fields have non-zero blocks.
+    assert float(closed.S_fields[:, 1:].abs().amax()) > 0.5
 
 
 @pytest.mark.parametrize("robust", [True, False])

@@ -25,7 +25,7 @@ from rccm_verify.quadrotor import (
     split_state,
     state_from,
 )
-from rccm_verify.system import make_system
+from rccm_verify.system import ControlAffineSystem, make_system
 
 # Products of O(1) entries in float64: a few eps = 2.2e-16 of rounding (e.g. sqrt(2)/sqrt(2)).
 EXACT64 = 1e-15
@@ -108,6 +108,20 @@ def test_tangent_basis_gram_and_left_inverse(quad: Quadrotor) -> None:
     torch.testing.assert_close(P.mT @ S, torch.eye(9).expand(16, 9, 9), rtol=0, atol=ORTHO64)
     # closed form P_S = S gram^-1 (independent of the generic solve)
     torch.testing.assert_close(P, S @ torch.linalg.inv(gram), rtol=0, atol=ORTHO64)
+
+
+def test_closed_form_P_S_and_xdot_equal_the_generic_defaults(quad: Quadrotor) -> None:
+    """The overrides against the base class: Cholesky solve for P_S, f + B u + B_w w for xdot."""
+    x = _states()
+    gen = torch.Generator().manual_seed(5)
+    u, w = torch.randn(16, 4, generator=gen), torch.randn(16, 6, generator=gen)
+    # O(1) entries, a 9 x 9 Cholesky solve and sums of 4-6 products: a few eps.
+    torch.testing.assert_close(quad.P_S(x), ControlAffineSystem.P_S(quad, x), rtol=0, atol=ORTHO64)
+    if quad.params.tangent_scale == "unit":
+        assert torch.equal(quad.P_S(x), quad.S(x))  # S^T S = I: P_S is S itself
+    for dist in (w, None):
+        torch.testing.assert_close(quad.xdot(x, u, dist), ControlAffineSystem.xdot(quad, x, u, dist),
+                                   rtol=0, atol=ORTHO64)
 
 
 def test_conventions_related_by_known_rescaling() -> None:

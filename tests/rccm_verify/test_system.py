@@ -114,6 +114,20 @@ def test_default_xdot_is_the_control_affine_sum() -> None:
     torch.testing.assert_close(toy.xdot(x, u), toy.f(x) + toy.B(x)[..., 0] * u)
 
 
+def test_default_field_terms_defer_to_forward_mode() -> None:
+    """No closed form by default: system_terms then uses the generic jvp path, bit for bit."""
+    from rccm_verify.lmi import _jvp_field_terms, system_terms
+
+    toy = PlaneToy()
+    x = torch.cat((torch.randn(5, 2), torch.zeros(5, 1)), -1)
+    assert toy.field_terms(x) is None
+    terms = system_terms(toy, x, robust=True)
+    ref = _jvp_field_terms(toy, x, True, True)
+    assert terms.S_fields.shape == (5, 3, 2, 2)
+    for got, want in zip((terms.fields, terms.field_jac, terms.S_fields), ref):
+        assert torch.equal(got, want)
+
+
 def test_default_check_state() -> None:
     toy = PlaneToy()
     x = toy.project(torch.randn(6, 3))

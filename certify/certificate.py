@@ -57,13 +57,16 @@ def _sdp_block(r: Any) -> dict[str, Any] | None:
 
 def _gain(res: CertifyResult) -> dict[str, Any]:
     g, ck = res.gain, res.ckpt
-    closed, sdp, rich = g.closed, g.sdp, g.rich
+    closed, sdp = g.closed, g.sdp
+    rich = None if g.corrected is None else g.corrected.sdp
     trained_ok = g.trained_check is not None and g.trained_check.all_ok and (
         g.trained_vertex_ok is not False)
     search = g.search
     rich_block = _sdp_block(rich)
     if rich_block is not None:
-        rich_block["vertex_verified"] = g.rich_vertex_ok
+        rich_block["alpha_sdp_pool"], rich_block["mu_sdp_pool"] = rich.alpha, rich.mu
+        rich_block["alpha"], rich_block["mu"] = g.corrected.alpha, g.corrected.mu
+        rich_block["vertex_verified"] = g.corrected.vertex_ok
         rich_block["seconds"] = g.timings.get("metric_correction")
     return {
         "lambda": g.lam, "alpha_star": closed.alpha_star, "mu_star": closed.mu_star,

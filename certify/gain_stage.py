@@ -27,7 +27,7 @@ from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
 from certify.lambda_search import LambdaSearchResult, lambda_search
 from certify.sdp import SdpResult, rich_sdp, scaling_sdp
 
-__all__ = ["Pool", "GainStageResult", "build_pool", "choose_lambda", "run_gain_stage", "quantiles",
+__all__ = ["Pool", "CorrectedGain", "GainStageResult", "build_pool", "choose_lambda", "run_gain_stage", "quantiles",
            "METHODS_RTOL"]
 
 METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference (issue 4)
@@ -88,8 +88,7 @@ class GainStageResult:
     closed: GainResult
     check: GainCheck | None
     sdp: SdpResult | None
-    rich: SdpResult | None
-    rich_vertex_ok: bool | None
+    corrected: CorrectedGain | None
     trained_check: GainCheck | None
     trained_vertex_ok: bool | None
     timings: dict[str, float] = field(default_factory=dict)
@@ -142,17 +141,66 @@ def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, l
     return chk, ok
 
 
-def _rich_vertex_ok(vd: VertexData | None, res: SdpResult, lam: float) -> bool | None:
-    """Verify the corrected metric `c M + N` at every vertex of every vertex state."""
-    if vd is None or vd.n_states == 0 or not res.verified or res.N_corr is None:
-        return None
+def _rich_vertex_failures(vd: VertexData, res: SdpResult, lam: float
+                          ) -> tuple[Tensor, Tensor, Tensor]:
+    """States where the corrected metric `c M + N` fails at some box vertex.
+
+    Returns `(failing (V,) bool, Ccm (V,q,q), Acal (V,q,q))`, the blocks of the plain metric M at
+    each state's worst vertex under `M'` (largest `mu0'`, or largest eigenvalue where `Ccm'`
+    fails), ready to be added to the SDP's pool.
+    """
     Nc = torch.as_tensor(res.N_corr, dtype=torch.float64)
     Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
     sym = lambda X: X + X.transpose(-1, -2)  # noqa: E731
     base = res.c * Ccm0 + sym(Nc @ vd.Acal0) + 2.0 * lam * Nc
     slopes = res.c * vd.dCcm + sym(Nc @ vd.dAcal)
     vw = vertex_worst(base, slopes, res.c * vd.M + Nc, vd.E_w)
-    return bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= res.mu * (1 + 1e-9)).all())
+    failing = (vw.max_eig >= 0) | ~(vw.mu0 <= res.mu * (1 + 1e-9))
+    if bool((vw.max_eig < 0).all()):
+        mu_v = float(vw.mu0.max())
+    else:
+        mu_v = math.inf
+    pick = torch.where(torch.isnan(vw.mu0), vw.argmax_eig, vw.argmax_mu0)
+    s = vw.signs[pick]
+    Ccm = Ccm0 + torch.einsum("vk,vkij->vij", s, vd.dCcm)
+    Acal = vd.Acal0 + torch.einsum("vk,vkij->vij", s, vd.dAcal)
+    return failing, 0.5 * (Ccm + Ccm.transpose(-1, -2)), Acal, mu_v
+
+
+@dataclass
+class CorrectedGain:
+    """The corrected metric `c M + N` of the SDP and its gain checked at every box vertex.
+
+    `vertex_ok`: `Ccm' < 0` at every vertex of every vertex state (None without vertex data);
+    `mu, alpha`: the SDP's checked values raised, if needed, to cover every vertex
+    (`mu = max(mu_sdp, max mu0' over vertices)`, `alpha = max(alpha_sdp, mu)`; R2 does not
+    depend on `(u*, w)`), inf when `vertex_ok` is False.
+    """
+
+    sdp: SdpResult
+    vertex_ok: bool | None
+    mu: float
+    alpha: float
+
+
+def _rich_with_vertices(pool: Pool, vd: VertexData | None, lam: float, max_active: int,
+                        rounds: int = 3) -> CorrectedGain:
+    """The corrected-metric SDP, re-solved with failing box vertices added (at most `rounds`)."""
+    parts = [pool.Ccm, pool.M, pool.E_w, pool.Ccal, pool.Acal]
+    for _ in range(rounds):
+        res = rich_sdp(parts[0], parts[1], parts[2], parts[3], parts[4], lam,
+                       max_active=max_active)
+        if vd is None or vd.n_states == 0 or not res.verified or res.N_corr is None:
+            return CorrectedGain(res, None, res.mu, res.alpha)
+        failing, Cv, Av, mu_v = _rich_vertex_failures(vd, res, lam)
+        if not bool(failing.any()):
+            return CorrectedGain(res, True, res.mu, res.alpha)
+        extra = [Cv[failing], vd.M[failing], vd.E_w[failing], vd.Ccal[failing], Av[failing]]
+        parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
+    if not math.isfinite(mu_v):
+        return CorrectedGain(res, False, math.inf, math.inf)
+    mu = max(res.mu, mu_v)
+    return CorrectedGain(res, True, mu, max(res.alpha, mu))
 
 
 def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_trained: float,
@@ -173,7 +221,7 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
         check = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam, closed.c_star,
                            closed.mu_star, closed.alpha_star)
     timings["closed_form"] = time.perf_counter() - t0
-    sdp_res = rich_res = rich_vertex = None
+    sdp_res = corrected = None
     if sdp and closed.all_ccm_ok:
         t0 = time.perf_counter()
         sdp_res = scaling_sdp(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam,
@@ -181,16 +229,14 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
         timings["sdp"] = time.perf_counter() - t0
     if sdp and metric_correction:
         t0 = time.perf_counter()
-        rich_res = rich_sdp(pool.Ccm, pool.M, pool.E_w, pool.Ccal, pool.Acal, lam,
-                            max_active=sdp_max_active)
-        rich_vertex = _rich_vertex_ok(vd, rich_res, lam)
+        corrected = _rich_with_vertices(pool, vd, lam, sdp_max_active)
         timings["metric_correction"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     trained, trained_vertex = _trained_check(pool, vd, alpha_trained, mu_trained, lam_trained,
                                              progress)
     timings["trained_check"] = time.perf_counter() - t0
-    return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, rich_res,
-                           rich_vertex, trained, trained_vertex, timings)
+    return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, corrected,
+                           trained, trained_vertex, timings)
 
 
 def quantiles(values: Tensor) -> dict[str, float | None]:

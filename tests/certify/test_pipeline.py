@@ -101,3 +101,19 @@ def test_config_rejects_bad_values():
         CertifyConfig(lambda_mode="sometimes")
     with pytest.raises(ConfigError, match="confidence"):
         CertifyConfig(confidence=1.0)
+
+
+@pytest.mark.slow
+def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
+    cfg = CertifyConfig(**dict(FAST, points=400, metric_correction=True))
+    res = certify_checkpoint(reference_ckpt, cfg)
+    cor = res.gain.corrected
+    assert cor is not None and cor.sdp.verified
+    pool = res.gain.pool
+    # Independent re-check on the pool by full-matrix eigenvalues with the corrected metric.
+    chk = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, res.gain.lam, cor.sdp.c, cor.mu,
+                     cor.alpha, cor.sdp.N_corr, Acal=pool.Acal)
+    assert chk.all_ok
+    assert cor.alpha >= cor.sdp.alpha and cor.mu >= cor.sdp.mu
+    if cor.vertex_ok:
+        assert math.isfinite(cor.alpha)

@@ -176,9 +176,11 @@ def _condition_rows(data: Mapping[str, Any]) -> list[dict]:
                          note=f"U0 over vertices {fmt(ver.get('U0'), 'gain')}"))
     rows += [
         _row("R1 ≤ 0 at (α*, μ*, c*)", CheckKind.SAMPLED, [(n, "points")],
-             pts.get("r1_fraction_ok"), note="worst values: Figure 1"),
+             pts.get("r1_fraction_ok"), [("λmax", pts.get("r1_worst_eig"), "eig")],
+             note="distribution: Figure 1"),
         _row("R2 ≥ 0 at (α*, μ*, c*)", CheckKind.SAMPLED, [(n, "points")],
-             pts.get("r2_fraction_ok"), note="worst values: Figure 1"),
+             pts.get("r2_fraction_ok"), [("λmin", pts.get("r2_worst_eig"), "eig")],
+             note="tight (0) at the optimum α* = μ*; distribution: Figure 1"),
         _row("metric bounds on eig(W)", CheckKind.SAMPLED, [(n, "points")], mb.get("fraction_ok"),
              [("min", mb.get("min_eig_W"), "eig"), ("max", mb.get("max_eig_W"), "eig")],
              note=f"required in [{fmt(mb.get('lower'), 'eig')}, {fmt(mb.get('upper'), 'eig')}]"),

@@ -68,9 +68,15 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         rich_block["alpha"], rich_block["mu"] = g.corrected.alpha, g.corrected.mu
         rich_block["vertex_verified"] = g.corrected.vertex_ok
         rich_block["seconds"] = g.timings.get("metric_correction")
+    robust = res.ckpt.robust
     return {
-        "lambda": g.lam, "alpha_star": closed.alpha_star, "mu_star": closed.mu_star,
-        "scale_c": closed.c_star, "status": closed.status.value, "status_hint": closed.status.hint,
+        "applicable": robust,
+        "lambda": g.lam, "alpha_star": closed.alpha_star if robust else None,
+        "mu_star": closed.mu_star if robust else None,
+        "scale_c": closed.c_star if robust else None,
+        "status": closed.status.value if robust else "not_applicable",
+        "status_hint": closed.status.hint if robust else (
+            "plain CCM: no disturbance input, so no L-infinity gain; only Ccm < 0 is checked"),
         "alpha_sdp": None if sdp is None else sdp.alpha,
         "mu_sdp": None if sdp is None else sdp.mu, "scale_c_sdp": None if sdp is None else sdp.c,
         "sdp_status": None if sdp is None else sdp.status.value,
@@ -116,7 +122,7 @@ def _points(res: CertifyResult) -> dict[str, Any]:
                "worst_eig": float(ch.c1_max_eig.max())},
         "c2_residual": {"max": float(pd.c2_fro.max()), "mean": float(pd.c2_fro.mean())},
         "c3_residual": {"max": float(pd.c3_fro.max()), "mean": float(pd.c3_fro.mean())},
-        "mu0_quantiles": quantiles(g.closed.mu0[:n]),
+        "mu0_quantiles": quantiles(g.closed.mu0[:n]) if res.ckpt.robust else None,
         "alpha0_quantiles": quantiles(g.closed.alpha0[:n]),
     }
 

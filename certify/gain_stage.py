@@ -207,10 +207,11 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                    mu_trained: float, lam_trained: float, lambda_mode: str = "fixed",
                    search: LambdaSearchResult | None = None, sdp: bool = True,
                    metric_correction: bool = True, sdp_max_active: int = 300,
-                   progress: bool = True) -> GainStageResult:
+                   robust: bool = True, progress: bool = True) -> GainStageResult:
     """Closed-form gain at rate `lam`, cross-checked by SDP, and the corrected family.
 
-    `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`).
+    `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`). With
+    `robust=False` (plain CCM) the trained (alpha, mu) mean nothing and are not checked.
     """
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -231,10 +232,12 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
         t0 = time.perf_counter()
         corrected = _rich_with_vertices(pool, vd, lam, sdp_max_active)
         timings["metric_correction"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    trained, trained_vertex = _trained_check(pool, vd, alpha_trained, mu_trained, lam_trained,
-                                             progress)
-    timings["trained_check"] = time.perf_counter() - t0
+    trained = trained_vertex = None
+    if robust:
+        t0 = time.perf_counter()
+        trained, trained_vertex = _trained_check(pool, vd, alpha_trained, mu_trained,
+                                                 lam_trained, progress)
+        timings["trained_check"] = time.perf_counter() - t0
     return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, corrected,
                            trained, trained_vertex, timings)
 

@@ -9,6 +9,7 @@ Nothing here writes files (see `certify.certificate`).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -82,8 +83,13 @@ def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float) -> Point
                        w_min, w_max, ok, lower, upper)
 
 
-def decide_verdict(gain: GainStageResult, checks: PointChecks) -> tuple[Verdict, list[str]]:
-    """`CERTIFIED_ON_SAMPLES` only if every checked condition held; else the list of failures."""
+def decide_verdict(gain: GainStageResult, checks: PointChecks,
+                   robust: bool = True) -> tuple[Verdict, list[str]]:
+    """`CERTIFIED_ON_SAMPLES` only if every checked condition held; else the list of failures.
+
+    For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
+    contraction block (points and vertices) and the metric bounds are checked.
+    """
     failures: list[str] = []
     n_bad = int((checks.ccm_max_eig >= 0).sum())
     if n_bad:
@@ -94,7 +100,9 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks) -> tuple[Verdict,
                         f"of {vw.max_eig.numel()} vertex states")
     if not bool(checks.metric_ok.all()):
         failures.append(f"metric bounds fail at {int((~checks.metric_ok).sum())} points")
-    if not gain.closed.all_ccm_ok or not np.isfinite(gain.closed.alpha_star):
+    if not robust:
+        pass
+    elif not gain.closed.all_ccm_ok or not np.isfinite(gain.closed.alpha_star):
         failures.append("no finite gain: the closed form has no feasible scaling")
     elif gain.check is None or not gain.check.all_ok:
         n = "all" if gain.check is None else gain.check.n_failed
@@ -143,6 +151,9 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
     """
     torch.set_default_dtype(torch.float64)
+    if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
+        config = dataclasses.replace(config, lambda_mode="fixed", sdp=False,
+                                     metric_correction=False, tube=False)
     domain = domain if domain is not None else ckpt.domain
     if domain is None:
         raise InputError("the checkpoint stores no domain: pass --domain FILE.toml")
@@ -172,10 +183,11 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                           lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
                           search=search, sdp=config.sdp,
                           metric_correction=config.metric_correction,
-                          sdp_max_active=config.sdp_max_active, progress=config.progress)
+                          sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
+                          progress=config.progress)
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
     checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up)
-    verdict, failures = decide_verdict(gain, checks)
+    verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust)
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
                            failures, _scenario(config, gain), timings=timings)
     _run_optional_stages(result, ccm_path)
@@ -220,11 +232,11 @@ def _run_optional_stages(result: CertifyResult, ccm_path: str | None) -> None:
                                                    time_budget_s=config.metric_grid_time_s,
                                                    seed=config.seed, progress=config.progress)
         timings["metric_grid"] = time.perf_counter() - t0
-    if config.tube and np.isfinite(result.gain.closed.alpha_star):
+    if config.tube and np.isfinite(result.gain.closed.alpha_star) and ckpt.robust:
         t0 = time.perf_counter()
         result.tube = tube_stage.run_tube_stage(result)
         timings["tube"] = time.perf_counter() - t0
-    if config.simulate and np.isfinite(result.gain.closed.alpha_star):
+    if config.simulate and np.isfinite(result.gain.closed.alpha_star) and ckpt.robust:
         t0 = time.perf_counter()
         _run_simulation(result, ccm_path)
         timings["simulation"] = time.perf_counter() - t0

@@ -18,14 +18,18 @@ def _pct(value: Any) -> str:
 def format_summary(cert: dict[str, Any]) -> str:
     """A table of the verdict and the headline numbers of `certificate.json`."""
     g, p, sc = cert["gain"], cert["points"], cert["scenario"]
+    if g.get("applicable") is False:
+        trained = "n/a (plain CCM: no disturbance input, no gain)"
+    else:
+        trained = (f"{_num(g['alpha_trained'])}, {_num(g['mu_trained'])} "
+                   f"({'yes' if g['trained_values_certify'] else 'no'})")
     rows = [
         ("verdict", cert["verdict"]),
         ("lambda (certificate / trained)", f"{_num(g['lambda'])} / {_num(g['lambda_trained'])}"),
         ("alpha* closed form / SDP", f"{_num(g['alpha_star'], '.6g')} / "
                                      f"{_num(g['alpha_sdp'], '.6g')}"),
         ("mu*, metric scale c*", f"{_num(g['mu_star'])}, {_num(g['scale_c'])}"),
-        ("trained alpha, mu (certify?)", f"{_num(g['alpha_trained'])}, {_num(g['mu_trained'])} "
-                                         f"({'yes' if g['trained_values_certify'] else 'no'})"),
+        ("trained alpha, mu (certify?)", trained),
         ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
                             f"{_num(p['worst_ccm_eig'], '.3e')}"),
         ("points: metric bounds", _pct(p["metric_bounds"]["fraction_ok"])),

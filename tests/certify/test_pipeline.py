@@ -117,3 +117,21 @@ def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
     assert cor.alpha >= cor.sdp.alpha and cor.mu >= cor.sdp.mu
     if cor.vertex_ok:
         assert math.isfinite(cor.alpha)
+
+
+@pytest.mark.slow
+def test_plain_ccm_is_judged_on_ccm_alone_and_never_given_a_gain(tmp_path):
+    from tests.conftest import REFERENCE_FIXTURES
+
+    if not REFERENCE_FIXTURES.is_dir():
+        pytest.skip(f"reference fixtures not found at {REFERENCE_FIXTURES}")
+    out = tmp_path / "ref_ccm.pt"
+    import_reference(REFERENCE_FIXTURES / "ccm_model_best.pth.tar", out, kind="ccm")
+    ckpt = load_checkpoint(out)
+    res = certify_checkpoint(ckpt, CertifyConfig(**dict(FAST, points=300)))
+    cert = build_certificate(res, "test")
+    assert cert["gain"]["applicable"] is False and cert["gain"]["alpha_star"] is None
+    assert res.gain.lam == ckpt.lam  # judged at its own rate, no search
+    # The published CCM contracts on about 10% of its domain (issue 9): never certified.
+    assert res.verdict is Verdict.VIOLATED
+    assert 0.02 < cert["points"]["ccm_fraction_ok"] < 0.3

@@ -91,14 +91,18 @@ class RCCMConfig:
 @dataclass(frozen=True)
 class LossConfig:
     """`L_PD` estimator ("exact" eigenvalues or the paper's "random" directions), number of
-    random directions, strictness margin (`None`: `0.1 * rccm.lam`, filled in by `TrainConfig`)."""
+    random directions, strictness margin (`None`: `0.1 * rccm.lam`, filled in by `TrainConfig`),
+    weight of the extra RCCM term `L_PD(-Ccm)` (`ccm_weight`, 0: none)."""
 
     estimator: Literal["exact", "random"] = "exact"
     num_dirs: int = 1024
     margin: float | None = None
+    ccm_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "num_dirs")
+        if not (self.ccm_weight >= 0 and math.isfinite(self.ccm_weight)):
+            raise ConfigError(f"ccm_weight must be non-negative and finite, got {self.ccm_weight!r}")
         if self.margin is not None and not (self.margin >= 0 and math.isfinite(self.margin)):
             raise ConfigError(f"margin must be non-negative and finite, got {self.margin!r}")
 

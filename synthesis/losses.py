@@ -150,14 +150,16 @@ def _collect(per_sample: dict[str, Tensor | None]) -> LossTerms:
 def rccm_loss(
     blocks: Any, alpha: Tensor, *, m_low: float, alpha_low: float, margin: float,
     estimator: Estimator = "exact", num_dirs: int = 1024,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | None = None, ccm_weight: float = 0.0,
 ) -> LossTerms:
-    """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha`.
+    """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`).
 
     `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + sum_i ||C2_i||_F + sum_j ||C3_j||_F
          + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`,
     every `L_PD` with the strictness `margin`. `blocks` has `R1, R2, C1, C2, C3, W` as in
-    `RCCMBlocks`; `alpha` is a scalar tensor.
+    `RCCMBlocks`; `alpha` is a scalar tensor. `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
+    `R1 <= -margin I` already implies `Ccm <= -margin I`, but while `mu` is too small for R1 the
+    separate term keeps pushing the condition the certificate needs first.
     """
     kw = {"num_dirs": num_dirs, "generator": generator}
     per_sample = {
@@ -168,6 +170,8 @@ def rccm_loss(
         "C3": frobenius_sum(getattr(blocks, "C3", None)),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
     }
+    if ccm_weight > 0:
+        per_sample["Ccm"] = ccm_weight * lpd(-blocks.Ccm, margin, estimator, **kw)
     terms = _collect(per_sample)
     alpha_term = torch.relu(alpha - alpha_low).reshape(())
     return LossTerms(total=terms.total + alpha_term, terms={**terms.terms, "alpha": alpha_term})

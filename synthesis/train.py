@@ -83,7 +83,8 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
     kw = {"m_low": r.m_low, "margin": cfg.loss.margin, "estimator": estimator or cfg.loss.estimator,
           "num_dirs": cfg.loss.num_dirs, "generator": generator}
     if r.robust:
-        return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low, **kw), blocks
+        return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low,
+                         ccm_weight=cfg.loss.ccm_weight, **kw), blocks
     return ccm_loss(blocks, **kw), blocks
 
 

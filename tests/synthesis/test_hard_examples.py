@@ -179,6 +179,7 @@ def test_mined_rows_replace_training_rows() -> None:
     ({"data": {"vertex_fraction": 1.5}}, "vertex_fraction"),
     ({"mine": {"pool": 8, "keep": 16}}, "mine.keep"),
     ({"mine": {"pool": 400, "keep": 300}}, "n_train"),
+    ({"loss": {"ccm_weight": -1.0}}, "ccm_weight"),
 ])
 def test_bad_hard_example_settings_are_config_errors(section: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):

@@ -241,3 +241,19 @@ def test_lpd_exact_keeps_the_graph_when_every_row_is_skipped() -> None:
     assert torch.equal(out, torch.zeros(3)) and out.requires_grad
     (grad,) = torch.autograd.grad(out.sum(), A)
     assert torch.equal(grad, torch.zeros_like(A))
+
+
+def test_ccm_weight_adds_the_closed_form_contraction_hinge() -> None:
+    """`ccm_weight * mean_b sum_i ReLU(margin + lambda_i(Ccm))` from eigenvalues set by hand."""
+    g = torch.Generator().manual_seed(7)
+    blocks = _good_blocks(B=6, seed=3)
+    eigs = -torch.rand(6, Q, generator=g) - 0.2
+    eigs[:, 0] = torch.tensor([0.3, -0.01, -0.04, 1.0, -0.2, 0.0])  # some within the margin
+    blocks.Ccm = _rotated(eigs, g)
+    plain = _rccm(blocks)
+    weighted = _rccm(blocks, ccm_weight=2.5)
+    expected = 2.5 * float(torch.relu(MARGIN + eigs).sum(-1).mean())
+    # float32 eigvalsh of a rotated 9x9: ~1e-6 absolute per eigenvalue at this scale
+    assert weighted["Ccm"] == pytest.approx(expected, abs=1e-5)
+    assert "Ccm" not in plain
+    assert weighted["total"] == pytest.approx(plain["total"] + expected, abs=1e-5)

@@ -181,16 +181,34 @@ def system_terms(system, x: Tensor, robust: bool = True,
     )
 
 
-def _controller_and_gain(controller: ControllerFn, x: Tensor, x_star: Tensor,
-                         u_star: Tensor, m: int) -> tuple[Tensor, Tensor]:
-    """`u (B, m)` and `K = du/dx (B, m, n)`: one reverse pass per row, batched by vmap."""
-    u, pullback = vjp(lambda y: controller(y, x_star, u_star), x)
-    if u.shape != (x.shape[0], m):
-        raise InputError(
-            f"controller must return (B, m) = {(x.shape[0], m)}, got {tuple(u.shape)}")
-    rows = torch.eye(m, dtype=u.dtype, device=u.device).unsqueeze(1).expand(m, *u.shape)
-    (K,) = vmap(pullback)(rows)
-    return u, K.movedim(0, 1)
+def _controller_and_gain(controller: ControllerFn, x: Tensor, x_star: Tensor, u_star: Tensor,
+                         terms: SystemTerms, m: int) -> tuple[Tensor, Tensor, Tensor]:
+    """`u (B, m)`, `K (B, m, n)` and `K S (B, m, q)`.
+
+    A controller with `forward_and_jvp(x, x*, u*, dirs) -> (u, du (B, m, r))` (the analytic
+    `networks.Controller`) is differentiated along the coordinate axes (`full_jacobian`) or the
+    columns of `S` only; any other callable by one reverse pass per row of `K`, batched by vmap.
+    Without `full_jacobian`, `K` is `K S P_S^T` (exact on tangent vectors, like `A`).
+    """
+    B, n = x.shape
+    hook = getattr(controller, "forward_and_jvp", None)
+    if hook is not None:
+        dirs = (torch.eye(n, dtype=x.dtype, device=x.device).expand(B, n, n)
+                if terms.full_jacobian else terms.S.transpose(1, 2))
+        u, dU = hook(x, x_star, u_star, dirs)
+    else:
+        u, pullback = vjp(lambda y: controller(y, x_star, u_star), x)
+    if u.shape != (B, m):
+        raise InputError(f"controller must return (B, m) = {(B, m)}, got {tuple(u.shape)}")
+    if hook is None:
+        rows = torch.eye(m, dtype=u.dtype, device=u.device).unsqueeze(1).expand(m, *u.shape)
+        (dU,) = vmap(pullback)(rows)
+        dU = dU.movedim(0, 1)  # (B, m, n)
+        if not terms.full_jacobian:
+            dU = dU @ terms.S
+    if terms.full_jacobian:
+        return u, dU, dU @ terms.S
+    return u, dU @ terms.P_ST, dU
 
 
 def _input_indices(metric: Metric, n: int) -> list[int] | None:
@@ -225,12 +243,18 @@ def _metric_directions(metric: Metric, terms: SystemTerms) -> tuple[Tensor, Tens
 
 def _metric_and_derivatives(metric: Metric, x: Tensor, dirs: Tensor,
                             q: int) -> tuple[Tensor, Tensor]:
-    """`W (B, q, q)` (symmetric part) and `d_dirs_j W (r, B, q, q)` along `dirs (B, r, n)`.
+    """`W (B, q, q)` (symmetric part) and `d_dirs_j W (r, B, q, q)` along `dirs (B, r, n)`,
+    by the metric's `forward_and_jvp(x, dirs)` if it has one, else `jvp` batched by vmap.
 
     The derivatives stay direction-major (vmap's layout, no copy) and unsymmetrised: every
     use is linear, so the symmetric part is taken after the (smaller) reductions.
     """
-    W, dW = vmap(lambda v: jvp(metric, (x,), (v,)), in_dims=1, out_dims=(None, 0))(dirs)
+    hook = getattr(metric, "forward_and_jvp", None)
+    if hook is not None:  # analytic (networks.DualMetric): (B, r, q, q)
+        W, dW = hook(x, dirs)
+        dW = dW.movedim(1, 0)
+    else:
+        W, dW = vmap(lambda v: jvp(metric, (x,), (v,)), in_dims=1, out_dims=(None, 0))(dirs)
     if W.shape != (x.shape[0], q, q):
         raise InputError(
             f"metric must return (B, q, q) = {(x.shape[0], q, q)}, got {tuple(W.shape)}")
@@ -297,7 +321,7 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
         raise InputError("alpha must be positive")
     B, q, m, p = x.shape[0], system.q, system.m, system.p
 
-    u, K = _controller_and_gain(controller, x, x_star, u_star, m)
+    u, K, KS = _controller_and_gain(controller, x, x_star, u_star, terms, m)
     dirs, coef = _metric_directions(metric, terms)
     W, dW_dirs = _metric_and_derivatives(metric, x, dirs, q)
     ones = torch.ones(B, 1, dtype=x.dtype, device=x.device)
@@ -307,12 +331,12 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
     A = _combine(c, terms.field_jac)
     if not terms.full_jacobian:
         A = A @ terms.P_ST  # A S P_S^T: A on tangent vectors, zero on the normal complement
-    Acal = _combine(c, terms.S_fields) + terms.E @ (K @ terms.S)
+    Acal = _combine(c, terms.S_fields) + terms.E @ KS
     c_dirs = c if coef is None else (c.unsqueeze(1) @ coef).squeeze(1)  # xdot on the dirs
     Wdot = _sym(torch.einsum("bj,jbpq->bpq", c_dirs, dW_dirs))
     M = _sym(torch.linalg.inv(W))
     Mdot = _sym(-M @ Wdot @ M)
-    Ccal = (system.C(x, u) + system.D(x, u) @ K) @ terms.S
+    Ccal = system.C(x, u) @ terms.S + system.D(x, u) @ KS
 
     eye_p = torch.eye(p, dtype=x.dtype, device=x.device).expand(B, p, p)
     MAcal = M @ Acal
@@ -330,13 +354,14 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
     # E_perp^T (-d_v W + S_v W + W S_v^T) E_perp for every field, on (q-m)-sized blocks.
     Ep = terms.E_perp
     WEp = W @ Ep
-    H = terms.perp_S_fields @ WEp.unsqueeze(1)  # (B, F, q-m, q-m)
-    dW_perp = Ep.transpose(1, 2) @ dW_dirs @ Ep  # (r, B, q-m, q-m)
-    if coef is None:
-        dW_perp = dW_perp.transpose(0, 1)
-    else:
-        dW_perp = torch.einsum("bkj,jbpq->bkpq", coef, dW_perp)
-    C_all = H + H.transpose(-1, -2) - _sym(dW_perp)
+    # einsum folds the field/direction index into one batched product per point (far fewer,
+    # larger matrix products than broadcasting `@` over (B, F) small matrices).
+    H = torch.einsum("bkai,bic->bkac", terms.perp_S_fields, WEp)  # (B, F, q-m, q-m)
+    dW_perp = torch.einsum("bia,jbik,bkc->bjac", Ep, dW_dirs, Ep)  # (B, r, q-m, q-m)
+    if coef is not None:
+        dW_perp = torch.einsum("bkj,bjpq->bkpq", coef, dW_perp)
+    half = H - 0.5 * dW_perp
+    C_all = half + half.transpose(-1, -2)  # = H + H^T - sym(d_v W) on E_perp
     C1 = C_all[:, 0] + 2 * lam_ * (Ep.transpose(1, 2) @ WEp)
     C2 = C_all[:, 1:1 + m]
     C3 = C_all[:, 1 + m:] if robust else torch.zeros(B, p, *C1.shape[1:], dtype=x.dtype,

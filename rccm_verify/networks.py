@@ -20,6 +20,7 @@ from typing import Any, Callable, Mapping, NamedTuple, Protocol
 
 import torch
 from torch import Tensor, nn
+from torch.func import jvp, vmap
 
 from rccm_verify.errors import ConfigError, InputError
 
@@ -38,6 +39,12 @@ ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
     "tanh": torch.tanh,
     "relu": torch.relu,
     "softplus": nn.functional.softplus,
+}
+# Derivative of each activation from its input `a` and output `h` (forward-mode tangents).
+_SLOPES: dict[str, Callable[[Tensor, Tensor], Tensor]] = {
+    "tanh": lambda a, h: 1.0 - h * h,
+    "relu": lambda a, h: (a > 0).to(a.dtype),
+    "softplus": lambda a, h: torch.sigmoid(a),
 }
 
 
@@ -149,6 +156,48 @@ class MLP(nn.Module):
             z = layer(z) if i == last else self._act(layer(z))
         return z.reshape(z.shape[0], self.spec.out_rows, self.spec.out_cols)
 
+    def hidden_and_jvp(self, z: Tensor, dz: Tensor) -> tuple[Tensor, Tensor]:
+        """Last hidden activation `h (B, H)` and its tangents `dh (B, r, H)` along `dz (B, r, k)`.
+
+        `dz` covers the first `k <= in_features` inputs; the others have zero tangent (a
+        paired net differentiated in `x` only). With no hidden layer, `h = z` and `dh` is `dz`
+        padded with zeros. Analytic forward mode: `da = dz W^T`, `dh = act'(a) da`.
+        """
+        k = dz.shape[-1]
+        if not self.layers[:-1]:
+            return z, nn.functional.pad(dz, (0, z.shape[-1] - k))
+        h, dh = z, dz
+        for i, layer in enumerate(self.layers[:-1]):
+            a = layer(h)
+            weight = layer.weight[:, :k] if i == 0 else layer.weight
+            h = self._act(a)
+            dh = _SLOPES[self.spec.activation](a, h).unsqueeze(1) * (dh @ weight.T)
+        return h, dh
+
+    def hidden_and_pullback(self, z: Tensor) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
+        """Last hidden activation `h (B, H)` and the map `g (B, r, H) -> g dh/dz (B, r, in)`
+        (analytic reverse mode through the hidden layers; differentiable, no autograd.grad)."""
+        saved, h = [], z
+        for layer in self.layers[:-1]:
+            a = layer(h)
+            h = self._act(a)
+            saved.append((layer.weight, _SLOPES[self.spec.activation](a, h)))
+
+        def pullback(g: Tensor) -> Tensor:
+            for weight, slope in reversed(saved):
+                g = (g * slope.unsqueeze(1)) @ weight
+            return g
+
+        return h, pullback
+
+    def forward_and_jvp(self, z: Tensor, dz: Tensor) -> tuple[Tensor, Tensor]:
+        """`forward(z) (B, rows, cols)` and its tangents `(B, r, rows, cols)` along `dz (B, r, k)`
+        (as in `hidden_and_jvp`, `dz` covers the first `k` inputs)."""
+        h, dh = self.hidden_and_jvp(z, dz)
+        out, last = self.layers[-1](h), self.layers[-1].weight
+        shape = (self.spec.out_rows, self.spec.out_cols)
+        return out.reshape(z.shape[0], *shape), (dh @ last.T).reshape(*dh.shape[:2], *shape)
+
 
 class DualMetric(nn.Module):
     """`forward(x (B, n)) -> W (B, q, q) = Theta^T Theta + (1/m_up) I_q`, `Theta = theta(x[:, in])`.
@@ -177,6 +226,16 @@ class DualMetric(nn.Module):
         gram = theta.transpose(-1, -2) @ theta
         eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
         return 0.5 * (gram + gram.transpose(-1, -2)) + eye / self.m_up
+
+    def forward_and_jvp(self, x: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
+        """`W (B, q, q)` and `d_dirs W (B, r, q, q)` along `dirs (B, r, n)` in one pass:
+        `dW = dTheta^T Theta + Theta^T dTheta` (exactly symmetric)."""
+        idx = list(self.spec.in_indices)
+        theta, dtheta = self.theta.forward_and_jvp(select_inputs(self.spec, x), dirs[:, :, idx])
+        gram = theta.transpose(-1, -2) @ theta
+        eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
+        half = torch.einsum("bji,brjk->brik", theta, dtheta)  # Theta^T dTheta, (B, r, q, q)
+        return 0.5 * (gram + gram.transpose(-1, -2)) + eye / self.m_up, half + half.transpose(-1, -2)
 
 
 class _HasEps(Protocol):
@@ -222,15 +281,50 @@ class Controller(nn.Module):
         k2 = self.k2(select_inputs(self.k2.spec, x, x_star))
         return k1, k2
 
-    def forward(self, x: Tensor, x_star: Tensor, u_star: Tensor) -> Tensor:
+    def _check_u_star(self, x: Tensor, u_star: Tensor) -> None:
         if u_star.ndim != 2 or u_star.shape != (x.shape[0], self.system.m):
             raise InputError(
                 f"u_star must have shape ({x.shape[0]}, {self.system.m}), got {tuple(u_star.shape)}"
             )
+
+    def forward(self, x: Tensor, x_star: Tensor, u_star: Tensor) -> Tensor:
+        self._check_u_star(x, u_star)
         k1, k2 = self.gains(x, x_star)
         err = self.system.eps(x, x_star)
         inner = torch.tanh((k2 @ err.unsqueeze(-1)))
         return (k1 @ inner).squeeze(-1) + u_star
+
+    def forward_and_jvp(self, x: Tensor, x_star: Tensor, u_star: Tensor,
+                        dirs: Tensor) -> tuple[Tensor, Tensor]:
+        """`u (B, m)` (as `forward`) and `du (B, m, r)` along `dirs (B, r, n)` (`x*`, `u*` fixed).
+
+        With `t = tanh(K2 e)`, `a = K1 diag(1 - t^2)`: `du = a K2 de + a dK2 e + dK1 t`. The
+        two net terms are linear in `du/dK`, so each is pulled back through its net once per
+        row of `u` (analytic reverse mode, `m` rows, any number of directions), then applied to
+        the directions' input components; `de` by forward mode through `system.eps`.
+        """
+        self._check_u_star(x, u_star)
+        eps = lambda y: self.system.eps(y, x_star)  # noqa: E731
+        e = eps(x)
+        de = vmap(lambda v: jvp(eps, (x,), (v,))[1], in_dims=1)(dirs).permute(1, 2, 0)  # (B,q,r)
+        z1, z2 = (select_inputs(net.spec, x, x_star) for net in (self.k1, self.k2))
+        h1, pull1 = self.k1.hidden_and_pullback(z1)
+        h2, pull2 = self.k2.hidden_and_pullback(z2)
+        B, H, q, m = x.shape[0], self.hidden_dim, self.system.q, self.system.m
+        last1, last2 = self.k1.layers[-1], self.k2.layers[-1]
+        k1, k2 = last1(h1).reshape(B, m, H), last2(h2).reshape(B, H, q)
+        t = torch.tanh(k2 @ e.unsqueeze(-1))  # (B, H, 1)
+        u = (k1 @ t).squeeze(-1) + u_star
+        a = k1 * (1.0 - t * t).transpose(1, 2)  # (B, m, H)
+        du = (a @ k2) @ de
+        # d u_i / d K2[h, j] = a[i, h] e[j]; d u_i / d K1[l, h] = delta_il t[h].
+        # outer product a (x) e as a batched product: its backward is products too, not sums
+        g2 = (a.reshape(B, m * H, 1) @ e.unsqueeze(1)).reshape(B, m, H * q) @ last2.weight
+        g1 = torch.einsum("ihc,bh->bic", last1.weight.reshape(m, H, -1), t[..., 0])
+        for net, pull, g in ((self.k1, pull1, g1), (self.k2, pull2, g2)):
+            k = len(net.spec.in_indices)
+            du = du + pull(g)[:, :, :k] @ dirs[:, :, list(net.spec.in_indices)].transpose(1, 2)
+        return u, du
 
 
 class QuadrotorSpecs(NamedTuple):

@@ -277,18 +277,26 @@ def test_full_jacobians_match_ambient_differences(quad) -> None:
 
 
 @pytest.mark.parametrize("robust", [True, False])
-def test_tangent_only_jacobian_changes_nothing_but_A(quad, robust: bool) -> None:
-    """full_jacobian=False differentiates along S only: A becomes A S P_S^T, the rest is equal."""
-    system, metric, controller, pts = quad
+@pytest.mark.parametrize("generic", [False, True])
+def test_tangent_only_jacobian_changes_nothing_but_A_and_K(quad, robust: bool,
+                                                          generic: bool) -> None:
+    """full_jacobian=False differentiates along S only: A, K become A S P_S^T, K S P_S^T, the
+    rest is equal; for the analytic networks and for plain callables (generic derivatives)."""
+    system, net_metric, net_controller, pts = quad
+    metric, controller = net_metric, net_controller
+    if generic:  # plain callables: no forward_and_jvp hook
+        metric, controller = (lambda y: net_metric(y)), (lambda *a: net_controller(*a))
     full = assemble(system, metric, controller, *pts, LAM, ALPHA, MU, robust=robust)
     tangent = assemble(system, metric, controller, *pts, LAM, ALPHA, MU, robust=robust,
                        full_jacobian=False)
     x = pts[0]
-    A_tan = full.A @ system.S(x) @ system.P_S(x).transpose(1, 2)
-    assert _close(tangent.A, A_tan, TOL_IDENTITY)
-    assert not _close(tangent.A, full.A, 1e-6)  # the normal part really was dropped
+    SP = system.S(x) @ system.P_S(x).transpose(1, 2)
+    for name in ("A", "K"):
+        assert _close(getattr(tangent, name), getattr(full, name) @ SP, TOL_IDENTITY), name
+        # the normal part really was dropped
+        assert not _close(getattr(tangent, name), getattr(full, name), 1e-6), name
     for name in BLOCK_NAMES:
-        if name != "A":
+        if name not in ("A", "K"):
             assert _close(getattr(tangent, name), getattr(full, name), TOL_IDENTITY), name
 
 
@@ -400,6 +408,33 @@ def test_gradients_reach_parameters_and_match_finite_difference(full_jacobian: b
             layer[1, 2] = old
         # Central difference, h = 1e-6 on a loss of size O(1e2): error ~1e-12 * |f'''| + 1e-8.
         assert abs((up - down) / 2e-6 - grad) <= 1e-6 * max(1.0, abs(grad))
+
+
+@pytest.mark.parametrize("full_jacobian", [True, False])
+@pytest.mark.parametrize("metric_inputs", ["all", "paper"])
+def test_analytic_network_derivatives_equal_the_generic_path(full_jacobian: bool,
+                                                             metric_inputs: str) -> None:
+    """DualMetric/Controller.forward_and_jvp against jvp (metric) and vjp (controller) of
+    plain callables: every block and every parameter gradient, float64."""
+    system = Quadrotor()
+    inputs = tuple(range(3, 15)) if metric_inputs == "paper" else tuple(range(15))
+    metric, controller = _quad_nets(system, seed=14, metric_inputs=inputs)
+    pts = _quad_points(6, seed=15)
+    grads = []
+    for generic in (False, True):
+        m_fn = (lambda y: metric(y)) if generic else metric
+        c_fn = (lambda *a: controller(*a)) if generic else controller
+        metric.zero_grad(), controller.zero_grad()
+        blocks = assemble(system, m_fn, c_fn, *pts, LAM, ALPHA, MU, full_jacobian=full_jacobian)
+        _functional(blocks).backward()
+        grads.append([p.grad.clone() for p in (*metric.parameters(), *controller.parameters())])
+        if not generic:
+            analytic = blocks
+    for name in BLOCK_NAMES:
+        assert _close(getattr(analytic, name), getattr(blocks, name), TOL_IDENTITY), name
+    for g_analytic, g_generic in zip(*grads):
+        # gradients of an O(1e2) functional: the same identities, rounded differently
+        assert _close(g_analytic, g_generic, 1e-10)
 
 
 def test_float32_matches_float64_including_gradients() -> None:

@@ -230,3 +230,74 @@ def test_networks_work_with_forward_mode(quad, points) -> None:
         _, tangent = torch.func.jvp(fn, (x,), (d,))
         fd = (fn(x + h * d) - fn(x - h * d)) / (2 * h)
         torch.testing.assert_close(tangent, fd, rtol=1e-6, atol=1e-7)
+
+
+# --------------------------------------------------------------------------------------------
+# Analytic derivatives (what rccm_verify.lmi uses) against torch.func forward/reverse mode
+# --------------------------------------------------------------------------------------------
+# Same float64 products summed in another order: ~1e-15 relative on entries of size <= ~1e2.
+AD_TOL = 1e-12
+
+
+def _jvps(fn, x: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """`(B, r, *out)`: torch.func.jvp of `fn` at `x (B, k)` along each `dirs[:, j] (B, k)`."""
+    return torch.stack([torch.func.jvp(fn, (x,), (dirs[:, j],))[1] for j in range(dirs.shape[1])], 1)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu", "softplus"])
+@pytest.mark.parametrize("hidden", [(), (7,), (8, 6)])
+def test_mlp_forward_and_jvp_and_pullback_match_autodiff(activation: str, hidden: tuple) -> None:
+    spec = MLPSpec((0, 1, 2, 3, 4), hidden, 3, 2, activation=activation, paired=True)
+    net = MLP(spec).double()
+    _randomize(net, 0.7, seed=21)
+    gen = torch.Generator().manual_seed(22)
+    z = torch.randn(6, 10, generator=gen, dtype=torch.float64)
+    dz = torch.randn(6, 4, 5, generator=gen, dtype=torch.float64)  # the first 5 inputs only
+    out, dout = net.forward_and_jvp(z, dz)
+    padded = torch.nn.functional.pad(dz, (0, 5))
+    torch.testing.assert_close(out, net(z), rtol=0, atol=AD_TOL)
+    torch.testing.assert_close(dout, _jvps(net, z, padded), rtol=0, atol=AD_TOL)
+    assert float(dout.detach().abs().amax()) > 1e-3
+    # reverse mode: g dh/dz for 3 cotangent rows against torch.func.vjp of the last hidden layer
+    h, pullback = net.hidden_and_pullback(z)
+    g = torch.randn(6, 3, h.shape[1], generator=gen, dtype=torch.float64)
+    _, vjp_fn = torch.func.vjp(lambda y: net.hidden_and_pullback(y)[0], z)
+    ref = torch.stack([vjp_fn(g[:, i])[0] for i in range(3)], 1)
+    torch.testing.assert_close(pullback(g), ref, rtol=0, atol=AD_TOL)
+
+
+def test_metric_forward_and_jvp_matches_jvp(quad, points) -> None:
+    """Non-contiguous inputs; directions with and without components on them."""
+    metric = DualMetric(MLPSpec((3, 7, 5, 14, 10), (16, 16), 9, 9), 9, 10.0).double()
+    _randomize(metric, 0.5, seed=23)
+    x = points.x[:8]
+    gen = torch.Generator().manual_seed(24)
+    dirs = torch.randn(8, 4, 15, generator=gen, dtype=torch.float64)
+    dirs[:, 0, 3:] = 0.0  # position only: W does not move
+    W, dW = metric.forward_and_jvp(x, dirs)
+    ref = _jvps(metric, x, dirs)
+    torch.testing.assert_close(W, metric(x), rtol=0, atol=AD_TOL)
+    torch.testing.assert_close(dW, ref, rtol=0, atol=AD_TOL)
+    dW = dW.detach()
+    assert torch.equal(dW, dW.transpose(-1, -2)) and float(dW[:, 1:].abs().amax()) > 1e-3
+    assert float(dW[:, 0].abs().amax()) == 0.0
+
+
+@pytest.mark.parametrize("hidden", [(16, 16), ()])
+def test_controller_forward_and_jvp_matches_jvp(quad, points, hidden: tuple) -> None:
+    """K1 and K2 read different, non-contiguous entries; every direction and all at once."""
+    k1 = MLPSpec((4, 3, 9, 12), hidden, 4, 5, paired=True)
+    k2 = MLPSpec(tuple(range(15)), hidden, 5, 9, paired=True)
+    ctrl = Controller(k1, k2, quad).double()
+    _randomize(ctrl, 0.5, seed=25)
+    x, xs, us = points.x[:8], points.x_star[:8], points.u_star[:8]
+    gen = torch.Generator().manual_seed(26)
+    dirs = torch.cat([torch.eye(15, dtype=torch.float64).expand(8, 15, 15),
+                      torch.randn(8, 2, 15, generator=gen, dtype=torch.float64)], 1)
+    u, du = ctrl.forward_and_jvp(x, xs, us, dirs)
+    ref = _jvps(lambda y: ctrl(y, xs, us), x, dirs)  # (B, r, m)
+    torch.testing.assert_close(u, ctrl(x, xs, us), rtol=0, atol=AD_TOL)
+    torch.testing.assert_close(du, ref.transpose(1, 2), rtol=0, atol=AD_TOL)
+    assert float(du.detach().abs().amax()) > 1e-3
+    with pytest.raises(InputError, match="u_star"):
+        ctrl.forward_and_jvp(x, xs, us[:, :3], dirs)

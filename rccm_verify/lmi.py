@@ -10,9 +10,11 @@ field and combined: `xdot = sum_k c_k v_k`, `A = sum_k c_k dv_k/dx`, `d_xdot X =
 `Acal = sum_k c_k S_vk + E K S` with `S_v = (d_v P_S^T + P_S^T dv/dx) S`. The system-only part
 (`SystemTerms`, independent of the networks) can be computed once per set of points and reused.
 
-Derivatives: system Jacobians and `d_v W` by `torch.func.jvp` batched with `vmap` over the
-directions; `K = du/dx` by `torch.func.vjp` batched with `vmap` over the `m` rows (cheaper
-than `n` forward directions). The callables must treat batch rows independently (no batch norm).
+Derivatives: closed forms where the parts provide them (`system.field_terms`, the networks'
+`forward_and_jvp`: the quadrotor and `rccm_verify.networks`), else generic: system Jacobians
+and `d_v W` by `torch.func.jvp` batched with `vmap` over the directions, `K = du/dx` by
+`torch.func.vjp` batched with `vmap` over the `m` rows. Both routes give the same blocks (tests
+compare them). The callables must treat batch rows independently (no batch norm).
 Every result is differentiable (training backpropagates through all blocks) and the same code
 runs in float64 under `torch.no_grad()` for certification.
 """
@@ -305,8 +307,9 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
     `metric(x) -> W (B, q, q)` (symmetric positive definite; its symmetric part is used),
     `controller(x, x_star, u_star) -> u (B, m)`. `lam, alpha, mu`: scalars or `(B,)` tensors
     (gradients flow through them). `robust=False` treats `B_w` as zero (plain CCM).
-    `full_jacobian=False` skips the normal directions: `A` is then `A S P_S^T` (exact on tangent
-    vectors) and every other block is unchanged; training should use it. `terms`: a
+    `full_jacobian=False` skips the normal directions: `A`, `K` are then `A S P_S^T`,
+    `K S P_S^T` (exact on tangent vectors) and every other block is unchanged; training should
+    use it. `terms`: a
     `system_terms(system, x, robust, full_jacobian)` result for these same `x`, to reuse it.
     """
     _check_inputs(system, x, x_star, u_star, w)

@@ -317,6 +317,7 @@ def test_same_seed_same_result() -> None:
 
 
 def test_ctrl_c_returns_partial_result() -> None:
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN when the suite runs as a background job
     timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     try:
@@ -325,7 +326,7 @@ def test_ctrl_c_returns_partial_result() -> None:
     finally:
         timer.cancel()
     assert result.stopped is StopReason.INTERRUPTED and result.elapsed_s < 30
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before  # the previous handler is restored
 
 
 def test_box_from_domain_covers_sampled_states() -> None:

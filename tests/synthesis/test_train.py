@@ -214,7 +214,10 @@ def test_ctrl_c_saves_a_resumable_state_and_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "synthesis", "train", "--config", str(toml), "--out", str(out),
            "--no-progress"]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    # A background job inherits SIGINT = SIG_IGN, and Python then installs no KeyboardInterrupt
+    # handler: give the child the default disposition, as an interactive shell would.
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not (out / "state.pt").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.1)

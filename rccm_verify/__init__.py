@@ -26,7 +26,13 @@ from rccm_verify.linear_system import LinearSystem
 from rccm_verify.lmi import RCCMBlocks, SystemTerms, assemble, assemble_chunks, system_terms
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, default_quadrotor_specs
 from rccm_verify.quadrotor import POS, ROT, VEL, Quadrotor, QuadrotorParams, split_state, state_from
-from rccm_verify.system import ControlAffineSystem, make_system, register_system, registered_systems
+from rccm_verify.system import (
+    ControlAffineSystem,
+    FieldTerms,
+    make_system,
+    register_system,
+    registered_systems,
+)
 
 __all__ = [
     "so3",
@@ -39,5 +45,5 @@ __all__ = [
     "RCCMBlocks", "SystemTerms", "assemble", "assemble_chunks", "system_terms",
     "MLP", "Controller", "DualMetric", "MLPSpec", "default_quadrotor_specs",
     "POS", "ROT", "VEL", "Quadrotor", "QuadrotorParams", "split_state", "state_from",
-    "ControlAffineSystem", "make_system", "register_system", "registered_systems",
+    "ControlAffineSystem", "FieldTerms", "make_system", "register_system", "registered_systems",
 ]

@@ -17,16 +17,16 @@ import pytest
 import torch
 
 from certify import interval as iv
-from certify.gridding import (  # private helpers tested for their tightness claims
+from certify.grid_box import XI_WEIGHTS as _WEIGHTS
+from certify.grid_box import domain_witness as _domain_witness
+from certify.grid_network import MetricNetwork as _Network  # tested for its tightness claims
+from certify.grid_network import lipschitz_parts as _lipschitz_parts
+from certify.gridding import (
     C1Condition,
     CellStatus,
     MetricCondition,
     StateBox,
     StopReason,
-    _WEIGHTS,
-    _domain_witness,
-    _lipschitz_parts,
-    _Network,
     box_from_domain,
     error_angle_bound,
     grid_c1,

@@ -1,0 +1,198 @@
+"""The matrix conditions that gridding certifies, and the rigorous bound over one cell.
+
+Coordinates. For the quadrotor `C1 = E_perp^T (-d_f W + S_f W + W S_f^T + 2 lam W) E_perp`
+(`rccm_verify.lmi`) depends on the state only through `v` and `R`: the metric reads `x[in]` with
+`in` inside `v, vec(R)` (checked), `f = [v; g_I; 0]` so `d_f W = (dW/dv) g_I`, `R` does not move
+along `f` so `S_f = (d_f P_S^T + P_S^T df/dx) S` is constant (identity in its (p, v) block;
+checked numerically), and `E_perp = [[I3, 0], [0, R e1, R e2], [0, 0]]`. Cells live in
+`xi = (v (3), roll, pitch, yaw)` with `R = from_euler(rpy)` (`certify.grid_box`).
+
+Cell bound. For a cell with centre `c` and half-widths `h`, `lambda_max(C(xi)) <=
+lambda_max(C(c)) + bound` for every `xi` in it, `bound = min(local, global) + eig error`:
+- local (the goal): enclose `C` over the cell, `C(c + h d) in S + sum_k d_k G_k + [-E, E]`,
+  by interval arithmetic with first-order generators through `R(rpy)`, the network and its
+  directional derivative (`certify.interval`); then `||C(xi) - C(c)||_2 <= rho(|S - C(c)| + E)
+  + min(sum_k ||G_k||_2, rho(sum_k |G_k|))` (Perron-Frobenius: `||A|| <= rho(D)` if `|A| <= D`)
+  and Weyl's inequality;
+- global (fallback): `L ||h||_w`, `L` a Lipschitz constant of `xi -> C(xi)` from the weights
+  (`certify.grid_network.lipschitz_parts`).
+A cell is certified if `lambda_max(C(c)) + bound < threshold` (0 for C1, `1/m_low` for W). A
+point is a counterexample if `lambda_max >= 0` (C1) or `> 1/m_low` (W) holds for the exact
+matrix there, i.e. beyond the eigensolver error and the point's rounding enclosure. Float64.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from certify import interval as iv
+from certify.grid_box import XI_WEIGHTS, StateBox, finite_number
+from certify.grid_network import MetricNetwork, lipschitz_parts
+from rccm_verify.errors import InputError
+
+__all__ = ["Condition", "C1Condition", "MetricCondition"]
+
+_DT = torch.float64
+_CELL_PAD = 2.0**-40  # relative widening of each cell: covers rounding of centres under splitting
+
+
+class Condition:
+    """A symmetric matrix function `matrix(xi)` on the box and its threshold."""
+
+    threshold: float
+    strict: bool  # counterexample when lambda_max >= threshold (True) or > threshold (False)
+    lipschitz: float  # global Lipschitz constant of xi -> matrix in the w-norm (fallback)
+    name: str
+
+    def limits(self) -> tuple[float, float]:
+        """Floats `lo <= threshold <= hi` of the exact threshold (0, or 1/m_low rounded): a
+        single rounded result `fl(y) < lo` proves `y < threshold`, `fl(y) > hi` proves
+        `y > threshold` (round-to-nearest is monotone)."""
+        t = torch.tensor(self.threshold, dtype=_DT)
+        if self.threshold == 0.0:
+            return 0.0, 0.0
+        return (float(torch.nextafter(t, torch.tensor(-math.inf, dtype=_DT))),
+                float(torch.nextafter(t, torch.tensor(math.inf, dtype=_DT))))
+
+    def matrix(self, xi: iv.Value) -> iv.Value:
+        raise NotImplementedError
+
+    def values(self, xi: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """`lambda_max (B,)`, its eigensolver error bound `(B,)` and the (exactly symmetric)
+        float matrices at `xi (B, 6)`."""
+        mats = self.matrix(xi)
+        mats = 0.5 * (mats + mats.transpose(-1, -2))
+        return torch.linalg.eigvalsh(mats)[..., -1], iv.eig_error_bound(mats), mats
+
+    def violated(self, xi: Tensor, value: Tensor, err: Tensor, mats: Tensor) -> Tensor:
+        """`(B,) bool`: the exact matrix at the float point `xi` provably violates the condition:
+        `lambda_max(mats) - err - ||exact - mats||_2` beyond the threshold, the last term
+        bounded by enclosing the exact matrix at the point (rounding only)."""
+        hi = self.limits()[1]
+        beyond = (lambda y: y >= hi) if self.strict else (lambda y: y > hi)  # noqa: E731
+        low = value - err
+        bad = beyond(low)
+        if bool(bad.any()):
+            point = iv.Interval.point(xi[bad])
+            dev = iv.max_deviation(self.matrix(point), mats[bad])
+            # exact - mats is symmetric, so |entry (i, j)| <= min(dev_ij, dev_ji)
+            slack = iv.norm2_upper(torch.minimum(dev, dev.transpose(-1, -2)))
+            bad[bad.clone()] = beyond(low[bad] - slack)
+        return bad
+
+    def evaluate(self, c: Tensor, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Per cell `(B,)`: centre lambda_max, its error, the bound, interval < global; and the
+        centre matrices."""
+        value, err, mats = self.values(c)
+        h = iv.round_up(h * (1.0 + _CELL_PAD) + _CELL_PAD * c.abs())
+        b_int = _deviation_norm(self.matrix(iv.Interval.cell(c, h)), mats)
+        rho = torch.linalg.vector_norm(h * torch.tensor(XI_WEIGHTS, dtype=_DT), dim=-1)
+        b_glob = iv.round_up(self.lipschitz * iv.round_up(rho))
+        bound = iv.round_up(torch.fmin(b_int, b_glob) + err)
+        return value, err, bound, b_int < b_glob, mats
+
+
+def _deviation_norm(enc: iv.Interval, point: Tensor) -> Tensor:
+    """Upper bound `(B,)` of `||Y - point||_2` over the symmetric members `Y` of `enc (B, n, n)`.
+
+    A symmetric member equals its symmetric part, so `Y - point = (S - point) + sum_k d_k G_k + e`
+    with `S, G_k, e` the symmetrised midpoint, generators and remainder (`|d_k| <= 1`):
+    `||Y - point|| <= rho(|S - point| + |e|) + min(sum_k ||G_k||_2, rho(sum_k |G_k|))`.
+    """
+    sym = lambda t: 0.5 * (t + t.transpose(-1, -2))  # noqa: E731
+    mid, g = sym(enc.mid), sym(enc.gen)  # g (K, B, n, n)
+    slack = 2.0**-52 * (mid.abs() + g.abs().sum(dim=0))  # rounding of the symmetrisation
+    dev = iv.round_up((mid - point).abs() + sym(enc.rad) + slack, 4)
+    by_eig = torch.linalg.eigvalsh(g).abs().amax(dim=-1) + iv.eig_error_bound(g)
+    linear = torch.minimum(iv.round_up(by_eig.sum(dim=0), g.shape[0] + 2),
+                           iv.norm2_upper(iv.round_up(g.abs().sum(dim=0), g.shape[0] + 1)))
+    return iv.round_up(iv.norm2_upper(dev) + linear, 2)
+
+
+class C1Condition(Condition):
+    """`C1(xi) (B, 5, 5)` of the quadrotor on the box; see the module docstring."""
+
+    name = "C1"
+    strict = True
+
+    def __init__(self, metric: Any, system: Any, lam: float, box: StateBox) -> None:
+        from rccm_verify.lmi import system_terms
+
+        self.net, self.threshold = MetricNetwork(metric), 0.0
+        self.lam = finite_number(lam, "lambda")
+        dims = tuple(getattr(system, k, None) for k in ("n", "q", "m"))
+        if dims != (15, 9, 4):
+            raise InputError(f"C1 gridding supports the quadrotor (n=15, q=9, m=4), got {system!r}")
+        probe = _uniform(box, 8, torch.Generator().manual_seed(0))
+        v, R = probe[:, 0:3], iv.rotation_from_euler(probe[:, 3:6])
+        x = torch.cat([torch.zeros_like(v), v, R.reshape(-1, 9)], dim=1)
+        terms = system_terms(system, x, robust=False)
+        drift, s_f = terms.fields[:, 0][:, list(self.net.in_indices)], terms.S_fields[:, 0]
+        for what, t in (("f at the metric inputs", drift), ("S_f", s_f)):
+            if not torch.allclose(t, t[:1].expand_as(t), rtol=0.0, atol=1e-12):
+                raise InputError(f"C1 gridding needs a constant {what} over the box; it varies")
+        if not torch.allclose(terms.E_perp, self._e_perp(R), rtol=0.0, atol=1e-12):
+            raise InputError("C1 gridding needs E_perp = [[I3, 0], [0, R e1, R e2], [0, 0]]")
+        self.dz, self.s_f = drift[0].clone(), s_f[0].clone()
+        p = lipschitz_parts(self.net, box, self.dz)
+        b_w, l_w = p["b_theta"] ** 2 + 1.0 / self.net.m_up, 2.0 * p["b_theta"] * p["l_theta"]
+        b_dw = 2.0 * p["b_theta"] * p["b_dtheta"]
+        l_dw = 2.0 * (p["l_dtheta"] * p["b_theta"] + p["b_dtheta"] * p["l_theta"])
+        s_norm = float(torch.linalg.matrix_norm(self.s_f, ord=2)) * (1 + 1e-12)
+        k = 2.0 * s_norm + 2.0 * abs(self.lam)
+        # C1 = Ep^T X Ep, ||Ep|| = 1, ||d Ep||_2 <= ||d R||_F: Lip(C1) <= Lip(X) + 2 sup ||X||.
+        self.lipschitz = (l_dw + k * l_w + 2.0 * (b_dw + k * b_w)) * (1.0 + 1e-12)
+
+    @staticmethod
+    def _e_perp(R: iv.Value) -> iv.Value:
+        rows: list[list[Any]] = [[1.0 if j == i else 0.0 for j in range(5)] for i in range(3)]
+        rows += [[0.0, 0.0, 0.0, R[..., i, 0], R[..., i, 1]] for i in range(3)]
+        rows += [[0.0] * 5 for _ in range(3)]
+        return iv.matrix_of(rows)
+
+    def matrix_vr(self, v: iv.Value, R: iv.Value) -> iv.Value:
+        """`C1 (B, 5, 5)` from `v (B, 3)` and `R (B, 3, 3)`."""
+        theta, dtheta = self.net.theta(self.net.inputs(v, R), self.dz)
+        w = self.net.gram(theta)
+        dw = iv.matmul(iv.transpose(dtheta), theta)
+        sw = iv.matmul(self.s_f, w)
+        x = iv.add(iv.sub(iv.add(sw, iv.transpose(sw)), iv.add(dw, iv.transpose(dw))),
+                   iv.mul(w, 2.0 * self.lam))
+        ep = self._e_perp(R)
+        return iv.matmul(iv.matmul(iv.transpose(ep), x), ep)
+
+    def matrix(self, xi: iv.Value) -> iv.Value:
+        return self.matrix_vr(xi[..., 0:3], iv.rotation_from_euler(xi[..., 3:6]))
+
+    def matrix_at_states(self, x: Tensor) -> Tensor:
+        """`C1 (B, 5, 5)` at quadrotor states `x (B, 15)` (to compare with `rccm_verify.lmi`)."""
+        return self.matrix_vr(x[:, 3:6].to(_DT), x[:, 6:15].to(_DT).reshape(-1, 3, 3))
+
+
+class MetricCondition(Condition):
+    """`W(xi) (B, 9, 9)` against `1/m_low`: certifies `lambda_max(W) <= 1/m_low` on the box."""
+
+    name = "metric_upper"
+    strict = False
+
+    def __init__(self, metric: Any, m_low: float, box: StateBox) -> None:
+        self.net = MetricNetwork(metric)
+        m_low = finite_number(m_low, "m_low")
+        if m_low <= 0.0:
+            raise InputError(f"m_low must be positive, got {m_low}")
+        self.threshold = 1.0 / m_low
+        p = lipschitz_parts(self.net, box, None)
+        self.lipschitz = 2.0 * p["b_theta"] * p["l_theta"] * (1.0 + 1e-12)
+
+    def matrix(self, xi: iv.Value) -> iv.Value:
+        R = iv.rotation_from_euler(xi[..., 3:6])
+        return self.net.gram(self.net.theta(self.net.inputs(xi[..., 0:3], R))[0])
+
+
+def _uniform(box: StateBox, n: int, gen: torch.Generator) -> Tensor:
+    lo, hi = box.tensors()
+    return lo + (hi - lo) * torch.rand(n, 6, generator=gen, dtype=_DT)

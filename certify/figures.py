@@ -20,8 +20,17 @@ import numpy as np
 from matplotlib.colors import LinearSegmentedColormap, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
-from matplotlib.scale import SymmetricalLogTransform
-from matplotlib.ticker import NullLocator
+
+from certify.plot_helpers import (
+    MissingData,
+    apply_scale,
+    coverage_image,
+    floor_at_zero,
+    histogram_bins,
+    lookup,
+    require_array,
+    value_scale,
+)
 
 __all__ = ["ReportFigure", "MissingData", "make_figures", "FIGURE_SPECS", "coverage_image",
            "histogram_bins", "classify_against_bound", "ROUNDING_RTOL"]
@@ -32,10 +41,6 @@ _DPI = 100
 ROUNDING_RTOL = 1e-9
 _OK, _BAD, _WARN = "#4878a8", "#cf222e", "#d4a72c"
 _STATUS_COLOURS = ("#2da44e", _WARN, _BAD)  # certified, uncertified, counterexample
-
-
-class MissingData(Exception):
-    """The data a figure needs is absent or malformed; the message says what (one line)."""
 
 
 @dataclass(frozen=True)
@@ -49,79 +54,9 @@ class ReportFigure:
     note: str | None
 
 
-def _array(arrays: Mapping[str, np.ndarray], key: str, ndim: int = 1) -> np.ndarray:
-    if key not in arrays:
-        raise MissingData(f"certificate_data.npz has no `{key}`")
-    value = np.asarray(arrays[key])
-    if value.ndim != ndim or value.size == 0:
-        raise MissingData(f"`{key}` has shape {value.shape}, expected {ndim} non-empty axes")
-    return value
-
-
-def _get(data: Mapping[str, Any], *keys: str) -> Any:
-    """`data[k1][k2]...`, or None where a level is missing or null."""
-    for key in keys:
-        if not isinstance(data, Mapping) or data.get(key) is None:
-            return None
-        data = data[key]
-    return data
-
-
-def _scale(values: np.ndarray, refs: tuple[float, ...]) -> tuple[str, float | None]:
-    """Value-axis scale: `("log", None)`, `("symlog", linthresh)` or `("linear", None)`."""
-    v = np.concatenate([values, np.asarray(refs, dtype=float)])
-    mags = np.abs(v[v != 0])
-    if mags.size == 0 or mags.max() <= 100 * mags.min():
-        return "linear", None
-    if (v > 0).all():
-        return "log", None
-    small = float(np.quantile(np.abs(values[values != 0]), 0.02))
-    return "symlog", float(10.0 ** np.floor(np.log10(small)))
-
-
-def _symlog_ticks(lo: float, hi: float, linthresh: float) -> list[float]:
-    """0 and at most 4 decades per sign beyond `linthresh` (ticks at +-linthresh would crowd 0)."""
-    first = int(np.floor(np.log10(linthresh))) + 1
-    ticks = [0.0]
-    for sign, end in ((1.0, hi), (-1.0, -lo)):
-        if end > linthresh:
-            ks = np.arange(first, int(np.ceil(np.log10(end))) + 1)
-            step = -(-ks.size // 4)
-            ticks += [sign * 10.0 ** k for k in ks[::-1][::step]]
-    return sorted(ticks)
-
-
-def histogram_bins(values: np.ndarray, scale: str, linthresh: float | None, n: int = 40):
-    """`n + 1` increasing bin edges covering `values (N,)`, evenly spaced on the given scale."""
-    lo, hi = float(values.min()), float(values.max())
-    if lo == hi:
-        lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
-    if scale == "log":
-        edges = np.geomspace(lo, hi, n + 1)
-    elif scale == "symlog":
-        forward = SymmetricalLogTransform(10, linthresh, 1.0)
-        a, b = forward.transform_non_affine(np.array([lo, hi]))
-        edges = forward.inverted().transform_non_affine(np.linspace(a, b, n + 1))
-    else:
-        edges = np.linspace(lo, hi, n + 1)
-    edges[0], edges[-1] = lo, hi  # the round trip may move the ends and drop the extremes
-    return edges
-
-
-def _apply_scale(ax: Any, scale: str, linthresh: float | None, bins: np.ndarray) -> None:
-    if scale == "symlog":
-        ax.set_xscale("symlog", linthresh=linthresh, linscale=1.0)
-        limits = ax.get_xlim()  # set_xticks would widen the view to every tick
-        ax.set_xticks(_symlog_ticks(bins[0], bins[-1], linthresh))
-        ax.set_xlim(limits)
-        ax.xaxis.set_minor_locator(NullLocator())
-    elif scale == "log":
-        ax.set_xscale("log")
-
-
 def _eigen_panels(data: Mapping[str, Any]) -> list[tuple[str, str, float | None, str]]:
     """(npz key, title, required bound, "max" (value must stay below) | "min" (above))."""
-    bounds = _get(data, "points", "metric_bounds") or {}
+    bounds = lookup(data, "points", "metric_bounds") or {}
     return [("ccm_max_eig", "λmax(Ccm), needs < 0", 0.0, "max"),
             ("r1_max_eig", "λmax(R1) at (α*, μ*, c*), needs ≤ 0", 0.0, "max"),
             ("r2_min_eig", "λmin(R2) at (α*, μ*, c*), needs ≥ 0", 0.0, "min"),
@@ -159,14 +94,14 @@ def eigenvalue_histograms(data: Mapping[str, Any], arrays: Mapping[str, np.ndarr
             ax.set_axis_off()
             continue
         refs = () if bound is None else (float(bound),)
-        scale, linthresh = _scale(values, refs)
+        scale, linthresh = value_scale(values, refs)
         bins = histogram_bins(np.concatenate([values, refs]), scale, linthresh)
         kind = classify_against_bound(values, bound, side)
         ax.hist([values[kind == k] for k in range(3)], bins=bins, stacked=True, log=True,
                 color=[_OK, _WARN, _BAD], label=["holds", "at the bound (rounding)", "fails"])
         if bound is not None:
             ax.axvline(bound, color=_BAD, linestyle="--", linewidth=1.2)
-        _apply_scale(ax, scale, linthresh, bins)
+        apply_scale(ax, scale, linthresh, bins)
         ax.set_ylabel("points (log)")
         ax.tick_params(labelsize=8)
     return fig
@@ -178,10 +113,10 @@ def _distribution_panel(ax: Any, values: np.ndarray, quantiles: Mapping[str, Any
     if finite.size == 0:
         ax.text(0.5, 0.5, f"no finite {label}", ha="center", va="center", transform=ax.transAxes)
         return
-    scale, _ = _scale(finite, ()) if (finite > 0).all() else ("linear", None)
+    scale, _ = value_scale(finite, ()) if (finite > 0).all() else ("linear", None)
     bins = histogram_bins(finite, scale, None)
     ax.hist(finite, bins=bins, color=_OK, log=True)
-    _apply_scale(ax, scale, None, bins)
+    apply_scale(ax, scale, None, bins)
     for (key, name), style in zip((("q50", "median"), ("q90", "90 %"), ("q99", "99 %"),
                                    ("q999", "99.9 %")), (":", "-.", "--", (0, (1, 4)))):
         q = None if quantiles is None else quantiles.get(key)
@@ -197,21 +132,21 @@ def _distribution_panel(ax: Any, values: np.ndarray, quantiles: Mapping[str, Any
 
 
 def gain_distributions(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
-    mu0, alpha0 = _array(arrays, "mu0"), _array(arrays, "alpha0")
+    mu0, alpha0 = require_array(arrays, "mu0"), require_array(arrays, "alpha0")
     fig = Figure(figsize=(11, 3.8), dpi=_DPI, layout="constrained")
     ax_mu, ax_alpha = fig.subplots(1, 2)
-    _distribution_panel(ax_mu, np.asarray(mu0, float), _get(data, "points", "mu0_quantiles"),
+    _distribution_panel(ax_mu, np.asarray(mu0, float), lookup(data, "points", "mu0_quantiles"),
                         "μ0(x)  (NaN where Ccm fails: omitted)")
     _distribution_panel(ax_alpha, np.asarray(alpha0, float),
-                        _get(data, "points", "alpha0_quantiles"), "α0(x)")
+                        lookup(data, "points", "alpha0_quantiles"), "α0(x)")
     ax_mu.set_title("μ0 over the points: U0 = max decides μ*", fontsize=10)
     ax_alpha.set_title("α0 over the points: A0 = max decides α*", fontsize=10)
     return fig
 
 
 def alpha_of_lambda(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
-    lam = np.asarray(_array(arrays, "lambda_grid"), float)
-    alpha = np.asarray(_array(arrays, "alpha_of_lambda"), float)
+    lam = np.asarray(require_array(arrays, "lambda_grid"), float)
+    alpha = np.asarray(require_array(arrays, "alpha_of_lambda"), float)
     if lam.shape != alpha.shape:
         raise MissingData(f"lambda_grid {lam.shape} and alpha_of_lambda {alpha.shape} differ")
     ok = np.isfinite(alpha)
@@ -221,15 +156,15 @@ def alpha_of_lambda(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -
     if (~ok).any():
         ax.plot(lam[~ok], np.full((~ok).sum(), np.nanmin(alpha) if ok.any() else 0.0), "x",
                 color=_BAD, markersize=9, label="Ccm < 0 fails at some point")
-    lam_star, alpha_star = _get(data, "gain", "lambda"), _get(data, "gain", "alpha_star")
+    lam_star, alpha_star = lookup(data, "gain", "lambda"), lookup(data, "gain", "alpha_star")
     if lam_star is not None and alpha_star is not None:
         ax.plot([lam_star], [alpha_star], "*", color="#1a1a1a", markersize=15, label="λ*, α*")
-    lam_trained = _get(data, "gain", "lambda_trained")
+    lam_trained = lookup(data, "gain", "lambda_trained")
     if lam_trained is not None:
         ax.axvline(lam_trained, color="#888888", linestyle=":", label="trained λ")
-    if _scale(lam, ())[0] == "log":  # positive and spanning more than two decades
+    if value_scale(lam, ())[0] == "log":  # positive and spanning more than two decades
         ax.set_xscale("log")
-    if ok.any() and _scale(alpha[ok], ())[0] == "log":
+    if ok.any() and value_scale(alpha[ok], ())[0] == "log":
         ax.set_yscale("log")
     ax.set_xlabel("λ")
     ax.set_ylabel("α*")
@@ -237,56 +172,14 @@ def alpha_of_lambda(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -
     return fig
 
 
-def _pixel_ranges(lo: np.ndarray, hi: np.ndarray, extent: tuple[float, float, float, float],
-                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Half-open pixel index ranges `[start, stop)` (each `(C, 2)`, column then row) of the
-    pixels that rectangles `[lo, hi]` overlap with positive area; at least one pixel each."""
-    rows, cols = shape
-    origin = np.array([extent[0], extent[2]])
-    step = np.array([(extent[1] - extent[0]) / cols, (extent[3] - extent[2]) / rows])
-    start = np.floor((lo - origin) / step + 1e-9).astype(np.int64)  # 1e-9: edges on pixel lines
-    stop = np.maximum(np.ceil((hi - origin) / step - 1e-9).astype(np.int64), start + 1)
-    limit = np.array([cols, rows])
-    return np.clip(start, 0, limit), np.clip(stop, 0, limit)
-
-
-def _paint(start: np.ndarray, stop: np.ndarray, weight: np.ndarray,
-           shape: tuple[int, int]) -> np.ndarray:
-    """`(H, W)` sum of `weight (C,)` over the rectangles of pixels (2-D difference array)."""
-    diff = np.zeros((shape[0] + 1, shape[1] + 1))
-    (c0, r0), (c1, r1) = start.T, stop.T
-    for r, c, sign in ((r0, c0, 1.0), (r0, c1, -1.0), (r1, c0, -1.0), (r1, c1, 1.0)):
-        np.add.at(diff, (r, c), sign * weight)
-    return diff.cumsum(0).cumsum(1)[: shape[0], : shape[1]]
-
-
-def coverage_image(lo: np.ndarray, hi: np.ndarray, weight: np.ndarray, status: np.ndarray,
-                   extent: tuple[float, float, float, float],
-                   shape: tuple[int, int] = (96, 96)) -> tuple[np.ndarray, np.ndarray]:
-    """Projection of cells onto two coordinates. `lo, hi (C, 2)`: the cells' corners in them
-    (x, y); `weight (C,)`: each cell's volume in the other coordinates; `status (C,)` 0/1/2.
-    Returns `certified (H, W)`: the certified share of the cell volume above each pixel (NaN
-    where no cell lies), and `counterexample (H, W) bool`: a counterexample cell lies above it.
-    Row 0 is `y0` of `extent = (x0, x1, y0, y1)`."""
-    start, stop = _pixel_ranges(lo, hi, extent, shape)
-    total = _paint(start, stop, weight, shape)
-    ok = status == 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        certified = np.clip(_paint(start[ok], stop[ok], weight[ok], shape) / total, 0.0, 1.0)
-    certified[~(total > 1e-12 * max(float(weight.max(initial=0.0)), 1e-300))] = np.nan
-    bad = status == 2
-    counter = _paint(start[bad], stop[bad], np.ones(int(bad.sum())), shape) > 0.5
-    return certified, counter
-
-
 def grid_coverage(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
-    centres, half = _array(arrays, "grid_centres", 2), _array(arrays, "grid_half", 2)
-    status = np.asarray(_array(arrays, "grid_status"), dtype=np.int64)
+    centres, half = require_array(arrays, "grid_centres", 2), require_array(arrays, "grid_half", 2)
+    status = np.asarray(require_array(arrays, "grid_status"), dtype=np.int64)
     if centres.shape != half.shape or centres.shape[0] != status.size:
         raise MissingData(f"grid arrays disagree: {centres.shape}, {half.shape}, {status.shape}")
     dim = centres.shape[1]
     names = [str(s) for s in arrays.get("grid_names", [f"ξ{i}" for i in range(dim)])]
-    box = _get(data, "c1_grid", "box") or {}
+    box = lookup(data, "c1_grid", "box") or {}
     low = np.asarray(box.get("low") or (centres - half).min(0), float)
     high = np.asarray(box.get("high") or (centres + half).max(0), float)
     pairs = list(itertools.combinations(range(dim), 2))
@@ -317,26 +210,20 @@ def grid_coverage(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> 
     return fig
 
 
-def _floor_at_zero(ax: Any) -> None:
-    """y from 0 to 8 % above the highest drawn point (`set_ylim(bottom=0)` alone clips it)."""
-    tops = [np.nanmax(line.get_ydata()) for line in ax.get_lines() if np.size(line.get_ydata())]
-    top = max([t for t in tops if np.isfinite(t)], default=1.0)
-    ax.set_ylim(0.0, 1.08 * top if top > 0 else 1.0)
-
-
 def tube(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
-    t, bound = np.asarray(_array(arrays, "tube_t"), float), np.asarray(_array(arrays, "tube_bound"))
+    t = np.asarray(require_array(arrays, "tube_t"), float)
+    bound = np.asarray(require_array(arrays, "tube_bound"))
     if t.shape != bound.shape:
         raise MissingData(f"tube_t {t.shape} and tube_bound {bound.shape} differ")
     fig = Figure(figsize=(8, 3.6), dpi=_DPI, layout="constrained")
     ax = fig.subplots()
     ax.plot(t, bound, color=_OK, label="bound on ‖z − z*‖ (benchmark initial condition)")
-    radius = _get(data, "tube", "asymptotic_radius")
+    radius = lookup(data, "tube", "asymptotic_radius")
     if radius is not None:
         ax.axhline(radius, color=_BAD, linestyle="--", label="asymptotic radius α*·w̄")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖z − z*‖ bound")
-    _floor_at_zero(ax)
+    floor_at_zero(ax)
     ax.legend(fontsize=8)
     return fig
 
@@ -352,11 +239,11 @@ def _domain_flags(arrays: Mapping[str, np.ndarray], case: str, length: int) -> n
 
 
 def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
-    cases = list((_get(data, "simulation", "cases") or {}).keys())
+    cases = list((lookup(data, "simulation", "cases") or {}).keys())
     if not cases:
         raise MissingData("no simulation in this certificate (run `certify run --simulate`)")
-    t = np.asarray(_array(arrays, "sim_t"), float)
-    devs = [np.asarray(_array(arrays, f"sim_{c}_dev"), float) for c in cases]
+    t = np.asarray(require_array(arrays, "sim_t"), float)
+    devs = [np.asarray(require_array(arrays, f"sim_{c}_dev"), float) for c in cases]
     if any(d.shape != t.shape for d in devs):
         raise MissingData("simulated deviations do not match sim_t in length")
     flags = np.stack([_domain_flags(arrays, c, t.size) for c in cases])
@@ -365,7 +252,7 @@ def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Fig
     colours = itertools.cycle(("#0969da", "#8250df", "#1a7f37", "#bc4c00", "#6e7781"))
     for case, dev, colour in zip(cases, devs, colours):  # no red: red is the tube
         ax.plot(t, dev, linewidth=1.2, label=case, color=colour)
-    radius = arrays.get("sim_radius", _get(data, "tube", "asymptotic_radius"))
+    radius = arrays.get("sim_radius", lookup(data, "tube", "asymptotic_radius"))
     if radius is not None:
         ax.axhline(float(radius), color=_BAD, linestyle="--", label="tube radius α*·w̄")
     bound_t, bound = ("sim_t", "sim_bound") if "sim_bound" in arrays else ("tube_t", "tube_bound")
@@ -373,7 +260,7 @@ def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Fig
         ax.plot(arrays[bound_t], arrays[bound], color=_BAD, linewidth=0.9, alpha=0.6,
                 label="bound with β (benchmark start)")
     ax.set_ylabel("‖z − z*‖")
-    _floor_at_zero(ax)
+    floor_at_zero(ax)
     ax.legend(fontsize=8, ncols=2)
     strip.imshow(flags, aspect="auto", origin="upper", vmin=0, vmax=2,
                  cmap=ListedColormap(["#dafbe1", _BAD, "#d0d7de"]), interpolation="nearest",

@@ -4,7 +4,8 @@ Integrator: a Lie-group RK4 of Munthe-Kaas type. Over one step from `(e0, R0)` t
 written `R = R0 exp(Theta)`; since `R' = R hat(omega)` (body rate), `Theta' = Jr(Theta)^-1 omega`,
 an ODE in R^3. Classical RK4 on `(e, Theta)` is therefore fourth order, and `R0 exp(Theta)` is a
 rotation to rounding, so R stays on SO(3) (drift ~1e-15 per step, reported). `e` is the Euclidean
-part `[p, v]` plus any estimator state.
+part `[p, v]` plus the state of a continuous-time estimator (`UDE`, integrated with the plant).
+A `SampledEstimator` is instead updated once per sample, after the control is computed.
 
 Digital control (`hold=True`, the default): the estimate, the reference, the controller and the
 disturbance are sampled once per step `dt` at `t_k = k dt` and held over the step (zero-order
@@ -39,6 +40,7 @@ from rccm_verify.ude import UDE
 
 __all__ = [
     "ControllerFn",
+    "SampledEstimator",
     "Disturbance",
     "case_study_disturbance",
     "ConstantDisturbance",
@@ -54,6 +56,19 @@ ControllerFn = Callable[[float, Tensor, Tensor, Tensor], Tensor]
 Disturbance = Callable[[Tensor], Tensor]
 # field(t, e (B, k), R (B, 3, 3)) -> (e' (B, k), body rate (B, 3))
 Field = Callable[[float, Tensor, Tensor], "tuple[Tensor, Tensor]"]
+
+
+class SampledEstimator(Protocol):
+    """A discrete-time force estimator: `state (B, s)`, `estimate(state) -> f_hat (B, 3)` used
+    at sample k, then `update(k, dt, x (B,15), u (B,4), state) -> state` for sample k + 1."""
+
+    mass: float
+
+    def initial_state(self, x: Tensor) -> Tensor: ...
+
+    def estimate(self, state: Tensor) -> Tensor: ...
+
+    def update(self, k: int, dt: float, x: Tensor, u: Tensor, state: Tensor) -> Tensor: ...
 
 
 class _System(Protocol):
@@ -211,14 +226,15 @@ def simulate(
     dt: float = 0.01,
     substeps: int = 1,
     disturbance: Disturbance | None = None,
-    estimator: UDE | None = None,
+    estimator: UDE | SampledEstimator | None = None,
     domain: _Domain | None = None,
     hold: bool = True,
 ) -> SimulationResult:
     """Simulate `round(t_final/dt)` control steps from `x0 (B, 15)` (or `(15,)`); see the module
     docstring for the sampling and integration scheme. The rotation block of `x0` must be a
     rotation to 1e-6 and is then projected onto SO(3). With an `estimator` its force estimate is
-    passed to `reference` at every sample (re-planning). Bad input raises `InputError`."""
+    passed to `reference` at every sample (re-planning); a `UDE` is integrated with the plant, any
+    other estimator is a `SampledEstimator`. Bad input raises `InputError`."""
     x0 = _check_x0(x0)
     steps = _step_count(t_final, dt, substeps)
     batch, dtype, device = x0.shape[0], x0.dtype, x0.device
@@ -227,11 +243,12 @@ def simulate(
     # Without an estimator the held reference and disturbance do not depend on the state.
     pre_ref = reference(times, None) if (hold and estimator is None) else None
     pre_w = disturbance(times) if hold else None
-    dynamics = _body_rate_field(system, estimator)
+    continuous = isinstance(estimator, UDE)
+    sampled = estimator is not None and not continuous
+    dynamics = _body_rate_field(system, estimator if continuous else None)
 
-    def sample(t: float, x: Tensor, xi: Tensor, k: int | None):
+    def sample(t: float, x: Tensor, f_hat: Tensor | None, k: int | None):
         tt = torch.full((batch,), t, dtype=dtype, device=device)
-        f_hat = estimator.estimate(x, xi) if estimator is not None else None
         if k is not None and pre_ref is not None:
             held = (pre_ref.x_star, pre_ref.u_star, pre_ref.w_star)
             ref = tuple(r[k].expand(batch, -1) for r in held)
@@ -240,17 +257,18 @@ def simulate(
             ref = (r.x_star, r.u_star, r.w_star)
         u = controller(t, x, ref[0], ref[1])
         w = pre_w[k].expand(batch, -1) if (k is not None and pre_w is not None) else disturbance(tt)
-        return ref, u, w, f_hat
+        return ref, u, w
 
     def split(e: Tensor, R: Tensor) -> tuple[Tensor, Tensor]:
         return torch.cat((e[:, 0:6], R.reshape(-1, 9)), -1), e[:, 6:]
 
-    def continuous_field(s: float, e: Tensor, R: Tensor) -> tuple[Tensor, Tensor]:
+    def continuous_field(s: float, e: Tensor, R: Tensor, f_held: Tensor | None):
         x, xi = split(e, R)
-        _, u, w, _ = sample(s, x, xi, None)
+        _, u, w = sample(s, x, estimator.estimate(x, xi) if continuous else f_held, None)
         return dynamics(x, xi, u, w)
 
-    xi0 = estimator.initial_state(x0) if estimator is not None else x0[:, :0]
+    xi0 = estimator.initial_state(x0) if continuous else x0[:, :0]
+    est = estimator.initial_state(x0) if sampled else None
     e, R = torch.cat((x0[:, 0:6], xi0), -1), x0[:, 6:15].reshape(-1, 3, 3)
     h = dt / substeps
     rec: dict[str, list[Tensor]] = {k: [] for k in ("x", "xs", "us", "ws", "u", "w", "fh")}
@@ -258,14 +276,18 @@ def simulate(
         for k in range(steps):
             t = k * dt
             x, xi = split(e, R)
-            (xs, us, ws), u, w, f_hat = sample(t, x, xi, k)
+            f_hat = (estimator.estimate(x, xi) if continuous
+                     else estimator.estimate(est) if sampled else None)
+            (xs, us, ws), u, w = sample(t, x, f_hat, k)
             for key, val in zip(rec, (x, xs, us, ws, u, w, f_hat)):
                 if val is not None:
                     rec[key].append(val)
             if hold:
                 field = lambda s, e_, R_, u=u, w=w: dynamics(*split(e_, R_), u, w)  # noqa: E731
             else:
-                field = continuous_field
+                field = lambda s, e_, R_, f=f_hat: continuous_field(s, e_, R_, f)  # noqa: E731
+            if sampled:
+                est = estimator.update(k, dt, x, u, est)
             for j in range(substeps):
                 e, R = lie_rk4_step(field, t + j * h, e, R, h)
         x_final, _ = split(e, R)

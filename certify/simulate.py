@@ -7,7 +7,9 @@ disturbance of the case study and the zero-order hold at `dt`. The tube: asympto
 `alpha* wbar`, `wbar = max_k ||w(t_k)||` (the injected signal is piecewise constant, so this is
 its L-infinity norm), and with an energy offset `beta` the bound
 `sqrt(alpha*^2 wbar^2 + beta exp(-2 lambda t))`. Domain flags are those of the RCCM checkpoint's
-domain at `(x, x*, u*, w - w*)`. Times "after 3 s" include `t = 3`.
+domain at `(x, x*, u*, w - w*)`. Times "after 3 s" include `t = 3`. `ude_variant="reference"`
+replaces the UDE case's estimator and re-planned rates by the public reference implementation's
+(`certify.sim_reference`, which explains the differences); the default is the principled one.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from certify.sim_reference import ReferenceSpiral, ReferenceUDE
 from rccm_verify.atomic import write_text_atomic, write_with_atomic
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
@@ -40,6 +43,7 @@ from rccm_verify.ude import UDE
 
 __all__ = [
     "CASES",
+    "UDE_VARIANTS",
     "REFERENCE_X0",
     "ERROR_BOX",
     "SHIPPED_CCM",
@@ -53,6 +57,7 @@ __all__ = [
 ]
 
 CASES = ("rccm", "rccm_ude", "geometric", "ccm")
+UDE_VARIANTS = ("principled", "reference")
 # The public reference implementation's seed-0 start on the spiral (issue 6).
 REFERENCE_X0 = (
     0.3863079741, 3.2131033879, 0.5524491868, 0.5703016352, 0.1193267318, 2.8436908762,
@@ -183,6 +188,7 @@ def run_case_study(
     lambda_d: float = 0.5,
     rate_disturbance: bool = True,
     trajectory: FlatTrajectory | None = None,
+    ude_variant: str = "principled",
 ) -> CaseStudyResult:
     """Run the cases and summarise them (see the module docstring).
 
@@ -190,7 +196,12 @@ def run_case_study(
     defaults to `SHIPPED_CCM` when that file exists, else the CCM case is skipped.
     `rate_disturbance=False` injects only the force part (the public reference implementation's
     plant ignores omega_d). The default `x0` is `REFERENCE_X0` on the default spiral, else `x*(0)`.
+    `ude_variant="reference"` emulates the reference's UDE case (needs a spiral; see the module
+    docstring of `certify.sim_reference`).
     """
+    if ude_variant not in UDE_VARIANTS:
+        raise InputError(f"ude_variant must be one of {', '.join(UDE_VARIANTS)}, "
+                         f"got {ude_variant!r}")
     rccm = _load(ckpt)
     if ccm_ckpt is None and SHIPPED_CCM.is_file():
         ccm_ckpt = SHIPPED_CCM
@@ -212,18 +223,22 @@ def run_case_study(
     x_init = initial_state(x_star0, x0, seed)
     disturbance = case_study_disturbance if rate_disturbance else _without_rates
 
+    ude_case = (NeuralController(rccm.controller), UDE(lambda_d, mass, gravity), reference)
+    if ude_variant == "reference":
+        ude_case = (NeuralController(rccm.controller), ReferenceUDE(lambda_d, mass, gravity),
+                    ReferenceSpiral(traj, mass=mass, gravity=gravity))
     controllers = {
-        "rccm": (NeuralController(rccm.controller), None),
-        "rccm_ude": (NeuralController(rccm.controller), UDE(lambda_d, mass, gravity)),
-        "geometric": (GeometricController(), None),
+        "rccm": (NeuralController(rccm.controller), None, reference),
+        "rccm_ude": ude_case,
+        "geometric": (GeometricController(), None, reference),
     }
     if ccm is not None:
-        controllers["ccm"] = (NeuralController(ccm.controller), None)
+        controllers["ccm"] = (NeuralController(ccm.controller), None, reference)
     runs, seconds = {}, {}
-    for name, (controller, estimator) in controllers.items():
+    for name, (controller, estimator, planned) in controllers.items():
         start = time.perf_counter()
         runs[name] = simulate(
-            system, controller, reference, x_init, t_final=t_final, dt=dt, substeps=substeps,
+            system, controller, planned, x_init, t_final=t_final, dt=dt, substeps=substeps,
             disturbance=disturbance, estimator=estimator, domain=rccm.domain,
         )
         seconds[name] = time.perf_counter() - start
@@ -231,7 +246,8 @@ def run_case_study(
     wbar = float(torch.linalg.vector_norm(w, dim=-1).max())
     radius = alpha_star * wbar
     settings = {"t_final": t_final, "dt": dt, "substeps": substeps, "lambda_d": lambda_d,
-                "rate_disturbance": rate_disturbance, "seed": seed, "beta": beta,
+                "rate_disturbance": rate_disturbance, "ude_variant": ude_variant, "seed": seed,
+                "beta": beta,
                 "trajectory": repr(traj)}
     provenance = {
         "checkpoint_sha256": rccm.sha256,

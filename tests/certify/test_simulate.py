@@ -14,7 +14,7 @@ from certify.cli import main as cli_main
 from certify.sim_figures import FIGURES
 from certify.simulate import CASES, ERROR_BOX, REFERENCE_X0, SHIPPED_CCM, initial_state, run_case_study
 from rccm_verify.errors import InputError
-from rccm_verify.planner import Spiral, plan
+from rccm_verify.planner import Hover, Spiral, plan
 from rccm_verify.so3 import is_rotation, to_euler
 from tests.certify.small_checkpoint import small_checkpoint
 
@@ -181,7 +181,9 @@ def published_study(tmp_path_factory):
 
     The reference implementation's plant ignores the body-rate disturbance (its attitude is
     integrated from the commanded rates only): with omega_d acting, the geometric case differs by
-    0.047 and RCCM/CCM by up to 2e-3; without it all three agree to < 1e-3."""
+    0.047 and RCCM/CCM by up to 2e-3; without it all three agree to < 1e-3. The UDE case uses
+    the emulation of the reference's estimator and re-planned rates (`certify.sim_reference`);
+    the cases without UDE do not depend on it."""
     from tests.conftest import REFERENCE_FIXTURES
 
     if not REFERENCE_FIXTURES.is_dir():
@@ -191,7 +193,7 @@ def published_study(tmp_path_factory):
     rccm, ccm = base / "rccm.pt", base / "ccm.pt"
     importer.import_reference(REFERENCE_FIXTURES / "rccm_model_best.pth.tar", rccm, kind="rccm")
     importer.import_reference(REFERENCE_FIXTURES / "ccm_model_best.pth.tar", ccm, kind="ccm")
-    return run_case_study(rccm, ccm, rate_disturbance=False)
+    return run_case_study(rccm, ccm, rate_disturbance=False, ude_variant="reference")
 
 
 @pytest.mark.slow
@@ -203,14 +205,23 @@ def test_cross_check_against_the_published_runs(published_study, case: str) -> N
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known, unexplained in part: ours 0.885/0.387/0.060 vs published 0.979/0.334/0.138"))
 def test_cross_check_ude_against_the_published_run(published_study) -> None:
-    """Our UDE starts at f_hat(0) = 0 (xi(0) = m v(0)) and is integrated with the state. The
-    reference's starts from xi = 0 (f_hat = lambda m v(0) after one sample) and applies each
-    estimate one sample late; emulating both (Euler, lambda_d = 0.5) reproduces its 0.9788 and
-    0.33 but gives 0.069 after 7 s, not 0.1380, so its estimator or planner differs further.
-    Strict: this test fails once the numbers agree, so the note cannot go stale."""
+    """With the reference's sampled estimator (integral from zero, forward Euler, applied one
+    sample late) and its re-planned rates (pitch rate -x_B* . j, yaw rate 0), the RCCM + UDE run
+    agrees to 1e-3 like the other cases (published values are rounded to 1e-4; the rest is the
+    plant integrator: the reference's quaternion RK4 against our Lie-group RK4). With our
+    principled estimator and planner the maxima are 0.885 / 0.387 / 0.060 instead (see the
+    table in `certify.sim_reference`)."""
     s = published_study.summaries["rccm_ude"]
     ours = (s.max_dev, s.max_dev_after_3s, s.max_dev_after_7s)
-    assert np.allclose(ours, PUBLISHED["rccm_ude"], atol=2e-2, rtol=0), ours
+    assert np.allclose(ours, PUBLISHED["rccm_ude"], atol=1e-3, rtol=0), ours
+    assert published_study.provenance["settings"]["ude_variant"] == "reference"
+
+
+@pytest.mark.parametrize("kwargs, message", [({"ude_variant": "euler"}, "ude_variant"),
+                                             ({"ude_variant": "reference",
+                                               "trajectory": Hover()}, "Spiral")])
+def test_bad_ude_variant_raises(tmp_path, kwargs, message) -> None:
+    ckpt = small_checkpoint(tmp_path / "rccm.pt", weight_scale=0.1)
+    with pytest.raises(InputError, match=message):
+        run_case_study(ckpt, None, t_final=0.1, **kwargs)

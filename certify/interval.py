@@ -1,23 +1,15 @@
 """Rigorous interval arithmetic (float64, batched) with optional first-order generators.
 
-An `Interval(mid, rad, gen)` with `mid, rad (*S)` and `gen (K, *S)` or None stands for the set
-`{mid + sum_k d_k gen[k] + e : d in [-1, 1]^K, |e| <= rad}`; with `gen=None` it is the
-midpoint-radius interval `|y - mid| <= rad`. The `K` symbols are shared (the cell coordinates,
-`Interval.cell(c, h)`: `xi = c + h * d`), so first-order dependencies cancel exactly and only
-second-order terms go to `rad` (affine arithmetic / first-order Taylor models with an interval
-remainder; plain intervals are the special case). Nonlinear functions take, entry by entry, the
-narrower of the Taylor enclosure (remainder `0.5 sup|f''| t^2` on the range) and the range itself.
+The one namespace callers use (`from certify import interval as iv`). An `Interval` encloses a
+set of tensors by a midpoint, first-order generators over shared symbols (the cell coordinates)
+and a remainder, so first-order dependencies cancel exactly (affine arithmetic / first-order
+Taylor models; plain intervals are the special case). Every operation encloses the exact real
+result including its own float64 rounding, without rounding-mode control. The generic functions
+accept tensors or intervals, so one formula serves the point evaluation and the enclosure.
 
-Rigor: every operation encloses the exact real result. It adds a bound on its own rounding error
-in round-to-nearest float64 (`u = 2^-53`, `gamma_n = n u / (1 - n u)`, Higham ch. 3; products as
-in Rump, BIT 39, 1999), so no rounding-mode control is needed. Assumed: torch's `tanh`, `sin`,
-`cos` err by at most 4 ulps (absolute `4 eps` as |f| <= 1) and `eigvalsh` is backward
-stable (`eig_error_bound`). The generic functions accept tensors or intervals, so one formula
-serves the point evaluation and the enclosure. Products act on the last axes, torch broadcasting.
-
-This module is the one namespace callers use (`from certify import interval as iv`); the code
-lives in `certify.rounding` (error bounds), `certify.interval_core` (the `Interval` type and
-arithmetic) and `certify.interval_elementary` (tanh, sin, cos, rotations).
+The code lives in `certify.rounding` (rounding-error bounds and the assumptions on torch's
+elementary functions and eigensolver), `certify.interval_core` (the `Interval` type, its set
+semantics and the arithmetic) and `certify.interval_elementary` (tanh, tanh', sin, cos, rotations).
 """
 
 from __future__ import annotations

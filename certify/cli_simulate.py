@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lambda-d", type=float, default=0.5, help="UDE bandwidth in 1/s (0.5)")
     parser.add_argument("--no-rate-disturbance", action="store_true",
                         help="inject only the force disturbance (as the reference code's plant)")
+    parser.add_argument("--ude-variant", choices=("principled", "reference"), default="principled",
+                        help="UDE case: our estimator and planner (default) or an emulation of "
+                             "the reference code's (for the cross-check, see certify/sim_reference)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 
@@ -82,6 +85,7 @@ def main(args: argparse.Namespace) -> int:
         args.checkpoint, args.ccm, x0=x0, seed=args.seed, alpha_star=alpha, alpha_source=source,
         beta=args.beta, t_final=args.t_final, dt=args.dt, substeps=args.substeps,
         lambda_d=args.lambda_d, rate_disturbance=not args.no_rate_disturbance,
+        ude_variant=args.ude_variant,
     )
     default_out = Path("reports") / Path(args.checkpoint).stem / "simulation"
     out = Path(args.out) if args.out else default_out

@@ -22,10 +22,29 @@ from rccm_verify.config import (
 )
 from rccm_verify.domain import Box, QuadrotorDomain, Samples, default_domain
 from rccm_verify.errors import CheckpointError, ConfigError, InputError, UserError
+from rccm_verify.geometric import GeometricController, GeometricGains, geometric_control
 from rccm_verify.linear_system import LinearSystem
 from rccm_verify.lmi import RCCMBlocks, SystemTerms, assemble, assemble_chunks, system_terms
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, default_quadrotor_specs
+from rccm_verify.planner import (
+    Circle,
+    FlatOutput,
+    Hover,
+    Reference,
+    Spiral,
+    make_trajectory,
+    plan,
+)
 from rccm_verify.quadrotor import POS, ROT, VEL, Quadrotor, QuadrotorParams, split_state, state_from
+from rccm_verify.simulation import (
+    NeuralController,
+    PlannedReference,
+    SampledEstimator,
+    SimulationResult,
+    case_study_disturbance,
+    simulate,
+)
+from rccm_verify.ude import UDE
 from rccm_verify.system import (
     ControlAffineSystem,
     FieldTerms,
@@ -45,5 +64,9 @@ __all__ = [
     "RCCMBlocks", "SystemTerms", "assemble", "assemble_chunks", "system_terms",
     "MLP", "Controller", "DualMetric", "MLPSpec", "default_quadrotor_specs",
     "POS", "ROT", "VEL", "Quadrotor", "QuadrotorParams", "split_state", "state_from",
+    "GeometricController", "GeometricGains", "geometric_control",
+    "Circle", "FlatOutput", "Hover", "Reference", "Spiral", "make_trajectory", "plan",
+    "NeuralController", "PlannedReference", "SampledEstimator", "SimulationResult",
+    "case_study_disturbance", "simulate", "UDE",
     "ControlAffineSystem", "FieldTerms", "make_system", "register_system", "registered_systems",
 ]

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Regenerate every shipped certificate under reports/ (run from the repository root, with the
+# package installed as the README says). Each `certify run` uses default settings.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# Exit code 1 means VIOLATED, which is still a report; 2 (bad input) or anything else stops.
+certify_run() { python -m certify run "$@" || [ $? -eq 1 ]; }
+
+certify_run checkpoints/quadrotor_rccm.pt --out reports/quadrotor_rccm --simulate \
+    --ccm checkpoints/quadrotor_ccm.pt
+certify_run checkpoints/quadrotor_ccm.pt --out reports/quadrotor_ccm
+certify_run checkpoints/quadrotor_rccm_paper.pt --out reports/quadrotor_rccm_paper
+
+# The published reference model (needs ../shared/fixtures/reference_cdc2026).
+mkdir -p runs
+python -m certify import-reference ../shared/fixtures/reference_cdc2026/rccm_model_best.pth.tar \
+    --out runs/reference_cdc2026_rccm.pt
+certify_run runs/reference_cdc2026_rccm.pt --out reports/reference_cdc2026_rccm

@@ -12,7 +12,8 @@ from rccm_verify.errors import ConfigError
 from synthesis.config import TrainConfig, load_train_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
-SHIPPED = ("quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_spiral", "quick")
+SHIPPED = ("quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_spiral", "quadrotor_rccm_certify",
+           "quadrotor_ccm_certify", "quick")
 
 
 def test_defaults_are_the_papers_hyperparameters() -> None:

@@ -74,10 +74,12 @@ def test_ude_estimate_follows_the_first_order_filter() -> None:
     assert np.abs(residual).max() < 1e-5  # FD error of a smooth signal at dt = 1e-3
 
 
+@pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify",
+                                    "quadrotor_ccm_certify"])
 @pytest.mark.parametrize("case", ["nominal", "ude"])
-def test_spiral_domain_contains_the_benchmark(case: str) -> None:
+def test_spiral_domain_contains_the_benchmark(case: str, config: str) -> None:
     x_star, u_star, w = _points(None if case == "nominal" else ude_estimate(T))
-    spiral = load_train_config(CONFIGS / "quadrotor_rccm_spiral.toml").domain
+    spiral = load_train_config(CONFIGS / f"{config}.toml").domain
     assert bool(spiral.contains(x_star, x_star, u_star, w).all())
     x0 = torch.tensor(X0, dtype=torch.float64)[None]
     assert bool(spiral.contains(x0, x_star[:1], u_star[:1], w[:1]).all())

@@ -22,7 +22,6 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from certify.gain import mu0 as point_mu0
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import Samples
 from rccm_verify.lmi import assemble
@@ -188,12 +187,28 @@ class VertexWorst:
     signs: Tensor
 
 
+def _mu0_fast(C: Tensor, ME: Tensor) -> Tensor:
+    """`mu0 = lambda_max(Y^T Y)`, `Y = L^-1 M E_w` with `L L^T = -C` (NaN where -C is not PD).
+
+    The same quantity as `certify.gain.mu0`, with `M E_w` precomputed per state; the tests
+    compare the two.
+    """
+    L, info = torch.linalg.cholesky_ex(-C)
+    ok = info == 0
+    eye = torch.eye(C.shape[-1], dtype=C.dtype).expand_as(C)
+    L = torch.where(ok[:, None, None], L, eye)
+    Y = torch.linalg.solve_triangular(L, ME, upper=False)
+    val = torch.linalg.eigvalsh(Y.transpose(-1, -2) @ Y)[:, -1]
+    return torch.where(ok, val, torch.full_like(val, float("nan")))
+
+
 def vertex_worst(Ccm0: Tensor, dCcm: Tensor, M: Tensor, E_w: Tensor, *, chunk: int = 32,
                  progress: bool = False) -> VertexWorst:
     """Worst `lambda_max(Ccm)` and `mu0` over all box vertices, for each of V states."""
     V, n_in = dCcm.shape[0], dCcm.shape[1]
     signs = vertex_signs(n_in, Ccm0.dtype)
     nv = signs.shape[0]
+    ME_all = M @ E_w
     res: dict[str, list[Tensor]] = {k: [] for k in ("max_eig", "argmax_eig", "mu0", "argmax_mu0")}
     for start in tqdm(range(0, V, chunk), desc="vertex eigenvalues", disable=not progress):
         sl = slice(start, min(start + chunk, V))
@@ -202,8 +217,8 @@ def vertex_worst(Ccm0: Tensor, dCcm: Tensor, M: Tensor, E_w: Tensor, *, chunk: i
         Cv = 0.5 * (Cv + Cv.transpose(-1, -2))
         eig = torch.linalg.eigvalsh(Cv)[..., -1]  # (b, nv)
         me, ae = eig.max(dim=1)
-        rep = lambda t: t.unsqueeze(1).expand(b, nv, *t.shape[1:]).reshape(-1, *t.shape[1:])
-        mu = point_mu0(Cv.reshape(-1, *Cv.shape[2:]), rep(M[sl]), rep(E_w[sl])).reshape(b, nv)
+        ME = ME_all[sl].unsqueeze(1).expand(b, nv, *ME_all.shape[1:]).reshape(-1, *ME_all.shape[1:])
+        mu = _mu0_fast(Cv.reshape(-1, *Cv.shape[2:]), ME).reshape(b, nv)
         bad = torch.isnan(mu).any(dim=1)
         mm, am = torch.nan_to_num(mu, nan=-torch.inf).max(dim=1)
         mm = torch.where(bad, torch.full_like(mm, float("nan")), mm)

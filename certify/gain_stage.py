@@ -184,7 +184,7 @@ class CorrectedGain:
 
 
 def _rich_with_vertices(pool: Pool, vd: VertexData | None, lam: float, max_active: int,
-                        rounds: int = 3) -> CorrectedGain:
+                        rounds: int = 2) -> CorrectedGain:
     """The corrected-metric SDP, re-solved with failing box vertices added (at most `rounds`)."""
     parts = [pool.Ccm, pool.M, pool.E_w, pool.Ccal, pool.Acal]
     for _ in range(rounds):

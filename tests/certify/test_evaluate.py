@@ -101,3 +101,19 @@ def test_vertex_worst_equals_brute_force_over_vertices(ckpt):
         eig = torch.linalg.eigvalsh(b.Ccm)[:, -1]
         assert float(vw.max_eig[i]) == pytest.approx(float(eig.max()), abs=1e-10)
         assert int(vw.argmax_eig[i]) == int(eig.argmax())
+
+
+def test_vertex_mu0_equals_the_gain_module_mu0(ckpt):
+    """The fast per-vertex mu0 (M E_w shared per state) against certify.gain.mu0 vertex by
+    vertex (same formula, independent code path); a negative rate makes Ccm < 0 everywhere."""
+    from certify.evaluate import _mu0_fast
+
+    s = _samples(ckpt, 2, seed=7)
+    vd = evaluate_vertices(ckpt, s, torch.arange(2), -60.0, progress=False)
+    signs = vertex_signs(vd.centre.numel())
+    Cv = vd.Ccm0[0] + torch.einsum("vk,kij->vij", signs, vd.dCcm[0])
+    Cv = 0.5 * (Cv + Cv.transpose(-1, -2))
+    k = signs.shape[0]
+    ref = mu0(Cv, vd.M[0].expand(k, 9, 9), vd.E_w[0].expand(k, 9, 6))
+    fast = _mu0_fast(Cv, (vd.M[0] @ vd.E_w[0]).expand(k, 9, 6))
+    torch.testing.assert_close(fast, ref, rtol=1e-12, atol=0)

@@ -74,7 +74,9 @@ def _ascend(model, system, s: Samples, domain: QuadrotorDomain, lam: float, robu
     for _ in range(steps):
         var = [c.clone().requires_grad_(True) for c in cur]
         score = _score(model, system, Samples(s.x, s.x_star, *var), lam, robust)
-        grads = torch.autograd.grad(score.sum(), var)
+        # the plain CCM's Ccm does not depend on w (no disturbance channel): a zero gradient
+        grads = torch.autograd.grad(score.sum(), var, allow_unused=True)
+        grads = [torch.zeros_like(c) if g is None else g for c, g in zip(cur, grads)]
         with torch.no_grad():
             trial = [torch.minimum(torch.maximum(c + step_size * (hi - lo) * g.sign(), lo), hi)
                      for c, g, (lo, hi) in zip(cur, grads, boxes)]

@@ -184,3 +184,21 @@ def test_mined_rows_replace_training_rows() -> None:
 def test_bad_hard_example_settings_are_config_errors(section: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         _cfg(**section)
+
+
+def test_mining_the_plain_ccm_leaves_the_unused_disturbance_alone() -> None:
+    """Regression: the CCM's Ccm does not depend on w, so its gradient is absent; mining must
+    treat it as zero (w unchanged) instead of raising."""
+    cfg = _cfg(rccm={"robust": False})
+    model, system = _model64(cfg)
+    gen = torch.Generator().manual_seed(8)
+    mined, scores = mine_hard(model, system, cfg.domain, pool=32, keep=4, lam=cfg.rccm.lam,
+                              robust=False, generator=gen, dtype=torch.float64, steps=1)
+    gen = torch.Generator().manual_seed(8)
+    pool = cfg.domain.sample(32, gen, torch.float64)
+    picked = [int(torch.where((pool.x == row).all(-1))[0][0]) for row in mined.x]
+    assert torch.equal(mined.w, pool.w[picked])
+    with torch.no_grad():
+        blocks = assemble(system, model.metric, model.controller, *mined, cfg.rccm.lam,
+                          model.alpha, model.mu, robust=False, full_jacobian=False)
+    torch.testing.assert_close(scores, violation_score(blocks, False), rtol=0, atol=1e-12)

@@ -94,22 +94,22 @@ class GainStageResult:
     timings: dict[str, float] = field(default_factory=dict)
 
     @property
-    def methods_agree(self) -> bool | None:
-        if self.sdp is None:
-            return None
-        a, b = self.closed.alpha_star, self.sdp.alpha
-        if not (math.isfinite(a) and math.isfinite(b)):
-            return False
-        return abs(a - b) <= METHODS_RTOL * max(abs(a), abs(b))
-
-    @property
     def rel_diff(self) -> float | None:
+        """|alpha_closed - alpha_sdp| / max of the two; None without SDP or a finite pair."""
         if self.sdp is None:
             return None
         a, b = self.closed.alpha_star, self.sdp.alpha
         if not (math.isfinite(a) and math.isfinite(b)):
             return None
         return abs(a - b) / max(abs(a), abs(b), 1e-300)
+
+    @property
+    def methods_agree(self) -> bool | None:
+        """Closed form and SDP agree to `METHODS_RTOL` (None when the SDP did not run)."""
+        if self.sdp is None:
+            return None
+        diff = self.rel_diff
+        return diff is not None and diff <= METHODS_RTOL
 
 
 def choose_lambda(pd: PointData, vd: VertexData | None, *,

@@ -102,7 +102,10 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks,
         failures.append(f"metric bounds fail at {int((~checks.metric_ok).sum())} points")
     if not robust:
         pass
-    elif not gain.closed.all_ccm_ok or not np.isfinite(gain.closed.alpha_star):
+    elif not gain.closed.all_ccm_ok:
+        failures.append("no gain for the whole sample: the reported alpha* holds on the passing "
+                        "points only")
+    elif not np.isfinite(gain.closed.alpha_star):
         failures.append("no finite gain: the closed form has no feasible scaling")
     elif gain.check is None or not gain.check.all_ok:
         n = "all" if gain.check is None else gain.check.n_failed

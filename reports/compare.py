@@ -1,0 +1,63 @@
+"""Print the README's comparison table from the shipped certificates (formatting only).
+
+Usage: `python reports/compare.py` from the repository root. Reads
+`reports/<name>/certificate.json` for each model below and prints one Markdown table.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+MODELS = (
+    ("reference_cdc2026_rccm", "published reference RCCM (imported)"),
+    ("quadrotor_rccm_paper", "ours, paper hyperparameters and domain"),
+    ("quadrotor_rccm", "ours, shipped (spiral domain)"),
+    ("quadrotor_ccm", "ours, CCM baseline (spiral domain)"),
+)
+
+
+def _num(value, spec: str = ".4g") -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _pct(value) -> str:
+    return "n/a" if value is None else f"{100 * value:.3f} %"
+
+
+def row(name: str, label: str) -> str | None:
+    path = ROOT / name / "certificate.json"
+    if not path.is_file():
+        return None
+    c = json.loads(path.read_text(encoding="utf-8"))
+    g, p = c["gain"], c["points"]
+    grid = c.get("c1_grid") or {}
+    sim = (c.get("simulation") or {}).get("cases", {})
+    rccm = sim.get("rccm", {})
+    cells = [
+        label, c["verdict"], _num(g.get("alpha_trained")),
+        _num(g.get("alpha_star")) + (" (passing points only)"
+                                     if g.get("subset") == "passing_subset" else ""),
+        _num(g.get("lambda")), _pct(p["ccm_fraction_ok"]), _num(p["worst_ccm_eig"], ".3e"),
+        _pct((c.get("vertices") or {}).get("ccm_fraction_ok")),
+        _pct(grid.get("certified_volume_fraction")), _num(c["scenario"]["eps"], ".2e"),
+        _num(rccm.get("max_dev_after_3s")),
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+def main() -> None:
+    head = ("| model | verdict | alpha trained | alpha* (closed form) | lambda* | Ccm < 0 (points) "
+            "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume | scenario eps "
+            "| sim. max dev. t >= 3 s |")
+    print(head)
+    print("|" + " --- |" * (head.count("|") - 1))
+    for name, label in MODELS:
+        line = row(name, label)
+        if line is not None:
+            print(line)
+
+
+if __name__ == "__main__":
+    main()

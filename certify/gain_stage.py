@@ -24,7 +24,7 @@ from torch import Tensor
 
 from certify.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
-from certify.lambda_search import LambdaSearchResult, lambda_search
+from certify.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
 from certify.sdp import SdpResult, rich_sdp, scaling_sdp
 
 __all__ = ["Pool", "CorrectedGain", "GainStageResult", "build_pool", "choose_lambda", "run_gain_stage", "quantiles",
@@ -112,16 +112,24 @@ class GainStageResult:
         return diff is not None and diff <= METHODS_RTOL
 
 
-def choose_lambda(pd: PointData, vd: VertexData | None, *,
+def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
                   progress: bool = False) -> tuple[float, LambdaSearchResult]:
     """Rate with the smallest closed-form alpha* on the pool of `(pd, vd)` at their rate.
 
     `certify run` calls this on a separate design sample, so that the certificate's own points
-    are independent of the chosen rate (the scenario bound then needs no union bound). Falls
+    are independent of the chosen rate (the scenario bound then needs no union bound). The
+    search stays below `(1 - margin)` times the design sample's largest feasible rate
+    `lam_sup`: alpha*(lambda) blows up at `lam_sup`, and the optimum can sit close to it, where
+    a fresh sample with a slightly worse point fails; `Ccm(lam) = Ccm(lam_sup) - 2 (lam_sup -
+    lam) M` keeps every design point at least `2 margin lam_sup lambda_min(M)` inside. Falls
     back to the data's rate when no positive rate makes Ccm < 0 at every point.
     """
     pool0 = build_pool(pd, vd, pd.lam, progress=progress)
-    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam)
+    lam_sup = max_feasible_lambda(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam)
+    bracket = None
+    if lam_sup > 0:
+        bracket = (1e-4 * lam_sup, (1.0 - margin) * lam_sup)
+    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam, bracket=bracket)
     return (float(search.lam_star) if search.feasible else pd.lam), search
 
 

@@ -127,7 +127,7 @@ def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
     k = min(config.lambda_design_vertex_states, n) if config.vertices else 0
     if k > 0:
         vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress)
-    return choose_lambda(pd, vd, progress=config.progress)
+    return choose_lambda(pd, vd, margin=config.lambda_design_margin, progress=config.progress)
 
 
 def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:

@@ -24,6 +24,7 @@ class CertifyConfig:
     lambda_value: float = 0.0  # rate for lambda_mode = "fixed" (0: the checkpoint's lambda)
     lambda_design_points: int = 20_000  # separate sample (seed + 2) on which lambda is chosen
     lambda_design_vertex_states: int = 1000  # of those, states whose box vertices count too
+    lambda_design_margin: float = 0.2  # search lambda below (1 - margin) x the design lam_sup
     vertices: bool = True  # vertex-exact check of the (u*, w) box at a subset of states
     vertex_states: int = 5000  # how many of the sampled states get the vertex check
     chunk: int = 2048  # points assembled at once (memory ~ 20 kB per point)
@@ -56,6 +57,9 @@ class CertifyConfig:
             raise ConfigError("lambda_design_points: lambda_mode = 'auto' needs at least 1")
         if not (math.isfinite(self.lambda_value) and self.lambda_value >= 0):
             raise ConfigError(f"lambda_value: expected a number >= 0, got {self.lambda_value!r}")
+        if not (0.0 <= self.lambda_design_margin < 1.0):
+            raise ConfigError("lambda_design_margin: expected a number in [0, 1), got "
+                              f"{self.lambda_design_margin!r}")
         if not (0.0 < self.confidence < 1.0):
             raise ConfigError(f"confidence: expected a number in (0, 1), got {self.confidence!r}")
         for name in ("grid_time_s", "metric_grid_time_s"):

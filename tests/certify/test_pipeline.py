@@ -135,3 +135,20 @@ def test_plain_ccm_is_judged_on_ccm_alone_and_never_given_a_gain(tmp_path):
     # The published CCM contracts on about 10% of its domain (issue 9): never certified.
     assert res.verdict is Verdict.VIOLATED
     assert 0.02 < cert["points"]["ccm_fraction_ok"] < 0.3
+
+
+@pytest.mark.slow
+def test_design_lambda_keeps_its_margin_below_the_feasible_supremum(reference_ckpt):
+    from certify.evaluate import evaluate_points
+    from certify.gain_stage import build_pool, choose_lambda
+    from certify.lambda_search import max_feasible_lambda
+
+    s = reference_ckpt.domain.sample(400, torch.Generator().manual_seed(3), torch.float64)
+    pd = evaluate_points(reference_ckpt, s, reference_ckpt.lam, progress=False)
+    pool = build_pool(pd, None, pd.lam)
+    lam_sup = max_feasible_lambda(pool.Ccm, pool.M, pool.E_w, pool.Ccal, pd.lam)
+    lam, search = choose_lambda(pd, None, margin=0.3)
+    assert search.feasible and 0 < lam <= 0.7 * lam_sup * (1 + 1e-12)
+    # At the chosen rate every design point keeps Ccm <= -2 (lam_sup - lam) M < 0.
+    shifted = pool.Ccm + 2 * (lam - pd.lam) * pool.M
+    assert float(torch.linalg.eigvalsh(shifted)[:, -1].max()) < 0

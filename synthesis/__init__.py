@@ -1,6 +1,7 @@
 """Training of neural RCCMs / CCMs and their controllers, built on `rccm_verify`."""
 
-from synthesis.config import TrainConfig, load_train_config
+from synthesis.config import MineConfig, TrainConfig, load_train_config
+from synthesis.hard_examples import mine_hard, snap_to_vertices, violation_score
 from synthesis.losses import LossTerms, ccm_loss, lpd_exact, lpd_random, rccm_loss
 from synthesis.model import RCCMModel, build_model
 from synthesis.train import TrainResult, batch_loss, train, validate
@@ -9,5 +10,5 @@ from synthesis.validation import condition_fractions
 __all__ = [
     "TrainConfig", "load_train_config", "LossTerms", "ccm_loss", "lpd_exact", "lpd_random",
     "rccm_loss", "RCCMModel", "build_model", "TrainResult", "batch_loss", "train", "validate",
-    "condition_fractions",
+    "condition_fractions", "mine_hard", "snap_to_vertices", "violation_score", "MineConfig",
 ]

@@ -17,18 +17,12 @@ from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices, violation_score
 from synthesis.model import build_model
 from synthesis.train import train
+from tests.synthesis.tiny import tiny_config
 
 torch.set_num_threads(1)
 
 
-def _cfg(epochs: int = 2, **sections: dict) -> TrainConfig:
-    net = {"hidden": [16]}
-    data = {"model": {"metric": net, "k1": net, "k2": net, "width": 4},
-            "data": {"n_train": 192, "n_val": 64, "batch_size": 64, "val_batch_size": 64},
-            "optim": {"epochs": epochs, "lr": 1e-2, "lr_step_epochs": 1}}
-    for key, value in sections.items():
-        data[key] = {**data.get(key, {}), **value}
-    return TrainConfig.from_dict(data)
+_cfg = tiny_config
 
 
 def _model64(cfg: TrainConfig):

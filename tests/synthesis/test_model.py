@@ -32,8 +32,8 @@ def test_build_model_is_seeded_float32_and_leaves_the_global_rng_alone() -> None
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not torch.equal(sa["metric.theta.layers.0.weight"], sc["metric.theta.layers.0.weight"])
     assert all(v.dtype == torch.float32 for v in sa.values())
-    assert float(a.alpha) == pytest.approx(cfg.rccm.alpha_init, rel=1e-6)
-    assert float(a.mu) == pytest.approx(cfg.rccm.mu_init, rel=1e-6)
+    assert float(a.alpha.detach()) == pytest.approx(cfg.rccm.alpha_init, rel=1e-6)
+    assert float(a.mu.detach()) == pytest.approx(cfg.rccm.mu_init, rel=1e-6)
 
 
 def test_specs_follow_the_config_and_the_system() -> None:

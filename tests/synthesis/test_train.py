@@ -14,18 +14,12 @@ from synthesis.cli import main
 from synthesis.config import TrainConfig
 from synthesis.model import build_model
 from synthesis.train import make_datasets, stream_seed, train, validate
+from tests.synthesis.tiny import tiny_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
 
 
-def _tiny(epochs: int = 2, **sections: dict) -> TrainConfig:
-    net = {"hidden": [16]}
-    data = {"model": {"metric": net, "k1": net, "k2": net, "width": 4},
-            "data": {"n_train": 192, "n_val": 64, "batch_size": 64, "val_batch_size": 64},
-            "optim": {"epochs": epochs, "lr": 1e-2, "lr_step_epochs": 1}}
-    for key, value in sections.items():
-        data[key] = {**data.get(key, {}), **value}
-    return TrainConfig.from_dict(data)
+_tiny = tiny_config
 
 
 def _weights(path: Path) -> dict[str, torch.Tensor]:

@@ -1,0 +1,16 @@
+"""A tiny training configuration shared by the synthesis tests (seconds per run)."""
+
+from __future__ import annotations
+
+from synthesis.config import TrainConfig
+
+
+def tiny_config(epochs: int = 2, **sections: dict) -> TrainConfig:
+    """Width-16 networks, 192 training and 64 validation samples; `sections` override tables."""
+    net = {"hidden": [16]}
+    data = {"model": {"metric": net, "k1": net, "k2": net, "width": 4},
+            "data": {"n_train": 192, "n_val": 64, "batch_size": 64, "val_batch_size": 64},
+            "optim": {"epochs": epochs, "lr": 1e-2, "lr_step_epochs": 1}}
+    for key, value in sections.items():
+        data[key] = {**data.get(key, {}), **value}
+    return TrainConfig.from_dict(data)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from certify.gain_stage import quantiles
+from certify.scenario import eps as scenario_eps
 from certify.pipeline import CertifyResult
 from rccm_verify.atomic import atomic_path, write_text_atomic
 from rccm_verify.provenance import git_commit, package_versions
@@ -62,16 +63,25 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
     trained_ok = g.trained_check is not None and g.trained_check.all_ok and (
         g.trained_vertex_ok is not False)
     search = g.search
+    robust = res.ckpt.robust
     rich_block = _sdp_block(rich)
+    best, best_metric = (closed.alpha_star, "c M") if robust and closed.all_ccm_ok else (None, None)
     if rich_block is not None:
-        rich_block["alpha_sdp_pool"], rich_block["mu_sdp_pool"] = rich.alpha, rich.mu
+        d_rich = 3 + rich.N_corr.shape[0] * (rich.N_corr.shape[0] + 1) // 2 \
+            if rich.N_corr is not None else None
+        rich_block["scenario_d"] = d_rich
+        rich_block["scenario_eps"] = None if d_rich is None else scenario_eps(
+            res.config.points, d_rich, res.config.confidence, 1)
+        ok = rich.verified and g.corrected.vertex_ok is not False
+        if ok and best is not None and g.corrected.alpha < best:
+            best, best_metric = g.corrected.alpha, "c M + N"
         rich_block["alpha"], rich_block["mu"] = g.corrected.alpha, g.corrected.mu
         rich_block["vertex_verified"] = g.corrected.vertex_ok
         rich_block["seconds"] = g.timings.get("metric_correction")
-    robust = res.ckpt.robust
     return {
         "applicable": robust,
         "lambda": g.lam, "alpha_star": closed.alpha_star if robust else None,
+        "alpha_certified": best, "alpha_certified_metric": best_metric,
         "mu_star": closed.mu_star if robust else None,
         "scale_c": closed.c_star if robust else None,
         "status": closed.status.value if robust else "not_applicable",

@@ -29,6 +29,8 @@ def format_summary(cert: dict[str, Any]) -> str:
         ("alpha* closed form / SDP", f"{_num(g['alpha_star'], '.6g')} / "
                                      f"{_num(g['alpha_sdp'], '.6g')}"),
         ("mu*, metric scale c*", f"{_num(g['mu_star'])}, {_num(g['scale_c'])}"),
+        ("best certified alpha (metric)", f"{_num(g.get('alpha_certified'), '.6g')} "
+                                          f"({g.get('alpha_certified_metric') or 'none'})"),
         ("trained alpha, mu (certify?)", trained),
         ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
                             f"{_num(p['worst_ccm_eig'], '.3e')}"),

@@ -105,6 +105,8 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
     alpha_lam[-1] = np.nan  # Ccm fails at the largest rate
     return {
         "lambda": 1.5, "alpha_star": alpha_star, "mu_star": mu_star, "scale_c": c,
+        "alpha_certified": None if violated else 0.93 * alpha_star,
+        "alpha_certified_metric": None if violated else "c M + N",
         "status": "passing_subset" if violated else "ok",
         "status_hint": "synthetic closed-form status hint",
         "alpha_sdp": alpha_star * (1 + 3e-8), "mu_sdp": mu_star * (1 - 2e-8),
@@ -118,7 +120,8 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
         "argmax_alpha0": int(alpha0.argmax()),
         "metric_correction": None if violated else {
             "status": "optimal", "alpha": 0.93 * alpha_star, "mu": 0.9 * mu_star, "c": 1.1 * c,
-            "N": (0.01 * np.eye(9)).tolist(), "verified": True, "seconds": 6.5},
+            "N": (0.01 * np.eye(9)).tolist(), "verified": True, "vertex_verified": True,
+            "scenario_d": 48, "scenario_eps": 2.3e-3, "seconds": 6.5},
         "lambda_search": {"mode": "auto", "lambda": lam.tolist(),
                           "alpha_star": [None if not np.isfinite(a) else float(a)
                                          for a in alpha_lam],

@@ -152,3 +152,35 @@ def test_design_lambda_keeps_its_margin_below_the_feasible_supremum(reference_ck
     # At the chosen rate every design point keeps Ccm <= -2 (lam_sup - lam) M < 0.
     shifted = pool.Ccm + 2 * (lam - pd.lam) * pool.M
     assert float(torch.linalg.eigvalsh(shifted)[:, -1].max()) < 0
+
+
+def test_best_certified_gain_prefers_a_verified_corrected_metric():
+    """`gain.alpha_certified` is the smaller of the closed form and a fully verified corrected
+    metric, and falls back to the closed form when the correction fails at a vertex."""
+    from types import SimpleNamespace
+
+    from certify.certificate import _gain
+
+    def fake(alpha_rich, vertex_ok):
+        closed = SimpleNamespace(alpha_star=6.0, mu_star=6.0, c_star=1.0, all_ccm_ok=True,
+                                 status=SimpleNamespace(value="optimal", hint="h"), U0=1.0,
+                                 A0=1.0, argmax_mu0=0, argmax_alpha0=0)
+        rich = SimpleNamespace(status=SimpleNamespace(value="optimal"), verified=True,
+                               converged=True, alpha=alpha_rich, mu=alpha_rich, c=1.0,
+                               N_corr=torch.zeros(9, 9).numpy(), active=[0], iterations=1)
+        gain = SimpleNamespace(closed=closed, sdp=None, search=None, lam=0.2, lambda_mode="auto",
+                               trained_check=None, trained_vertex_ok=None, timings={},
+                               corrected=SimpleNamespace(sdp=rich, vertex_ok=vertex_ok,
+                                                         alpha=alpha_rich, mu=alpha_rich),
+                               rel_diff=None, methods_agree=None)
+        res = SimpleNamespace(gain=gain, ckpt=SimpleNamespace(robust=True, alpha=1.0, mu=1.0,
+                                                              lam=0.5),
+                              config=CertifyConfig(points=1000))
+        return _gain(res)
+
+    g = fake(2.5, True)
+    assert g["alpha_certified"] == 2.5 and g["alpha_certified_metric"] == "c M + N"
+    assert g["metric_correction"]["scenario_d"] == 48
+    assert g["metric_correction"]["scenario_eps"] > 0
+    g = fake(2.5, False)
+    assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"

@@ -1,0 +1,71 @@
+"""The shipped certificates match the shipped checkpoints, so they never drift apart.
+
+Each report under `reports/` names the checkpoint it certified; when that checkpoint is shipped
+under `checkpoints/`, its SHA-256 must equal the one recorded in the certificate, and the
+rendered files must be there. The reference model's report certifies a checkpoint converted from
+`../shared` (not shipped); its recorded source hash must match the fixture when present.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.provenance import sha256_file
+from tests.conftest import REFERENCE_FIXTURES, REPO_ROOT
+
+REPORTS = REPO_ROOT / "reports"
+SHIPPED = {
+    "quadrotor_rccm": "checkpoints/quadrotor_rccm.pt",
+    "quadrotor_ccm": "checkpoints/quadrotor_ccm.pt",
+}
+
+
+def _certificate(name: str) -> dict:
+    path = REPORTS / name / "certificate.json"
+    assert path.is_file(), f"shipped report {path} is missing"
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_report_matches_shipped_checkpoint(name):
+    cert = _certificate(name)
+    ckpt = REPO_ROOT / SHIPPED[name]
+    assert ckpt.is_file(), f"{ckpt} is missing"
+    assert cert["checkpoint_sha256"] == sha256_file(ckpt)
+    for rendered in ("certificate.md", "certificate.html"):
+        assert (REPORTS / name / rendered).is_file()
+    for fig in (REPORTS / name / "figures").glob("*.png"):
+        assert fig.stat().st_size > 0
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_checkpoint_loads_safely(name):
+    ckpt = load_checkpoint(REPO_ROOT / SHIPPED[name])
+    assert ckpt.domain is not None and ckpt.metrics_history
+
+
+def test_reference_report_records_the_fixture_it_came_from():
+    cert = _certificate("reference_cdc2026_rccm")
+    prov = cert["checkpoint"]["provenance"]
+    fixture = REFERENCE_FIXTURES / "rccm_model_best.pth.tar"
+    if fixture.is_file():
+        assert prov["source_sha256"] == sha256_file(fixture)
+    assert cert["verdict"] in ("CERTIFIED_ON_SAMPLES", "VIOLATED")
+
+
+@pytest.mark.slow
+def test_closed_form_equals_sdp_on_the_shipped_checkpoint():
+    from certify.pipeline import certify_checkpoint
+    from certify.run_config import CertifyConfig
+
+    ckpt = load_checkpoint(REPO_ROOT / SHIPPED["quadrotor_rccm"])
+    cfg = CertifyConfig(points=500, vertex_states=20, grid=False, tube=False, progress=False,
+                        metric_correction=False, lambda_design_points=500,
+                        lambda_design_vertex_states=20)
+    res = certify_checkpoint(ckpt, cfg)
+    assert res.gain.sdp is not None and res.gain.sdp.verified
+    assert res.gain.methods_agree is True, res.gain.rel_diff

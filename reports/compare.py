@@ -35,10 +35,14 @@ def row(name: str, label: str) -> str | None:
     grid = c.get("c1_grid") or {}
     sim = (c.get("simulation") or {}).get("cases", {})
     rccm = sim.get("rccm", {})
+    mc = g.get("metric_correction") or {}
+    corrected = mc.get("alpha") if mc.get("verified") and mc.get("vertex_verified") else None
+    gain = g.get("applicable", True)
     cells = [
-        label, c["verdict"], _num(g.get("alpha_trained")),
+        label, c["verdict"], _num(g.get("alpha_trained") if gain else None),
         _num(g.get("alpha_star")) + (" (passing points only)"
-                                     if g.get("subset") == "passing_subset" else ""),
+                                     if gain and g.get("subset") == "passing_subset" else ""),
+        _num(corrected),
         _num(g.get("lambda")), _pct(p["ccm_fraction_ok"]), _num(p["worst_ccm_eig"], ".3e"),
         _pct((c.get("vertices") or {}).get("ccm_fraction_ok")),
         _pct(grid.get("certified_volume_fraction")), _num(c["scenario"]["eps"], ".2e"),
@@ -48,7 +52,8 @@ def row(name: str, label: str) -> str | None:
 
 
 def main() -> None:
-    head = ("| model | verdict | alpha trained | alpha* (closed form) | lambda* | Ccm < 0 (points) "
+    head = ("| model | verdict | alpha trained | alpha* (closed form, c M) "
+            "| alpha (c M + N, verified) | lambda* | Ccm < 0 (points) "
             "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume | scenario eps "
             "| sim. max dev. t >= 3 s |")
     print(head)

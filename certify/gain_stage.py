@@ -57,11 +57,18 @@ def _vertex_points(vd: VertexData, lam: float, progress: bool) -> tuple[VertexWo
     """Worst vertex per state at `lam`: `(worst, Ccm_worst (V,q,q), Acal_worst (V,q,q))`."""
     Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
     vw = vertex_worst(Ccm0, vd.dCcm, vd.M, vd.E_w, progress=progress)
+    return (vw, *_blocks_at_worst_vertex(vw, vd, Ccm0))
+
+
+def _blocks_at_worst_vertex(vw: VertexWorst, vd: VertexData, Ccm0: Tensor
+                            ) -> tuple[Tensor, Tensor]:
+    """`Ccm (V,q,q)` (from the centre value `Ccm0`) and `Acal` at each state's worst vertex of
+    `vw` (largest `mu0`, or largest eigenvalue where some vertex fails)."""
     pick = torch.where(torch.isnan(vw.mu0), vw.argmax_eig, vw.argmax_mu0)
     s = vw.signs[pick]  # (V, m+p)
     Ccm = Ccm0 + torch.einsum("vk,vkij->vij", s, vd.dCcm)
     Acal = vd.Acal0 + torch.einsum("vk,vkij->vij", s, vd.dAcal)
-    return vw, 0.5 * (Ccm + Ccm.transpose(-1, -2)), Acal
+    return 0.5 * (Ccm + Ccm.transpose(-1, -2)), Acal
 
 
 def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
@@ -168,11 +175,7 @@ def _rich_vertex_failures(vd: VertexData, res: SdpResult, lam: float
         mu_v = float(vw.mu0.max())
     else:
         mu_v = math.inf
-    pick = torch.where(torch.isnan(vw.mu0), vw.argmax_eig, vw.argmax_mu0)
-    s = vw.signs[pick]
-    Ccm = Ccm0 + torch.einsum("vk,vkij->vij", s, vd.dCcm)
-    Acal = vd.Acal0 + torch.einsum("vk,vkij->vij", s, vd.dAcal)
-    return failing, 0.5 * (Ccm + Ccm.transpose(-1, -2)), Acal, mu_v
+    return (failing, *_blocks_at_worst_vertex(vw, vd, Ccm0), mu_v)
 
 
 @dataclass

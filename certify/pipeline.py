@@ -73,13 +73,15 @@ class CertifyResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float) -> PointChecks:
-    Ccm = pd.Ccm + 2.0 * (lam - pd.lam) * pd.M
+def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
+                  ccm_max_eig: torch.Tensor) -> PointChecks:
+    """Per-point checks at rate `lam`; `ccm_max_eig (N,)` comes from the gain stage, which has
+    already taken the eigenvalues of the same shifted Ccm at these points."""
     C1 = pd.C1 + 2.0 * (lam - pd.lam) * pd.C1_W
     lower, upper = 1.0 / m_up, 1.0 / m_low
     w_min, w_max = pd.W_eig[:, 0], pd.W_eig[:, -1]
     ok = (w_min >= lower * (1 - METRIC_BOUND_RTOL)) & (w_max <= upper * (1 + METRIC_BOUND_RTOL))
-    return PointChecks(torch.linalg.eigvalsh(Ccm)[:, -1], torch.linalg.eigvalsh(C1)[:, -1],
+    return PointChecks(ccm_max_eig, torch.linalg.eigvalsh(C1)[:, -1],
                        w_min, w_max, ok, lower, upper)
 
 
@@ -189,7 +191,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                           sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
                           progress=config.progress)
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
-    checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up)
+    checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up,
+                           gain.closed.ccm_max_eig[: pd.n])
     verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust)
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
                            failures, _scenario(config, gain), timings=timings)

@@ -115,3 +115,13 @@ def test_real_process_exit_code_and_single_stderr_line(tmp_path):
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ")
+
+
+def test_unwritable_output_exits_2_with_one_line(tmp_path, capsys, ckpt_path):
+    _points_file(tmp_path / "pts.npz", ckpt_path, n=2)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    out = blocker / "out.npz"  # parent is a regular file: the write fails with an OSError
+    assert main(["points", str(ckpt_path), "--input", str(tmp_path / "pts.npz"),
+                 "--output", str(out)]) == 2
+    assert "cannot write" in _one_line_error(capsys)

@@ -100,6 +100,7 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         "U0": closed.U0, "A0": closed.A0, "argmax_mu0": closed.argmax_mu0,
         "argmax_alpha0": closed.argmax_alpha0,
         "metric_correction": rich_block,
+        "floor": res.gain_floor,
         "lambda_search": {
             "mode": g.lambda_mode,
             "lambda": [] if search is None else search.curve_lam.tolist(),

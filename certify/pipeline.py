@@ -19,6 +19,7 @@ import torch
 
 from certify.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
 from certify.metric_bound import metric_saturation_bound
+from certify.gain_floor import floor_summary
 from certify.gain_stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
@@ -70,6 +71,7 @@ class CertifyResult:
     simulation: Any = None
     simulation_arrays: dict[str, Any] | None = None
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
+    gain_floor: dict[str, Any] | None = None  # certify.gain_floor.floor_summary at gain.lam
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -85,12 +87,14 @@ def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
                        w_min, w_max, ok, lower, upper)
 
 
-def decide_verdict(gain: GainStageResult, checks: PointChecks,
-                   robust: bool = True) -> tuple[Verdict, list[str]]:
+def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = True,
+                   floor: dict[str, Any] | None = None) -> tuple[Verdict, list[str]]:
     """`CERTIFIED_ON_SAMPLES` only if every checked condition held; else the list of failures.
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
-    contraction block (points and vertices) and the metric bounds are checked.
+    contraction block (points and vertices) and the metric bounds are checked. `floor`: the
+    `certify.gain_floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
+    domain's hover point, so it is a failure too.
     """
     failures: list[str] = []
     n_bad = int((checks.ccm_max_eig >= 0).sum())
@@ -114,6 +118,9 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks,
         failures.append(f"eigenvalue check of R1/R2 at (alpha*, mu*, c*) fails at {n} points")
     if gain.methods_agree is False:
         failures.append("closed form and SDP disagree beyond 1e-6 relative")
+    if robust and floor is not None and floor.get("consistent") is False:
+        failures.append(f"alpha* = {gain.closed.alpha_star:.6g} is below the gain floor "
+                        f"{floor['alpha_floor']:.6g} at hover: it cannot hold on the whole domain")
     verdict = Verdict.VIOLATED if failures else Verdict.CERTIFIED_ON_SAMPLES
     return verdict, failures
 
@@ -193,9 +200,17 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
     checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up,
                            gain.closed.ccm_max_eig[: pd.n])
-    verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust)
+    floor = None
+    if ckpt.robust:
+        t0 = time.perf_counter()
+        alpha = float(gain.closed.alpha_star)
+        floor = floor_summary(ckpt.system, domain, gain.lam,
+                              alpha if gain.closed.all_ccm_ok and np.isfinite(alpha) else None)
+        timings["gain_floor"] = time.perf_counter() - t0
+    verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor)
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
-                           failures, _scenario(config, gain), timings=timings)
+                           failures, _scenario(config, gain), timings=timings,
+                           gain_floor=floor)
     _run_optional_stages(result, ccm_path)
     return result
 

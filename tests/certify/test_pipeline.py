@@ -175,7 +175,7 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
                                rel_diff=None, methods_agree=None)
         res = SimpleNamespace(gain=gain, ckpt=SimpleNamespace(robust=True, alpha=1.0, mu=1.0,
                                                               lam=0.5),
-                              config=CertifyConfig(points=1000))
+                              config=CertifyConfig(points=1000), gain_floor=None)
         return _gain(res)
 
     g = fake(2.5, True)
@@ -184,3 +184,22 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
     assert g["metric_correction"]["scenario_eps"] > 0
     g = fake(2.5, False)
     assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"
+
+
+def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):
+    """A certified alpha* is recomputed against the floor: a summary saying alpha* is below it
+    turns the verdict to VIOLATED; the real run's floor is consistent and lies below alpha*."""
+    from certify.pipeline import decide_verdict
+
+    cfg = CertifyConfig(**FAST, lambda_mode="fixed", lambda_value=0.05, seed=5)
+    res = certify_checkpoint(reference_ckpt, cfg)
+    floor = res.gain_floor
+    assert floor["applicable"] and floor["lambda"] == pytest.approx(0.05)
+    assert floor["alpha_floor"] <= res.gain.closed.alpha_star and floor["consistent"] is True
+    verdict, failures = decide_verdict(res.gain, res.checks, floor=floor)
+    assert verdict == res.verdict
+    bad = dict(floor, consistent=False)
+    verdict, failures = decide_verdict(res.gain, res.checks, floor=bad)
+    assert verdict == Verdict.VIOLATED and "gain floor" in failures[-1]
+    cert = build_certificate(res, "test")
+    assert cert["gain"]["floor"]["alpha_floor"] == floor["alpha_floor"]

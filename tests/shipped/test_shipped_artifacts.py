@@ -69,3 +69,20 @@ def test_closed_form_equals_sdp_on_the_shipped_checkpoint():
     res = certify_checkpoint(ckpt, cfg)
     assert res.gain.sdp is not None and res.gain.sdp.verified
     assert res.gain.methods_agree is True, res.gain.rel_diff
+
+
+@pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_rccm_paper"])
+def test_shipped_gains_respect_the_hover_floor(name):
+    """No certificate can beat the floor at hover (certify.gain_floor), recomputed here from the
+    report's own rate and domain: a shipped alpha* below it would be a certifier defect."""
+    from certify.gain_floor import floor_summary
+    from rccm_verify.domain import QuadrotorDomain
+    from rccm_verify.quadrotor import Quadrotor
+
+    cert = _certificate(name)
+    gain = cert["gain"]
+    floor = floor_summary(Quadrotor(), QuadrotorDomain.from_dict(cert["domain"]), gain["lambda"],
+                          gain["alpha_star"])
+    assert floor["applicable"] and floor["consistent"] is True
+    best = gain.get("alpha_certified")  # absent in reports written before that key existed
+    assert best is None or best >= floor["alpha_floor"]

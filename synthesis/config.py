@@ -92,17 +92,22 @@ class RCCMConfig:
 class LossConfig:
     """`L_PD` estimator ("exact" eigenvalues or the paper's "random" directions), number of
     random directions, strictness margin (`None`: `0.1 * rccm.lam`, filled in by `TrainConfig`),
-    weight of the extra RCCM term `L_PD(-Ccm)` (`ccm_weight`, 0: none)."""
+    weight of the extra RCCM term `L_PD(-Ccm)` (`ccm_weight`, 0: none), weight of the equality
+    terms `||C2||_F, ||C3||_F` (`equality_weight`; the certificate never uses C2, C3)."""
 
     estimator: Literal["exact", "random"] = "exact"
     num_dirs: int = 1024
     margin: float | None = None
     ccm_weight: float = 0.0
+    equality_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _positive(self, "num_dirs")
         if not (self.ccm_weight >= 0 and math.isfinite(self.ccm_weight)):
             raise ConfigError(f"ccm_weight must be non-negative and finite, got {self.ccm_weight!r}")
+        if not (self.equality_weight >= 0 and math.isfinite(self.equality_weight)):
+            raise ConfigError(
+                f"equality_weight must be non-negative and finite, got {self.equality_weight!r}")
         if self.margin is not None and not (self.margin >= 0 and math.isfinite(self.margin)):
             raise ConfigError(f"margin must be non-negative and finite, got {self.margin!r}")
 

@@ -141,6 +141,11 @@ def _metric_upper(W: Tensor, m_low: float, margin: float, estimator: Estimator, 
     return lpd(eye / m_low - W, margin, estimator, **kw)
 
 
+def _weighted(weight: float, value: Tensor | None) -> Tensor | None:
+    """`weight * value`, `None` passing through."""
+    return None if value is None else weight * value
+
+
 def _collect(per_sample: dict[str, Tensor | None]) -> LossTerms:
     terms = {k: v.mean() for k, v in per_sample.items() if v is not None}
     total = torch.stack(list(terms.values())).sum()
@@ -151,13 +156,15 @@ def rccm_loss(
     blocks: Any, alpha: Tensor, *, m_low: float, alpha_low: float, margin: float,
     estimator: Estimator = "exact", num_dirs: int = 1024,
     generator: torch.Generator | None = None, ccm_weight: float = 0.0,
+    equality_weight: float = 1.0,
 ) -> LossTerms:
     """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`).
 
-    `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + sum_i ||C2_i||_F + sum_j ||C3_j||_F
-         + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`,
+    `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + e (sum_i ||C2_i||_F + sum_j ||C3_j||_F)
+         + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`, `e = equality_weight`,
     every `L_PD` with the strictness `margin`. `blocks` has `R1, R2, C1, C2, C3, W` as in
-    `RCCMBlocks`; `alpha` is a scalar tensor. `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
+    `RCCMBlocks`; `alpha` is a scalar tensor. The equalities C2, C3 only guide training (the
+    certificate does not use them). `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
     `R1 <= -margin I` already implies `Ccm <= -margin I`, but while `mu` is too small for R1 the
     separate term keeps pushing the condition the certificate needs first.
     """
@@ -166,8 +173,8 @@ def rccm_loss(
         "R1": lpd(-blocks.R1, margin, estimator, **kw),
         "R2": _lpd_r2(blocks.R2, blocks.W.shape[-1], margin, estimator, **kw),
         "C1": lpd(-blocks.C1, margin, estimator, **kw),
-        "C2": frobenius_sum(blocks.C2),
-        "C3": frobenius_sum(getattr(blocks, "C3", None)),
+        "C2": _weighted(equality_weight, frobenius_sum(blocks.C2)),
+        "C3": _weighted(equality_weight, frobenius_sum(getattr(blocks, "C3", None))),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
     }
     if ccm_weight > 0:
@@ -180,15 +187,16 @@ def rccm_loss(
 def ccm_loss(
     blocks: Any, *, m_low: float, margin: float, estimator: Estimator = "exact",
     num_dirs: int = 1024, generator: torch.Generator | None = None,
+    equality_weight: float = 1.0,
 ) -> LossTerms:
     """CCM loss (blocks assembled with `robust=False`), terms `Ccm, C1, C2, W_upper`.
 
-    `L = L_PD(-Ccm) + L_PD(-C1) + sum_i ||C2_i||_F + L_PD((1/m_low) I - W)`.
+    `L = L_PD(-Ccm) + L_PD(-C1) + equality_weight sum_i ||C2_i||_F + L_PD((1/m_low) I - W)`.
     """
     kw = {"num_dirs": num_dirs, "generator": generator}
     return _collect({
         "Ccm": lpd(-blocks.Ccm, margin, estimator, **kw),
         "C1": lpd(-blocks.C1, margin, estimator, **kw),
-        "C2": frobenius_sum(blocks.C2),
+        "C2": _weighted(equality_weight, frobenius_sum(blocks.C2)),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
     })

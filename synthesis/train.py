@@ -84,8 +84,9 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
           "num_dirs": cfg.loss.num_dirs, "generator": generator}
     if r.robust:
         return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low,
-                         ccm_weight=cfg.loss.ccm_weight, **kw), blocks
-    return ccm_loss(blocks, **kw), blocks
+                         ccm_weight=cfg.loss.ccm_weight,
+                         equality_weight=cfg.loss.equality_weight, **kw), blocks
+    return ccm_loss(blocks, equality_weight=cfg.loss.equality_weight, **kw), blocks
 
 
 def validate(model: RCCMModel, system, val_set: Samples, cfg: TrainConfig) -> dict[str, Any]:

@@ -174,6 +174,7 @@ def test_mined_rows_replace_training_rows() -> None:
     ({"mine": {"pool": 8, "keep": 16}}, "mine.keep"),
     ({"mine": {"pool": 400, "keep": 300}}, "n_train"),
     ({"loss": {"ccm_weight": -1.0}}, "ccm_weight"),
+    ({"loss": {"equality_weight": float("nan")}}, "equality_weight"),
 ])
 def test_bad_hard_example_settings_are_config_errors(section: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):

@@ -257,3 +257,18 @@ def test_ccm_weight_adds_the_closed_form_contraction_hinge() -> None:
     assert weighted["Ccm"] == pytest.approx(expected, abs=1e-5)
     assert "Ccm" not in plain
     assert weighted["total"] == pytest.approx(plain["total"] + expected, abs=1e-5)
+
+
+def test_equality_weight_scales_the_frobenius_norms_of_c2_and_c3() -> None:
+    """`e * mean_b sum_i ||C_i||_F` for C2 and C3 filled with known entries (closed form)."""
+    blocks = _good_blocks(B=4, seed=5)
+    blocks.C2 = torch.full_like(blocks.C2, 0.5)  # each block (d x d): ||.||_F = 0.5 d
+    blocks.C3 = torch.full_like(blocks.C3, -2.0)
+    d = Q - M_IN
+    full = _rccm(blocks)
+    scaled = _rccm(blocks, equality_weight=0.1)
+    assert full["C2"] == pytest.approx(M_IN * 0.5 * d, rel=1e-6)
+    assert scaled["C2"] == pytest.approx(0.1 * M_IN * 0.5 * d, rel=1e-6)
+    assert scaled["C3"] == pytest.approx(0.1 * P * 2.0 * d, rel=1e-6)
+    assert scaled["total"] == pytest.approx(full["total"] - 0.9 * (full["C2"] + full["C3"]),
+                                            rel=1e-6)

@@ -16,6 +16,10 @@ lambda_max(C(c)) + bound` for every `xi` in it, `bound = min(local, global) + ei
   and Weyl's inequality;
 - global (fallback): `L ||h||_w`, `L` a Lipschitz constant of `xi -> C(xi)` from the weights
   (`certify.grid_network.lipschitz_parts`).
+Unread coordinates. `Condition.active` marks the `xi` coordinates the matrix depends on: `v_k`
+only if the metric reads it (C1 sees `v` through `W` and `dW/dv g_I` alone), the angles if the
+metric reads `vec R` (always for C1, through `E_perp`). The refinement fixes the others at the
+box centre, so a cell's bound holds along their whole range.
 A cell is certified if `lambda_max(C(c)) + bound < threshold` (0 for C1, `1/m_low` for W). A
 point is a counterexample if `lambda_max >= 0` (C1) or `> 1/m_low` (W) holds for the exact
 matrix there, i.e. beyond the eigensolver error and the point's rounding enclosure. Float64.
@@ -47,6 +51,9 @@ class Condition:
     strict: bool  # counterexample when lambda_max >= threshold (True) or > threshold (False)
     lipschitz: float  # global Lipschitz constant of xi -> matrix in the w-norm (fallback)
     name: str
+    # which xi coordinates the matrix depends on; the others are fixed at the box centre while
+    # gridding, and every cell then covers their whole range (certify.gridding)
+    active: tuple[bool, ...] = (True,) * 6
 
     def limits(self) -> tuple[float, float]:
         """Floats `lo <= threshold <= hi` of the exact threshold (0, or 1/m_low rounded): a
@@ -146,6 +153,8 @@ class C1Condition(Condition):
         k = 2.0 * s_norm + 2.0 * abs(self.lam)
         # C1 = Ep^T X Ep, ||Ep|| = 1, ||d Ep||_2 <= ||d R||_F: Lip(C1) <= Lip(X) + 2 sup ||X||.
         self.lipschitz = (l_dw + k * l_w + 2.0 * (b_dw + k * b_w)) * (1.0 + 1e-12)
+        # v enters through the metric only (d_f W = dW/dv g_I, S_f constant); R also via E_perp
+        self.active = self.net.reads()[:3] + (True, True, True)
 
     @staticmethod
     def _e_perp(R: iv.Value) -> iv.Value:
@@ -187,6 +196,7 @@ class MetricCondition(Condition):
         self.threshold = 1.0 / m_low
         p = lipschitz_parts(self.net, box, None)
         self.lipschitz = 2.0 * p["b_theta"] * p["l_theta"] * (1.0 + 1e-12)
+        self.active = self.net.reads()
 
     def matrix(self, xi: iv.Value) -> iv.Value:
         R = iv.rotation_from_euler(xi[..., 3:6])

@@ -49,6 +49,12 @@ class MetricNetwork:
             raise InputError("metric weights contain NaN or inf")
         self.rows, self.cols, self.m_up = int(spec.out_rows), int(spec.out_cols), float(metric.m_up)
 
+    def reads(self) -> tuple[bool, ...]:
+        """Which of `xi = (vx, vy, vz, roll, pitch, yaw)` the network reads: `v_k` iff state
+        index `3 + k` is an input, the angles iff any entry of `vec R` is."""
+        rot = any(i >= 6 for i in self.in_indices)
+        return tuple(3 + k in self.in_indices for k in range(3)) + (rot, rot, rot)
+
     def inputs(self, v: iv.Value, R: iv.Value) -> iv.Value:
         """Network input `(B, len(in))` from `v (B, 3)`, `R (B, 3, 3)` (state `[p, v, vec R]`)."""
         entries: list[Any] = [0.0, 0.0, 0.0] + [v[..., i] for i in range(3)]

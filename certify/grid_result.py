@@ -59,7 +59,9 @@ class GridResult:
     "no witness found", not "outside").
     `lipschitz_*` are `bound / ||h||_w` over evaluated cells; `lipschitz_global` the fallback's;
     `interval_tighter_fraction`: share of cells where the local enclosure beat it. `stopped` says
-    why the run ended; `cells_per_second` counts cell evaluations over the wall time."""
+    why the run ended; `cells_per_second` counts cell evaluations over the wall time. `unread`:
+    the coordinates the condition does not depend on; they were not split, and every cell spans
+    their whole range."""
 
     condition: str
     threshold: float
@@ -90,6 +92,7 @@ class GridResult:
     elapsed_s: float
     cells_per_second: float
     stopped: StopReason
+    unread: tuple[str, ...] = ()  # xi coordinates the condition does not depend on (not gridded)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready numbers (no per-cell arrays; non-finite numbers become None);
@@ -106,7 +109,7 @@ class GridResult:
         out = {k: finite(getattr(self, k)) for k in keys}
         out["stopped"] = self.stopped.value
         out["box"] = {"names": list(XI_NAMES), "low": list(self.box.low),
-                      "high": list(self.box.high)}
+                      "high": list(self.box.high), "unread": list(self.unread)}
         out["counterexamples"] = int(self.counterexample_values.numel())
         inside = self.counterexample_in_domain
         out["counterexamples_in_domain"] = None if inside is None else int(inside.sum())

@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 
 from certify import interval as iv
 from certify.grid_box import (
+    XI_NAMES,
     XI_WEIGHTS,
     StateBox,
     box_from_domain,
@@ -103,9 +104,15 @@ def _split(c: Tensor, h: Tensor) -> tuple[Tensor, Tensor]:
 
 
 class _Tally:
-    """Accumulates leaves, counterexamples and bound statistics over batches."""
+    """Accumulates leaves, counterexamples and bound statistics over batches.
 
-    def __init__(self, h0: Tensor) -> None:
+    Cells are refined with zero width in the coordinates the condition does not read
+    (`active` False); a recorded leaf gets the box's full half-width `h0` there instead, since its
+    bound holds along that whole range. Volumes are shares of the box (degenerate sides count 1).
+    """
+
+    def __init__(self, h0: Tensor, active: Tensor) -> None:
+        self.active, self.h_full = active, h0
         self.h0 = torch.where(h0 > 0, h0, torch.ones_like(h0))
         self.leaves: list[tuple[Tensor, ...]] = []
         self.cex: list[tuple[Tensor, Tensor]] = []
@@ -117,9 +124,12 @@ class _Tally:
         self.max_value = -math.inf
 
     def volume(self, h: Tensor) -> Tensor:
-        return torch.prod(h / self.h0, dim=1)
+        """Share of the box volume of recorded cells `h (N, 6)` (full width where inactive)."""
+        share = torch.where(self.h_full > 0, h / self.h0, torch.ones_like(h))
+        return torch.prod(share, dim=1)
 
     def leaf(self, c: Tensor, h: Tensor, status: Tensor, value: Tensor, bound: Tensor) -> None:
+        h = torch.where(self.active, h, self.h_full.expand_as(h))
         self.leaves.append((c, h, status.to(torch.int8), value, bound))
         self.certified_volume += float(self.volume(h[status == CellStatus.CERTIFIED]).sum())
 
@@ -166,8 +176,10 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     if time_budget_s <= 0:
         raise InputError(f"time_budget_s must be positive, got {time_budget_s}")
     lo, hi = box.tensors()
-    pending: deque = deque([(((lo + hi) / 2)[None], ((hi - lo) / 2)[None])])
-    tally, gen = _Tally((hi - lo) / 2), torch.Generator().manual_seed(seed)
+    active = torch.tensor(cond.active, dtype=torch.bool)
+    h0 = (hi - lo) / 2
+    pending: deque = deque([(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])])
+    tally, gen = _Tally(h0, active), torch.Generator().manual_seed(seed)
     start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=f"grid {cond.name}",
                                              disable=not progress, leave=False) as bar:
@@ -227,6 +239,7 @@ def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
         counterexample_xi=cex_xi, counterexample_states=states, counterexample_values=cex_val,
         counterexample_in_domain=None, elapsed_s=elapsed,
         cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
+        unread=tuple(n for n, a in zip(XI_NAMES, cond.active) if not a),
     )
 
 

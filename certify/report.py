@@ -216,6 +216,9 @@ def _grid_boxes(data: Mapping[str, Any]) -> list[tuple[str, list[tuple[Any, Any,
     for key, title in (("c1_grid", "C1 gridding box"), ("metric_grid", "metric gridding box")):
         box = _get(data, key, "box") or {}
         names, low, high = box.get("names") or [], box.get("low") or [], box.get("high") or []
+        unread = set(box.get("unread") or [])
+        names = [f"{n} (not read by the condition: not split)" if n in unread else n
+                 for n in names]
         if names:
             out.append((title, list(zip(names, low, high))))
     return out

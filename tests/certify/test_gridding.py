@@ -62,8 +62,9 @@ _GAMMA0 = math.sqrt(3.0 - _BETA**2 - 0.1)
 _GAMMA1 = -0.65
 
 
-def _built_metric() -> DualMetric:
-    metric = DualMetric(MLPSpec(tuple(range(3, 15)), (1,), 9, 9), 9, 10.0).to(DT)
+def _built_metric(in_indices: tuple[int, ...] = tuple(range(3, 15))) -> DualMetric:
+    """The metric above; `in_indices` must contain 5 (v_z)."""
+    metric = DualMetric(MLPSpec(in_indices, (1,), 9, 9), 9, 10.0).to(DT)
     th0, th1 = torch.zeros(9, 9, dtype=DT), torch.zeros(9, 9, dtype=DT)
     for i in range(3):
         th0[i, i], th0[i, 3 + i], th0[3 + i, 3 + i], th0[6 + i, 6 + i] = _ALPHA, _BETA, _GAMMA0, 1.0
@@ -71,7 +72,7 @@ def _built_metric() -> DualMetric:
     with torch.no_grad():
         first, last = metric.theta.layers
         first.weight.zero_()
-        first.weight[0, 2] = 1.0  # hidden unit tanh(v_z): v_z is input 2 of x[3:15]
+        first.weight[0, in_indices.index(5)] = 1.0  # hidden unit tanh(v_z)
         first.bias.zero_()
         last.weight.copy_(th1.reshape(81, 1))
         last.bias.copy_(th0.reshape(81))
@@ -402,3 +403,40 @@ def test_bad_inputs_raise_input_error() -> None:
         bad.theta.layers[0].weight[0, 0] = float("nan")
     with pytest.raises(InputError, match="NaN"):
         grid_c1(bad, system, LAM, SMALL_BOX, progress=False)
+
+
+def test_coordinates_the_metric_does_not_read_are_not_gridded() -> None:
+    """A metric of (v_z, vec R) only: v_x, v_y are fixed while refining, every leaf spans their
+    whole range, the leaves still partition the box, and certified cells hold C1 < 0 at points
+    drawn over their full extent (closed form, and lmi.assemble at a few of them)."""
+    reduced = _built_metric(tuple(range(5, 15)))
+    box = StateBox((-3.0, -2.0, -2.5, -0.1, -0.1, -0.2), (1.0, 2.0, 0.5, 0.1, 0.1, 0.2))
+    cond = C1Condition(reduced, Quadrotor(), LAM, box)
+    assert cond.active == (False, False, True, True, True, True)
+    assert MetricCondition(reduced, 0.1, box).active == (False, False, True, True, True, True)
+    result = grid_c1(reduced, Quadrotor(), LAM, box, time_budget_s=60, max_cells=3000,
+                     progress=False)
+    assert result.summary()["box"]["unread"] == ["vx", "vy"]
+    lo, hi = box.tensors()
+    assert torch.all(result.half_widths[:, :2] == (hi - lo)[:2] / 2)
+    assert torch.all(result.centres[:, :2] == ((hi + lo) / 2)[:2])
+    volume = torch.prod(2 * result.half_widths / (hi - lo), dim=1)
+    assert float(volume.sum()) == pytest.approx(1.0, abs=1e-12)
+    assert 0.0 < result.certified_volume_fraction < 1.0
+    certified = result.status == CellStatus.CERTIFIED
+    assert result.certified_volume_fraction == pytest.approx(float(volume[certified].sum()),
+                                                             rel=1e-12)
+    c, h = result.centres[certified], result.half_widths[certified]
+    gen = torch.Generator().manual_seed(3)
+    c, h = c.repeat(4, 1), h.repeat(4, 1)  # four points per certified cell
+    xi = c + h * (2 * torch.rand(c.shape, generator=gen, dtype=DT) - 1)
+    assert torch.all(_built_c1_lambda_max(xi[:, 2]) < 0.0)
+    x = _states(xi[:16])
+    with torch.no_grad():
+        blocks = assemble(Quadrotor(), reduced, lambda x, xs, us: us, x, x,
+                          torch.zeros(16, 4, dtype=DT), torch.zeros(16, 6, dtype=DT), LAM, 1.0,
+                          1.0, robust=False)
+    assert float(torch.linalg.eigvalsh(blocks.C1)[:, -1].max()) < 0.0
+    full = grid_c1(_built_metric(), Quadrotor(), LAM, box, time_budget_s=60, max_cells=3000,
+                   progress=False)
+    assert result.certified_volume_fraction >= full.certified_volume_fraction

@@ -171,11 +171,12 @@ class OptimConfig:
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Device, torch CPU threads, model selection on validation ("val_loss": lowest total loss;
-    "val_all": highest fraction of points meeting every condition, ties by loss)."""
+    "val_all": highest fraction of points meeting every condition, ties by loss; "last": the
+    final epoch, for losses whose total rises by design, e.g. an alpha term above alpha_low)."""
 
     device: Literal["cpu", "cuda"] = "cpu"
     threads: int = 1
-    select_on: Literal["val_loss", "val_all"] = "val_loss"
+    select_on: Literal["val_loss", "val_all", "last"] = "val_loss"
 
     def __post_init__(self) -> None:
         _positive(self, "threads")

@@ -116,8 +116,10 @@ class TrainResult:
     elapsed_s: float
 
 
-def _score(cfg: TrainConfig, val: dict[str, Any]) -> list[float]:
-    """Lower is better, compared lexicographically."""
+def _score(cfg: TrainConfig, val: dict[str, Any], epoch: int) -> list[float]:
+    """Lower is better, compared lexicographically ("last": every epoch beats the earlier ones)."""
+    if cfg.runtime.select_on == "last":
+        return [-float(epoch)]
     if cfg.runtime.select_on == "val_all":
         return [-val["fraction"]["all"], val["loss"]["total"]]
     return [val["loss"]["total"]]
@@ -293,7 +295,7 @@ def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set
     history = [*run["history"], record]
     provenance = {"epoch": record["epoch"], "selected_on": cfg.runtime.select_on}
     save_model(paths.last, model, system, cfg, history, provenance)
-    score, best, best_epoch = _score(cfg, val), run["best"], run["best_epoch"]
+    score, best, best_epoch = _score(cfg, val, record["epoch"]), run["best"], run["best_epoch"]
     if best is None or score < best:
         best, best_epoch = score, record["epoch"]
         save_model(paths.best, model, system, cfg, history, {**provenance, "score": score})

@@ -224,3 +224,17 @@ def test_ctrl_c_saves_a_resumable_state_and_exits_130(tmp_path: Path) -> None:
     resume = cmd[:4] + ["--out", str(out), "--resume", "--epochs", str(done + 1), "--no-progress"]
     assert subprocess.run(resume, capture_output=True, timeout=120).returncode == 0
     assert len((out / "metrics.jsonl").read_text().splitlines()) == done + 1
+
+
+def test_select_on_last_ships_the_final_epoch(tmp_path: Path) -> None:
+    """`select_on = "last"`: ckpt.pt is the final epoch's model (same weights as last.pt)."""
+    cfg = tiny_config(epochs=3, runtime={"select_on": "last"})
+    result = train(cfg, tmp_path / "run", progress=False)
+    assert result.best_epoch == 3
+    ckpt = load_checkpoint(tmp_path / "run" / "ckpt.pt", dtype=torch.float64)
+    last = load_checkpoint(tmp_path / "run" / "last.pt", dtype=torch.float64)
+    assert ckpt.provenance["epoch"] == 3 and ckpt.provenance["selected_on"] == "last"
+    x = make_datasets(cfg)[1].x[:8].double()
+    torch.testing.assert_close(ckpt.metric(x), last.metric(x), rtol=0, atol=0)
+    with pytest.raises(Exception, match="select_on"):
+        tiny_config(runtime={"select_on": "newest"})

@@ -42,7 +42,7 @@ def row(name: str, label: str) -> str | None:
         label, c["verdict"], _num(g.get("alpha_trained") if gain else None),
         _num(g.get("alpha_star")) + (" (passing points only)"
                                      if gain and g.get("subset") == "passing_subset" else ""),
-        _num(corrected),
+        _num(corrected), _num((g.get("floor") or {}).get("alpha_floor")),
         _num(g.get("lambda")), _pct(p["ccm_fraction_ok"]), _num(p["worst_ccm_eig"], ".3e"),
         _pct((c.get("vertices") or {}).get("ccm_fraction_ok")),
         _pct(grid.get("certified_volume_fraction")), _num(c["scenario"]["eps"], ".2e"),
@@ -53,7 +53,7 @@ def row(name: str, label: str) -> str | None:
 
 def main() -> None:
     head = ("| model | verdict | alpha trained | alpha* (closed form, c M) "
-            "| alpha (c M + N, verified) | lambda* | Ccm < 0 (points) "
+            "| alpha (c M + N, verified) | floor at lambda* (hover) | lambda* | Ccm < 0 (points) "
             "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume | scenario eps "
             "| sim. max dev. t >= 3 s |")
     print(head)

@@ -182,7 +182,9 @@ def grid_coverage(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> 
     box = lookup(data, "c1_grid", "box") or {}
     low = np.asarray(box.get("low") or (centres - half).min(0), float)
     high = np.asarray(box.get("high") or (centres + half).max(0), float)
-    pairs = list(itertools.combinations(range(dim), 2))
+    unread = set(box.get("unread") or [])  # every cell spans these: nothing to resolve there
+    read = [k for k in range(dim) if names[k] not in unread]
+    pairs = list(itertools.combinations(read if len(read) >= 2 else range(dim), 2))
     ncols = 5 if len(pairs) > 6 else max(len(pairs), 1)
     nrows = -(-len(pairs) // ncols)
     fig = Figure(figsize=(2.5 * ncols + 1.0, 2.45 * nrows + 0.6), dpi=_DPI, layout="constrained")
@@ -282,9 +284,10 @@ FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
     ("alpha_of_lambda", "α*(λ)", "Tightened gain at each rate tried; the star is the rate used.",
      alpha_of_lambda),
     ("grid_coverage", "Gridding coverage of C1",
-     "2-D projections over pairs of the six grid coordinates: colour is the certified share of "
-     "the cell volume above each pixel (green all certified, amber none); red marks pixels "
-     "with a counterexample cell above them.", grid_coverage),
+     "2-D projections over pairs of the grid coordinates that C1 reads (unread ones are not "
+     "split: every cell spans them): colour is the certified share of the cell volume above "
+     "each pixel (green all certified, amber none); red marks pixels with a counterexample "
+     "cell above them.", grid_coverage),
     ("tube", "Certified tube",
      "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.", tube),
     ("simulation", "Simulated output deviations",

@@ -501,3 +501,19 @@ def test_cli_bad_input_is_a_one_line_input_error(tmp_path: Path, content: str | 
 def test_cli_rejects_a_missing_directory(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="not a directory"):
         _run_cli([str(tmp_path / "nowhere")])
+
+
+def test_grid_coverage_leaves_out_unread_coordinates() -> None:
+    """With v_x, v_y unread (every cell spans them) only the pairs of the four read coordinates
+    are drawn: 6 panels instead of 15, labelled by read coordinates only."""
+    from tests.certify.report_fixtures import _grid
+
+    arrays = _grid(violated=False)
+    names = [str(n) for n in arrays["grid_names"]]
+    box = {"names": names, "low": [-1.0] * 6, "high": [1.0] * 6, "unread": names[:2]}
+    fig = figures.grid_coverage({"c1_grid": {"box": box}}, arrays)
+    drawn = [ax for ax in fig.axes if ax.get_xlabel()]
+    assert len(drawn) == 6
+    assert {ax.get_xlabel() for ax in drawn} | {ax.get_ylabel() for ax in drawn} == set(names[2:])
+    full = figures.grid_coverage({"c1_grid": {"box": {**box, "unread": []}}}, arrays)
+    assert len([ax for ax in full.axes if ax.get_xlabel()]) == 15

@@ -86,3 +86,23 @@ def test_shipped_gains_respect_the_hover_floor(name):
     assert floor["applicable"] and floor["consistent"] is True
     best = gain.get("alpha_certified")  # absent in reports written before that key existed
     assert best is None or best >= floor["alpha_floor"]
+
+
+@pytest.mark.parametrize("name, config", [
+    ("quadrotor_rccm", "quadrotor_rccm_certify"), ("quadrotor_ccm", "quadrotor_ccm_certify"),
+])
+def test_shipped_checkpoints_were_trained_with_the_shipped_configs(name, config):
+    """The config stored in each shipped checkpoint is its TOML under synthesis/configs. The RCCM
+    was trained before `select_on = "last"` existed: its run selected on val_loss and the final
+    epoch (its last.pt) was shipped, which is what the TOML's "last" writes as ckpt.pt."""
+    import dataclasses
+
+    from synthesis.config import TrainConfig, load_train_config
+
+    ckpt = load_checkpoint(REPO_ROOT / SHIPPED[name])
+    stored = TrainConfig.from_dict(ckpt.config)
+    shipped = load_train_config(REPO_ROOT / "synthesis" / "configs" / f"{config}.toml")
+    if shipped.runtime.select_on == "last" and ckpt.provenance.get("selected_on") != "last":
+        assert ckpt.provenance["epoch"] == shipped.optim.epochs
+        stored = dataclasses.replace(stored, runtime=shipped.runtime)
+    assert stored == shipped

@@ -15,6 +15,14 @@ def _pct(value: Any) -> str:
     return "n/a" if value is None else f"{100 * value:.3f} %"
 
 
+def _floor(floor: dict[str, Any] | None) -> str:
+    """`alpha_floor at lambda*, min over rates (at lambda)`, or why there is none."""
+    if not floor or not floor.get("applicable"):
+        return "n/a" if not floor else f"n/a ({floor.get('reason', 'not applicable')})"
+    return (f"{_num(floor.get('alpha_floor'))}, {_num(floor.get('min_alpha_floor'))} "
+            f"(at lambda {_num(floor.get('argmin_lambda'))})")
+
+
 def format_summary(cert: dict[str, Any]) -> str:
     """A table of the verdict and the headline numbers of `certificate.json`."""
     g, p, sc = cert["gain"], cert["points"], cert["scenario"]
@@ -32,6 +40,7 @@ def format_summary(cert: dict[str, Any]) -> str:
         ("best certified alpha (metric)", f"{_num(g.get('alpha_certified'), '.6g')} "
                                           f"({g.get('alpha_certified_metric') or 'none'})"),
         ("trained alpha, mu (certify?)", trained),
+        ("gain floor at hover: lambda*, best", _floor(g.get("floor"))),
         ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
                             f"{_num(p['worst_ccm_eig'], '.3e')}"),
         ("points: metric bounds", _pct(p["metric_bounds"]["fraction_ok"])),

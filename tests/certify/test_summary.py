@@ -1,0 +1,24 @@
+"""The terminal summary of `certify run`: rows read from certificate.json, nothing recomputed."""
+
+from __future__ import annotations
+
+from certify.summary import format_summary
+from tests.certify.report_fixtures import make_certificate
+
+
+def _row(text: str, label: str) -> str:
+    line = next(ln for ln in text.splitlines() if ln.startswith(label))
+    return line[len(label):].strip()
+
+
+def test_summary_shows_the_gain_floor_or_why_there_is_none() -> None:
+    cert = make_certificate()[0]
+    cert["gain"]["floor"] = {"applicable": True, "alpha_floor": 1.2106, "min_alpha_floor": 0.9394,
+                             "argmin_lambda": 1.583}
+    text = format_summary(cert)
+    assert "1.211, 0.9394 (at lambda 1.583)" in _row(text, "gain floor at hover: lambda*, best")
+    cert["gain"]["floor"] = {"applicable": False, "reason": "no hover in the domain"}
+    assert _row(format_summary(cert), "gain floor at hover: lambda*, best") == \
+        "n/a (no hover in the domain)"
+    cert["gain"]["floor"] = None
+    assert _row(format_summary(cert), "gain floor at hover: lambda*, best") == "n/a"

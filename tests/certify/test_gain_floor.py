@@ -131,3 +131,16 @@ def test_a_point_that_is_not_an_equilibrium_is_refused() -> None:
         equilibrium_data(system, x, u + torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
     with pytest.raises(InputError, match="rate"):
         gain_floor(equilibrium_data(system, x, u), 0.0)
+
+
+def test_hover_with_a_yaw_box_away_from_zero_keeps_the_floor() -> None:
+    """Yaw is taken at the box point nearest 0; hover is symmetric about the vertical axis, so
+    the floor must not change (rotating the lateral axes maps one SDP onto the other)."""
+    system, domain = Quadrotor(), default_domain()
+    yawed = type(domain)(**{**domain.boxes(), "ref_rpy": Box((-0.1, -0.1, 0.4), (0.1, 0.1, 0.9))})
+    x, u = hover_point(system, yawed)
+    R = x[6:15].reshape(3, 3)
+    assert float(torch.atan2(R[1, 0], R[0, 0])) == pytest.approx(0.4, abs=1e-12)
+    assert torch.allclose(R[:, 2], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    level = gain_floor(equilibrium_data(system, *hover_point(system)), 0.5).alpha
+    assert gain_floor(equilibrium_data(system, x, u), 0.5).alpha == pytest.approx(level, rel=RTOL)

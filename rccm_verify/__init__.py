@@ -24,7 +24,14 @@ from rccm_verify.domain import Box, QuadrotorDomain, Samples, default_domain
 from rccm_verify.errors import CheckpointError, ConfigError, InputError, UserError
 from rccm_verify.geometric import GeometricController, GeometricGains, geometric_control
 from rccm_verify.linear_system import LinearSystem
-from rccm_verify.lmi import RCCMBlocks, SystemTerms, assemble, assemble_chunks, system_terms
+from rccm_verify.lmi import (
+    RCCMBlocks,
+    SystemTerms,
+    assemble,
+    assemble_chunks,
+    c1_block,
+    system_terms,
+)
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, default_quadrotor_specs
 from rccm_verify.planner import (
     Circle,
@@ -44,6 +51,7 @@ from rccm_verify.simulation import (
     case_study_disturbance,
     simulate,
 )
+from rccm_verify.state_box import StateBox, box_from_domain, box_states, sample_box_states
 from rccm_verify.ude import UDE
 from rccm_verify.system import (
     ControlAffineSystem,
@@ -61,7 +69,8 @@ __all__ = [
     "Box", "QuadrotorDomain", "Samples", "default_domain",
     "CheckpointError", "ConfigError", "InputError", "UserError",
     "LinearSystem",
-    "RCCMBlocks", "SystemTerms", "assemble", "assemble_chunks", "system_terms",
+    "RCCMBlocks", "SystemTerms", "assemble", "assemble_chunks", "c1_block", "system_terms",
+    "StateBox", "box_from_domain", "box_states", "sample_box_states",
     "MLP", "Controller", "DualMetric", "MLPSpec", "default_quadrotor_specs",
     "POS", "ROT", "VEL", "Quadrotor", "QuadrotorParams", "split_state", "state_from",
     "GeometricController", "GeometricGains", "geometric_control",

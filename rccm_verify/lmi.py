@@ -31,7 +31,8 @@ from torch.func import jvp, vjp, vmap
 from rccm_verify.errors import InputError
 from rccm_verify.system import FieldTerms
 
-__all__ = ["RCCMBlocks", "SystemTerms", "system_terms", "assemble", "assemble_chunks"]
+__all__ = [
+    "RCCMBlocks", "SystemTerms", "system_terms", "assemble", "assemble_chunks", "c1_block"]
 
 Metric = Callable[[Tensor], Tensor]
 ControllerFn = Callable[[Tensor, Tensor, Tensor], Tensor]
@@ -374,6 +375,26 @@ def assemble(system, metric: Metric, controller: ControllerFn, x: Tensor, x_star
         Ccm=Ccm, R1=R1, R2=R2, dual_ccm=dual_ccm, dual_R1=dual_R1, C1=C1, C2=C2, C3=C3,
         E_w=terms.E_w,
     )
+
+
+def c1_block(system, metric: Metric, x: Tensor, lam: Scalar,
+             terms: SystemTerms | None = None) -> Tensor:
+    """`C1 (B, q-m, q-m) = E_perp^T (-d_f W + S_f W + W S_f^T + 2 lam W) E_perp` at `x (B, n)`
+    alone: the block of `assemble(...).C1` (which it equals), without the controller, `u*` or
+    `w` (C1 reads the metric and the drift only), e.g. at states outside the sampled domain.
+    `terms`: a `system_terms(system, x, robust=False, full_jacobian=False)` result to reuse."""
+    _check_state_batch(system, x, "x")
+    if terms is None:
+        terms = system_terms(system, x, robust=False, full_jacobian=False)
+    lam_ = _as_scalar(lam, "lam", x)
+    dirs, coef = _metric_directions(metric, terms)
+    W, dW_dirs = _metric_and_derivatives(metric, x, dirs, system.q)
+    Ep = terms.E_perp
+    WEp = W @ Ep
+    H = terms.perp_S_fields[:, 0] @ WEp  # field 0 is the drift f
+    dW_perp = torch.einsum("bia,jbik,bkc->bjac", Ep, dW_dirs, Ep)  # (B, r, q-m, q-m)
+    dW_f = dW_perp[:, 0] if coef is None else torch.einsum("bj,bjpq->bpq", coef[:, 0], dW_perp)
+    return H + H.transpose(-1, -2) - _sym(dW_f) + 2 * lam_ * (Ep.transpose(1, 2) @ WEp)
 
 
 def assemble_chunks(system, metric: Metric, controller: ControllerFn, x: Tensor,

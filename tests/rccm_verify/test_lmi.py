@@ -25,6 +25,7 @@ from rccm_verify.lmi import (
     _metric_directions,
     assemble,
     assemble_chunks,
+    c1_block,
     system_terms,
 )
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
@@ -511,3 +512,31 @@ def test_bad_inputs_raise_input_error(quad) -> None:
     with pytest.raises(InputError, match="chunk_size"):
         next(assemble_chunks(system, metric, controller, x, xs, us, w, LAM, ALPHA, MU,
                              chunk_size=0))
+
+
+@pytest.mark.parametrize("metric_inputs", ["all", "paper"])
+def test_c1_block_equals_assembled_c1_and_finite_differences(quad, metric_inputs: str) -> None:
+    """`c1_block` (no controller, u*, w) is the assembled C1 (same arithmetic, TOL_IDENTITY
+    relative), and both equal the definition by central differences (FD_TOL)."""
+    system, metric, controller, (x, xs, us, w) = quad
+    if metric_inputs == "paper":
+        metric = _quad_nets(system, seed=13, metric_inputs=tuple(range(3, 15)))[0]
+    for robust in (True, False):
+        blocks = assemble(system, metric, controller, x, xs, us, w, LAM, ALPHA, MU, robust=robust)
+        got = c1_block(system, metric, x, LAM)
+        assert _close(got, blocks.C1, TOL_IDENTITY)
+    S, PST, W, Ep = system.S(x), system.P_S(x).transpose(1, 2), metric(x), system.E_perp(x)
+    f = system.f(x)
+    Jf = torch.stack([_fd(system.f, x, S[:, :, j]) for j in range(system.q)], 2)
+    Sf = _fd(lambda y: system.P_S(y).transpose(1, 2), x, f) @ S + PST @ Jf
+    inner = -_fd(metric, x, f) + Sf @ W + W @ Sf.transpose(1, 2) + 2 * LAM * W
+    assert _close(got, Ep.transpose(1, 2) @ inner @ Ep, FD_TOL)
+
+
+def test_c1_block_gradients_reach_the_metric_and_bad_states_are_rejected(quad) -> None:
+    system, metric, _, (x, *_) = quad
+    c1_block(system, metric, x, LAM).sum().backward()
+    grads = [p.grad for p in metric.parameters()]
+    assert all(g is not None for g in grads) and any(float(g.abs().max()) > 0 for g in grads)
+    with pytest.raises(InputError, match="shape"):
+        c1_block(system, metric, x[:, :14], LAM)

@@ -93,16 +93,23 @@ class LossConfig:
     """`L_PD` estimator ("exact" eigenvalues or the paper's "random" directions), number of
     random directions, strictness margin (`None`: `0.1 * rccm.lam`, filled in by `TrainConfig`),
     weight of the extra RCCM term `L_PD(-Ccm)` (`ccm_weight`, 0: none), weight of the equality
-    terms `||C2||_F, ||C3||_F` (`equality_weight`; the certificate never uses C2, C3)."""
+    terms `||C2||_F, ||C3||_F` (`equality_weight`; the certificate never uses C2, C3), weight of
+    `L_PD(-C1)` at states drawn from the gridding box of the domain (`c1_box_weight`, 0: none;
+    `rccm_verify.state_box.box_from_domain`, a superset of the domain's states, which is where
+    certify grids C1)."""
 
     estimator: Literal["exact", "random"] = "exact"
     num_dirs: int = 1024
     margin: float | None = None
     ccm_weight: float = 0.0
     equality_weight: float = 1.0
+    c1_box_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "num_dirs")
+        if not (self.c1_box_weight >= 0 and math.isfinite(self.c1_box_weight)):
+            raise ConfigError(
+                f"c1_box_weight must be non-negative and finite, got {self.c1_box_weight!r}")
         if not (self.ccm_weight >= 0 and math.isfinite(self.ccm_weight)):
             raise ConfigError(f"ccm_weight must be non-negative and finite, got {self.ccm_weight!r}")
         if not (self.equality_weight >= 0 and math.isfinite(self.equality_weight)):
@@ -116,16 +123,18 @@ class LossConfig:
 class DataConfig:
     """Sizes of the training and validation sets (drawn with different seeds) and batches;
     `vertex_fraction` of the training rows get `(u*, w)` at random box vertices (validation
-    stays uniform)."""
+    stays uniform); `c1_box_batch` gridding-box states per step for `loss.c1_box_weight` (fresh
+    every step; validation uses `n_val // 8` fixed ones)."""
 
     n_train: int = 131072
     n_val: int = 32768
     batch_size: int = 1024
     val_batch_size: int = 4096
     vertex_fraction: float = 0.0
+    c1_box_batch: int = 256
 
     def __post_init__(self) -> None:
-        _positive(self, "n_train", "n_val", "batch_size", "val_batch_size")
+        _positive(self, "n_train", "n_val", "batch_size", "val_batch_size", "c1_box_batch")
         if not 0.0 <= self.vertex_fraction <= 1.0:
             raise ConfigError(f"vertex_fraction must lie in [0, 1], got {self.vertex_fraction!r}")
         if self.batch_size > self.n_train:

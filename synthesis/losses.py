@@ -146,6 +146,14 @@ def _weighted(weight: float, value: Tensor | None) -> Tensor | None:
     return None if value is None else weight * value
 
 
+def _c1_box_term(c1_box: Tensor | None, weight: float, margin: float, estimator: Estimator,
+                 **kw: Any) -> Tensor | None:
+    """`weight L_PD(-C1)` per box state, or None (no box states, or weight 0)."""
+    if c1_box is None or weight == 0:
+        return None
+    return weight * lpd(-c1_box, margin, estimator, **kw)
+
+
 def _collect(per_sample: dict[str, Tensor | None]) -> LossTerms:
     terms = {k: v.mean() for k, v in per_sample.items() if v is not None}
     total = torch.stack(list(terms.values())).sum()
@@ -156,9 +164,10 @@ def rccm_loss(
     blocks: Any, alpha: Tensor, *, m_low: float, alpha_low: float, margin: float,
     estimator: Estimator = "exact", num_dirs: int = 1024,
     generator: torch.Generator | None = None, ccm_weight: float = 0.0,
-    equality_weight: float = 1.0,
+    equality_weight: float = 1.0, c1_box: Tensor | None = None, c1_box_weight: float = 0.0,
 ) -> LossTerms:
-    """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`).
+    """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`,
+    `C1_box` if `c1_box` is given).
 
     `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + e (sum_i ||C2_i||_F + sum_j ||C3_j||_F)
          + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`, `e = equality_weight`,
@@ -167,6 +176,8 @@ def rccm_loss(
     certificate does not use them). `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
     `R1 <= -margin I` already implies `Ccm <= -margin I`, but while `mu` is too small for R1 the
     separate term keeps pushing the condition the certificate needs first.
+    `c1_box (B', q-m, q-m)`: C1 at other states (the gridding box, `rccm_verify.lmi.c1_block`),
+    adding `c1_box_weight` times their mean `L_PD(-C1)`.
     """
     kw = {"num_dirs": num_dirs, "generator": generator}
     per_sample = {
@@ -179,6 +190,7 @@ def rccm_loss(
     }
     if ccm_weight > 0:
         per_sample["Ccm"] = ccm_weight * lpd(-blocks.Ccm, margin, estimator, **kw)
+    per_sample["C1_box"] = _c1_box_term(c1_box, c1_box_weight, margin, estimator, **kw)
     terms = _collect(per_sample)
     alpha_term = torch.relu(alpha - alpha_low).reshape(())
     return LossTerms(total=terms.total + alpha_term, terms={**terms.terms, "alpha": alpha_term})
@@ -187,9 +199,10 @@ def rccm_loss(
 def ccm_loss(
     blocks: Any, *, m_low: float, margin: float, estimator: Estimator = "exact",
     num_dirs: int = 1024, generator: torch.Generator | None = None,
-    equality_weight: float = 1.0,
+    equality_weight: float = 1.0, c1_box: Tensor | None = None, c1_box_weight: float = 0.0,
 ) -> LossTerms:
-    """CCM loss (blocks assembled with `robust=False`), terms `Ccm, C1, C2, W_upper`.
+    """CCM loss (blocks assembled with `robust=False`), terms `Ccm, C1, C2, W_upper` (and
+    `C1_box` as in `rccm_loss`).
 
     `L = L_PD(-Ccm) + L_PD(-C1) + equality_weight sum_i ||C2_i||_F + L_PD((1/m_low) I - W)`.
     """
@@ -199,4 +212,5 @@ def ccm_loss(
         "C1": lpd(-blocks.C1, margin, estimator, **kw),
         "C2": _weighted(equality_weight, frobenius_sum(blocks.C2)),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
+        "C1_box": _c1_box_term(c1_box, c1_box_weight, margin, estimator, **kw),
     })

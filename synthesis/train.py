@@ -11,6 +11,10 @@ and `metrics.jsonl`, `last.pt`, `ckpt.pt` (best on validation) and `state.pt` ar
 Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the training rows get
 `(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points
 overwrite random training rows (the training set is then kept in `state.pt` for resuming).
+With `loss.c1_box_weight > 0`, every step also penalises C1 at `data.c1_box_batch` fresh states
+of the domain's gridding box (`rccm_verify.state_box`; seeded by epoch and step, so resuming
+redraws the same ones), and validation reports the fraction of `n_val // 8` fixed box states
+where C1 < 0 (`C1_box`, outside the per-point `all`).
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ from tqdm import tqdm
 
 from rccm_verify.domain import Samples
 from rccm_verify.errors import ConfigError, UserError
-from rccm_verify.lmi import RCCMBlocks, assemble
+from rccm_verify.lmi import RCCMBlocks, assemble, c1_block
+from rccm_verify.state_box import box_from_domain, sample_box_states
 from rccm_verify.system import make_system
 from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices
@@ -45,7 +50,7 @@ __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_
            "validate", "train"]
 
 TRAIN_DTYPE = torch.float32
-_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE = range(7)  # seed streams
+_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE, _BOX, _BOX_VAL = range(9)  # seed streams
 _MAY_CHANGE_ON_RESUME = ("optim.epochs", "runtime.device")
 
 
@@ -70,10 +75,20 @@ def make_datasets(cfg: TrainConfig, device: str = "cpu") -> tuple[Samples, Sampl
     return train_set, val_set
 
 
+def _box_batch(cfg: TrainConfig, n: int, *keys: int, device: str = "cpu") -> Tensor | None:
+    """`n` training-dtype states of the domain's gridding box from seed stream `keys`, or None
+    when `loss.c1_box_weight` is 0."""
+    if cfg.loss.c1_box_weight == 0:
+        return None
+    return sample_box_states(box_from_domain(cfg.domain), n, _generator(cfg.seed, *keys),
+                             TRAIN_DTYPE, device)
+
+
 def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
-               estimator: str | None = None,
-               generator: torch.Generator | None = None) -> tuple[LossTerms, RCCMBlocks]:
-    """Assemble the blocks at `batch` and evaluate the (R)CCM loss (`cfg.loss`, or `estimator`)."""
+               estimator: str | None = None, generator: torch.Generator | None = None,
+               box_x: Tensor | None = None) -> tuple[LossTerms, RCCMBlocks]:
+    """Assemble the blocks at `batch` and evaluate the (R)CCM loss (`cfg.loss`, or `estimator`);
+    `box_x (B', n)`: states where C1 is also penalised (`loss.c1_box_weight`)."""
     r = cfg.rccm
     # full_jacobian=False: derivatives along tangent directions only; every condition block
     # is unchanged (only `A` is restricted to tangent vectors, and no loss uses `A`).
@@ -81,7 +96,9 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
                       batch.u_star, batch.w, r.lam, model.alpha, model.mu, robust=r.robust,
                       full_jacobian=False)
     kw = {"m_low": r.m_low, "margin": cfg.loss.margin, "estimator": estimator or cfg.loss.estimator,
-          "num_dirs": cfg.loss.num_dirs, "generator": generator}
+          "num_dirs": cfg.loss.num_dirs, "generator": generator,
+          "c1_box": None if box_x is None else c1_block(system, model.metric, box_x, r.lam),
+          "c1_box_weight": cfg.loss.c1_box_weight}
     if r.robust:
         return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low,
                          ccm_weight=cfg.loss.ccm_weight,
@@ -92,10 +109,15 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
 def validate(model: RCCMModel, system, val_set: Samples, cfg: TrainConfig) -> dict[str, Any]:
     """Exact-eigenvalue loss terms (means) and fractions of points meeting each condition."""
     n, sums, counts = val_set.x.shape[0], {}, {}
+    n_box = max(n // 8, 1)
+    box = _box_batch(cfg, n_box, _BOX_VAL, device=val_set.x.device)
     with torch.no_grad():
         for start in range(0, n, cfg.data.val_batch_size):
             chunk = Samples(*(t[start:start + cfg.data.val_batch_size] for t in val_set))
-            terms, blocks = batch_loss(model, system, chunk, cfg, estimator="exact")
+            # box states split over the chunks in proportion, so the mean is over all of them
+            lo, hi = start * n_box // n, min(start + cfg.data.val_batch_size, n) * n_box // n
+            box_x = None if box is None or hi <= lo else box[lo:hi]
+            terms, blocks = batch_loss(model, system, chunk, cfg, estimator="exact", box_x=box_x)
             size = chunk.x.shape[0]
             for k, v in terms.as_floats().items():
                 sums[k] = sums.get(k, 0.0) + v * size
@@ -103,7 +125,11 @@ def validate(model: RCCMModel, system, val_set: Samples, cfg: TrainConfig) -> di
                                     robust=cfg.rccm.robust)
             for k, v in holds.items():
                 counts[k] = counts.get(k, 0) + int(v.sum())
-    return {"loss": {k: v / n for k, v in sums.items()}, "fraction": {k: c / n for k, c in counts.items()}}
+        fraction = {k: c / n for k, c in counts.items()}
+        if box is not None:
+            c1 = c1_block(system, model.metric, box, cfg.rccm.lam)
+            fraction["C1_box"] = float((torch.linalg.eigvalsh(c1)[:, -1] < 0).double().mean())
+    return {"loss": {k: v / n for k, v in sums.items()}, "fraction": fraction}
 
 
 @dataclass(frozen=True)
@@ -239,8 +265,10 @@ def _train_epoch(cfg: TrainConfig, model: RCCMModel, system, optimizer, train_se
             gen = None
             if cfg.loss.estimator == "random":
                 gen = _generator(cfg.seed, _DIRS, epoch, run["step"], device=cfg.runtime.device)
+            box_x = _box_batch(cfg, cfg.data.c1_box_batch, _BOX, epoch, run["step"],
+                               device=train_set.x.device)
             terms, _ = batch_loss(model, system, Samples(*(t[idx] for t in train_set)), cfg,
-                                  generator=gen)
+                                  generator=gen, box_x=box_x)
             if not torch.isfinite(terms.total):
                 raise RuntimeError(f"non-finite training loss at epoch {epoch + 1}, step {run['step']}")
             optimizer.zero_grad(set_to_none=True)

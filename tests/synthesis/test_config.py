@@ -97,6 +97,8 @@ def test_partial_domain_keeps_default_boxes() -> None:
     ({"seed": -3}, "seed"),
     ({"system": {"params": {"mass": -1.0}}}, "mass"),
     ({"system": {"name": "blimp"}}, "blimp"),
+    ({"loss": {"c1_box_weight": -1.0}}, "c1_box_weight"),
+    ({"data": {"c1_box_batch": 0}}, "c1_box_batch"),
 ])
 def test_bad_values_raise_config_error_naming_the_key(data: dict, key: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(key)) as info:

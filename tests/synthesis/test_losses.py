@@ -272,3 +272,22 @@ def test_equality_weight_scales_the_frobenius_norms_of_c2_and_c3() -> None:
     assert scaled["C3"] == pytest.approx(0.1 * P * 2.0 * d, rel=1e-6)
     assert scaled["total"] == pytest.approx(full["total"] - 0.9 * (full["C2"] + full["C3"]),
                                             rel=1e-6)
+
+
+def test_c1_box_term_is_the_weighted_hinge_on_its_own_states() -> None:
+    """`w * mean_b' sum_i ReLU(margin + lambda_i(C1_box))` over the box states (their own batch
+    size), in both losses; absent without states or with weight 0."""
+    g = torch.Generator().manual_seed(11)
+    blocks = _good_blocks(B=6, seed=4)
+    eigs = -torch.rand(10, Q - M_IN, generator=g) - 0.2
+    eigs[:, 0] = torch.linspace(-0.1, 0.4, 10)  # some violate, some within the margin
+    box = _rotated(eigs, g)
+    expected = 0.7 * float(torch.relu(MARGIN + eigs).sum(-1).mean())
+    plain = _rccm(blocks)
+    boxed = _rccm(blocks, c1_box=box, c1_box_weight=0.7)
+    # float32 eigvalsh of a rotated 5x5 at this scale: ~1e-6 absolute per eigenvalue
+    assert boxed["C1_box"] == pytest.approx(expected, abs=1e-5)
+    assert boxed["total"] == pytest.approx(plain["total"] + expected, abs=1e-5)
+    assert "C1_box" not in plain and "C1_box" not in _rccm(blocks, c1_box=box)
+    ccm = ccm_loss(blocks, m_low=M_LOW, margin=MARGIN, c1_box=box, c1_box_weight=0.7).as_floats()
+    assert ccm["C1_box"] == pytest.approx(expected, abs=1e-5)

@@ -238,3 +238,38 @@ def test_select_on_last_ships_the_final_epoch(tmp_path: Path) -> None:
     torch.testing.assert_close(ckpt.metric(x), last.metric(x), rtol=0, atol=0)
     with pytest.raises(Exception, match="select_on"):
         tiny_config(runtime={"select_on": "newest"})
+
+
+def test_c1_box_term_trains_c1_on_gridding_box_states(tmp_path: Path) -> None:
+    """With `loss.c1_box_weight`, the step loss has a `C1_box` term (the hinge at box states,
+    recomputed here from `c1_block` at the same seeded states), validation reports where C1 < 0
+    on the box, and an interrupted run resumes to the same weights (states seeded per step)."""
+    from rccm_verify.lmi import c1_block
+    from rccm_verify.state_box import box_from_domain, sample_box_states
+    from synthesis.losses import lpd_exact
+    from synthesis.train import _BOX, _generator, batch_loss
+
+    cfg = _tiny(epochs=2, loss={"c1_box_weight": 2.0}, data={"c1_box_batch": 32})
+    system = make_system(cfg.system.name, cfg.system.params)
+    model = build_model(cfg, system, 0, torch.float32)
+    box_x = sample_box_states(box_from_domain(cfg.domain), 32, _generator(cfg.seed, _BOX, 0, 0),
+                              torch.float32)
+    batch, _ = make_datasets(cfg)
+    terms, _ = batch_loss(model, system, type(batch)(*(t[:64] for t in batch)), cfg, box_x=box_x)
+    ref = 2.0 * lpd_exact(-c1_block(system, model.metric, box_x, cfg.rccm.lam), cfg.loss.margin)
+    assert float(terms.terms["C1_box"]) == pytest.approx(float(ref.mean()), rel=1e-6)
+    straight = train(cfg, tmp_path / "straight", progress=False)
+    assert "C1_box" in straight.history[0]["train"] and "C1_box" in straight.history[0]["val"]
+    assert 0.0 <= straight.history[-1]["val_fraction"]["C1_box"] <= 1.0
+
+    def stop(epoch: int, step: int) -> None:
+        if (epoch, step) == (1, 1):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", progress=False, on_step=stop)
+    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    assert _without_times(resumed.history) == _without_times(straight.history)
+    plain = train(_tiny(epochs=1), tmp_path / "plain", progress=False)
+    assert "C1_box" not in plain.history[0]["train"]
+    assert "C1_box" not in plain.history[0]["val_fraction"]

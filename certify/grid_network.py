@@ -61,16 +61,32 @@ class MetricNetwork:
         entries += [R[..., i, j] for i in range(3) for j in range(3)]
         return iv.stack([entries[i] for i in self.in_indices], dim=-1)
 
-    def theta(self, z: iv.Value, dz: Tensor | None = None) -> tuple[iv.Value, iv.Value | None]:
-        """`Theta (B, rows, cols)` and, if `dz (len(in),)` is given, its derivative along dz."""
+    def theta(self, z: iv.Value, dz: Tensor | None = None, *,
+              lift: bool = False) -> tuple[iv.Value, iv.Value | None]:
+        """`Theta (B, rows, cols)` and, if `dz (len(in),)` is given, its derivative along dz.
+
+        `lift` (enclosures): the input's remainder and each hidden layer's (tanh and tanh'
+        remainders) become fresh symbols (`iv.lift`), so the next linear map keeps their signs
+        instead of summing `|W| rad`; `lifted_symbols` counts what that adds."""
+        if lift:
+            z = iv.lift(z)
         for weight, bias in self.layers[:-1]:
             a = iv.linear(z, weight, bias)
             dz = None if dz is None else iv.mul(iv.dtanh(a), iv.linear(dz, weight, None))
             z = iv.tanh(a)
+            if lift:
+                z = iv.lift(z, max(iv.symbols(z), iv.symbols(dz)))
+                dz = None if dz is None else iv.lift(dz, iv.symbols(z))
         weight, bias = self.layers[-1]
         shape = (*z.shape[:-1], self.rows, self.cols)
         out = iv.linear(z, weight, bias).reshape(*shape)
         return out, None if dz is None else iv.linear(dz, weight, None).reshape(*shape)
+
+    def lifted_symbols(self, derivative: bool) -> int:
+        """Symbols `theta(..., lift=True)` adds: one per input, per hidden unit, and per hidden
+        unit of the derivative if `derivative`."""
+        hidden = sum(w.shape[0] for w, _ in self.layers[:-1])
+        return len(self.in_indices) + hidden * (2 if derivative else 1)
 
     def sup_norms(self, box: StateBox, dz: Tensor | None) -> tuple[float, float]:
         """Upper bounds of `||Theta||_F` and `||d_dz Theta||_F` over the box (one enclosure)."""

@@ -18,6 +18,7 @@ from certify.interval_core import (
     Interval,
     Value,
     add,
+    lift,
     linear,
     matmul,
     matrix_of,
@@ -26,6 +27,7 @@ from certify.interval_core import (
     norm2_upper,
     stack,
     sub,
+    symbols,
     transpose,
 )
 from certify.interval_elementary import cos, dtanh, rotation_from_euler, sin, tanh
@@ -34,5 +36,5 @@ from certify.rounding import eig_error_bound, round_up
 __all__ = [
     "Interval", "Value", "add", "sub", "mul", "matmul", "linear", "transpose", "stack",
     "matrix_of", "tanh", "dtanh", "sin", "cos", "rotation_from_euler", "eig_error_bound",
-    "norm2_upper", "max_deviation", "round_up",
+    "norm2_upper", "max_deviation", "round_up", "lift", "symbols",
 ]

@@ -4,7 +4,10 @@ An `Interval(mid, rad, gen)` with `mid, rad (*S)` and `gen (K, *S)` or None stan
 `{mid + sum_k d_k gen[k] + e : d in [-1, 1]^K, |e| <= rad}`; with `gen=None` it is the
 midpoint-radius interval `|y - mid| <= rad`. The `K` symbols are shared (the cell coordinates,
 `Interval.cell(c, h)`: `xi = c + h * d`), so first-order dependencies cancel exactly and only
-second-order terms go to `rad`. Every operation encloses the exact real result and adds a bound
+second-order terms go to `rad`. `lift` turns a value's remainder into fresh symbols appended
+after the existing ones (exact: `|e_j| <= rad_j` is `e_j = d_j rad_j`), so later linear maps and
+products keep its signs; values with fewer symbols are zero-padded when combined (a value does
+not depend on symbols created after it). Every operation encloses the exact real result and adds a bound
 on its own rounding error (`certify.rounding`; products as in Rump, BIT 39, 1999). The functions
 accept tensors or intervals, so one formula serves the point evaluation and the enclosure.
 Products act on the last axes, torch broadcasting. Elementary functions live in
@@ -25,7 +28,7 @@ from certify.rounding import abs_sum_upper, eig_error_bound, gamma, round_up
 
 __all__ = [
     "Interval", "Value", "add", "sub", "mul", "matmul", "linear", "transpose", "stack",
-    "matrix_of", "norm2_upper", "max_deviation",
+    "matrix_of", "norm2_upper", "max_deviation", "lift", "symbols",
 ]
 
 _INF = math.inf
@@ -123,6 +126,46 @@ def _abs(x: Tensor | float) -> Tensor:
     return torch.abs(torch.as_tensor(x, dtype=torch.float64))
 
 
+def _padded(gen: Tensor, k: int) -> Tensor:
+    """`gen (K, *S)` with zero generators appended up to `k >= K` symbols."""
+    if gen.shape[0] == k:
+        return gen
+    return torch.cat([gen, gen.new_zeros(k - gen.shape[0], *gen.shape[1:])])
+
+
+def _gens(ga: Optional[Tensor], gb: Optional[Tensor]) -> tuple[Optional[Tensor], Optional[Tensor]]:
+    """Two operands' generators on a common symbol count (the later symbols padded with 0)."""
+    if ga is None or gb is None or ga.shape[0] == gb.shape[0]:
+        return ga, gb
+    k = max(ga.shape[0], gb.shape[0])
+    return _padded(ga, k), _padded(gb, k)
+
+
+def symbols(x: Value | float) -> int:
+    """Number of symbols `K` of a value (0 for tensors and intervals without generators)."""
+    return x.gen.shape[0] if isinstance(x, Interval) and x.gen is not None else 0
+
+
+def lift(x: Value, after: int | None = None) -> Value:
+    """The same set with its remainder as fresh symbols: `x (B, *S)` (first axis: independent
+    cells, which share symbol numbers) gets one new symbol per entry of `S`, numbered from
+    `after` (default `symbols(x)`; at least that), zero generators in between; `rad` becomes 0.
+    Tensors pass through. Exact (no rounding)."""
+    if not isinstance(x, Interval):
+        return x
+    start = symbols(x) if after is None else after
+    if start < symbols(x):
+        raise ValueError(f"lift after {start} symbols would reuse {symbols(x)} existing ones")
+    if x.mid.ndim < 2:
+        raise ValueError(f"lift needs a leading cell axis, got shape {tuple(x.mid.shape)}")
+    old = x.mid.new_zeros(start, *x.mid.shape) if x.gen is None else _padded(x.gen, start)
+    cells = x.mid.shape[0]
+    flat = x.rad.reshape(cells, -1)  # (B, n)
+    n = flat.shape[1]
+    new = torch.diag_embed(flat).permute(2, 0, 1).reshape(n, *x.mid.shape)  # symbol j: entry j
+    return Interval(x.mid, torch.zeros_like(x.rad), torch.cat([old, new]))
+
+
 def _acc(*terms: Optional[Tensor]) -> Optional[Tensor]:
     """Sum of the terms that are not None (None if all are)."""
     present = [t for t in terms if t is not None]
@@ -141,7 +184,7 @@ def add(a: Value | float, b: Value | float) -> Value:
     mid = ma + mb
     if ra is None and rb is None:
         return mid
-    gen = _acc(ga, gb)
+    gen = _acc(*_gens(ga, gb))
     # rounding: u |mid| for the midpoint, u per generator entry (at most u * spread) for gen
     rad = _acc(_U * torch.abs(mid), ra, rb, None if gen is None else _U * abs_sum_upper(gen))
     return _make(mid, round_up(rad, 4), gen)
@@ -169,6 +212,7 @@ def mul(a: Value | float, b: Value | float) -> Value:
     if ra is None and rb is None:
         return mid
     abs_a, abs_b = _abs(ma), _abs(mb)
+    ga, gb = _gens(ga, gb)
     gen = _acc(None if gb is None else ma * gb, None if ga is None else ga * mb)
     sa, sb = _spread_of(a), _spread_of(b)
     ta, tb = _acc(sa, ra), _acc(sb, rb)  # total radii
@@ -190,6 +234,7 @@ def matmul(a: Value, b: Value) -> Value:
         return mid
     k = ma.shape[-1]
     abs_a, abs_b = torch.abs(ma), torch.abs(mb)
+    ga, gb = _gens(ga, gb)
     gen = _acc(None if gb is None else ma @ gb, None if ga is None else ga @ mb)
     sa, sb = _spread_of(a), _spread_of(b)
     ta, tb = _acc(sa, ra), _acc(sb, rb)
@@ -231,12 +276,13 @@ def stack(items: Sequence[Value], dim: int = -1) -> Value:
     if all(not isinstance(x, Interval) for x in items):
         return torch.stack(list(items), dim=dim)
     ivs = [x if isinstance(x, Interval) else Interval.point(x) for x in items]
-    k = next((x.gen.shape[0] for x in ivs if x.gen is not None), None)
+    k = max(symbols(x) for x in ivs)
     mid = torch.stack([x.mid for x in ivs], dim=dim)
     rad = torch.stack([x.rad for x in ivs], dim=dim)
-    if k is None:
+    if k == 0:
         return Interval(mid, rad)
-    gens = [x.gen if x.gen is not None else x.mid.new_zeros(k, *x.mid.shape) for x in ivs]
+    gens = [_padded(x.gen, k) if x.gen is not None else x.mid.new_zeros(k, *x.mid.shape)
+            for x in ivs]
     return Interval(mid, rad, torch.stack(gens, dim=dim))
 
 

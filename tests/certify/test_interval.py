@@ -219,3 +219,59 @@ def test_interval_rejects_float32_and_bad_shapes() -> None:
         iv.Interval(torch.zeros(2, dtype=DT), torch.zeros(3, dtype=DT))
     x = iv.Interval.point(torch.tensor([1.0, -2.0], dtype=DT))
     assert torch.all(x.lower() < x.mid) and torch.all(x.upper() > x.mid)  # outward rounded
+
+
+def test_lift_is_the_same_set_and_mixed_symbol_counts_combine_soundly() -> None:
+    """`lift` moves the remainder into fresh symbols without changing the set (its box radius
+    is the same up to the rounding pads of summing K symbols); values with fewer symbols combine with lifted ones by
+    zero padding, and the results enclose members drawn with shared symbols."""
+    gen = torch.Generator().manual_seed(21)
+    c, h = torch.randn(6, 3, generator=gen, dtype=DT), torch.full((6, 3), 0.2, dtype=DT)
+    x = iv.tanh(iv.Interval.cell(c, h))
+    y = iv.lift(x)
+    assert iv.symbols(y) == 3 + 3 and float(y.rad.abs().max()) == 0.0
+    # radius() rounds the sum over K <= 6 generators up by gamma-type pads: ~K + 2 ulps, < 1e-14
+    torch.testing.assert_close(y.radius(), x.radius(), rtol=1e-14, atol=0.0)
+    later = iv.lift(x, 9)  # numbered from 9: symbols 3..8 unused by it
+    assert iv.symbols(later) == 12 and float(later.gen[3:9].abs().max()) == 0.0
+    with pytest.raises(ValueError, match="reuse"):
+        iv.lift(y, 2)
+    # members: cell symbols d (shared), y's extra symbols from x's remainder draws
+    n = 400
+    d = 2.0 * torch.rand(n, 3, generator=gen, dtype=DT) - 1.0
+    d[0], d[1] = 1.0, -1.0
+    e = 2.0 * torch.rand(n, 6, 3, generator=gen, dtype=DT) - 1.0
+    xs = x.mid + e * x.rad + torch.einsum("k...,nk->n...", x.gen, d)
+    zs = c + h * d[:, None, :]  # the cell point itself (3 symbols, no remainder)
+    z = iv.Interval.cell(c, h)
+    for op in (iv.add, iv.sub, iv.mul):
+        _assert_contains(op(y, z), op(xs, zs))
+        _assert_contains(op(z, y), op(zs, xs))
+    m = iv.matmul(iv.stack([y, z], dim=-1), iv.transpose(iv.stack([z, y], dim=-1)))
+    _assert_contains(m, torch.stack([xs, zs], -1) @ torch.stack([zs, xs], -1).transpose(-1, -2))
+    # the point of lifting: x - x is exactly 0, with its remainder lifted the enclosure knows it
+    assert float(iv.sub(x, x).radius().min()) > 0.0
+    assert float(iv.sub(y, y).radius().max()) < 1e-15
+
+
+def test_lifted_network_encloses_outputs_and_is_tighter() -> None:
+    from certify.grid_network import MetricNetwork
+    from rccm_verify.networks import DualMetric, MLPSpec
+
+    torch.manual_seed(3)
+    metric = DualMetric(MLPSpec((5, 6, 7, 8), (12, 12), 3, 3), 3, m_up=10.0).double()
+    net = MetricNetwork(metric)
+    assert net.lifted_symbols(derivative=True) == 4 + 2 * 24
+    gen = torch.Generator().manual_seed(4)
+    c = torch.randn(20, 4, generator=gen, dtype=DT)
+    dz = torch.tensor([1.0, -0.5, 0.0, 2.0], dtype=DT)
+    widths = {}
+    for lift in (False, True):
+        cell = iv.Interval.cell(c, torch.full((20, 4), 0.05, dtype=DT))
+        theta, dtheta = net.theta(cell, dz, lift=lift)
+        pts = c[:, None] + 0.05 * (2 * torch.rand(20, 200, 4, generator=gen, dtype=DT) - 1)
+        p_theta, p_dtheta = net.theta(pts.reshape(-1, 4), dz)
+        _assert_contains(theta[:, None], p_theta.reshape(20, 200, 3, 3))
+        _assert_contains(dtheta[:, None], p_dtheta.reshape(20, 200, 3, 3))
+        widths[lift] = float(theta.radius().sum() + dtheta.radius().sum())
+    assert widths[True] < widths[False]

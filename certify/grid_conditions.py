@@ -7,28 +7,38 @@ along `f` so `S_f = (d_f P_S^T + P_S^T df/dx) S` is constant (identity in its (p
 checked numerically), and `E_perp = [[I3, 0], [0, R e1, R e2], [0, 0]]`. Cells live in
 `xi = (v (3), roll, pitch, yaw)` with `R = from_euler(rpy)` (`certify.grid_box`).
 
-Cell bound. For a cell with centre `c` and half-widths `h`, `lambda_max(C(xi)) <=
-lambda_max(C(c)) + bound` for every `xi` in it, `bound = min(local, global) + eig error`:
-- local (the goal): enclose `C` over the cell, `C(c + h d) in S + sum_k d_k G_k + [-E, E]`,
-  by interval arithmetic with first-order generators through `R(rpy)`, the network and its
-  directional derivative (`certify.interval`); then `||C(xi) - C(c)||_2 <= rho(|S - C(c)| + E)
-  + min(sum_k ||G_k||_2, rho(sum_k |G_k|))` (Perron-Frobenius: `||A|| <= rho(D)` if `|A| <= D`)
-  and Weyl's inequality;
+Cell bound. For a cell with centre `c` and half-widths `h`, `lambda_max(C(xi)) <= value + bound`
+for every `xi` in it, `value` the float `lambda_max(C(c))` and `bound` the least of three bounds
+(`Condition.cell_bounds`), each with its eigensolver and rounding errors. The local two enclose
+`C` over the cell, `C(c + h d) in S + sum_k d_k G_k + [-E, E]` (`|d_k| <= 1`, symmetrised), by
+interval arithmetic with first-order generators through `R(rpy)`, the network and its
+directional derivative (`certify.interval`):
+- vertex (the goal): lambda_max is convex and `S + sum_k d_k G_k` affine in `d`, so over the cube
+  it is largest at one of the `2^K'` vertices `d in {-1, 1}^K'` (`K' <= 6` cell coordinates
+  whose generators are not zero in the batch, 4 for C1 when the metric skips v_x, v_y; symbols
+  beyond the cell's, from `iv.lift`, count as remainder); then `lambda_max(C(xi)) <=
+  max_d lambda_max(S + sum_k d_k G_k) + rho(E + rounding of the vertex sums)` by Weyl and
+  Perron-Frobenius (`||A||_2 <= rho(D)` if `|A| <= D`). Exact up to rounding for an affine `C`;
+  for a smooth one the excess is `E`, second order in `h`;
+- interval: Weyl at the centre, `||C(xi) - C(c)||_2 <= rho(|S - C(c)| + E) + min(sum_k
+  ||G_k||_2, rho(sum_k |G_k|))`, first order in `h`; never tighter than the vertex bound except
+  by rounding, and the minimum keeps the cell bound at or below it;
 - global (fallback): `L ||h||_w`, `L` a Lipschitz constant of `xi -> C(xi)` from the weights
   (`certify.grid_network.lipschitz_parts`).
 Unread coordinates. `Condition.active` marks the `xi` coordinates the matrix depends on: `v_k`
 only if the metric reads it (C1 sees `v` through `W` and `dW/dv g_I` alone), the angles if the
 metric reads `vec R` (always for C1, through `E_perp`). The refinement fixes the others at the
 box centre, so a cell's bound holds along their whole range.
-A cell is certified if `lambda_max(C(c)) + bound < threshold` (0 for C1, `1/m_low` for W). A
+A cell is certified if `value + bound < threshold` (0 for C1, `1/m_low` for W). A
 point is a counterexample if `lambda_max >= 0` (C1) or `> 1/m_low` (W) holds for the exact
 matrix there, i.e. beyond the eigensolver error and the point's rounding enclosure. Float64.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -36,12 +46,27 @@ from torch import Tensor
 from certify import interval as iv
 from certify.grid_box import XI_WEIGHTS, StateBox, finite_number
 from certify.grid_network import MetricNetwork, lipschitz_parts
+from certify.rounding import gamma
 from rccm_verify.errors import InputError
 
-__all__ = ["Condition", "C1Condition", "MetricCondition"]
+__all__ = ["Condition", "CellBounds", "C1Condition", "MetricCondition"]
 
 _DT = torch.float64
 _CELL_PAD = 2.0**-40  # relative widening of each cell: covers rounding of centres under splitting
+
+
+class CellBounds(NamedTuple):
+    """Per cell `(B,)`: the centre's `value` (float lambda_max), its eigensolver error `err`, the
+    centre matrices `mats (B, n, n)`, and three floats `b` with `lambda_max(C(xi)) <= value + b`
+    (exactly) on the whole cell: `interval` (deviation norm of the enclosure), `vertex` (vertices
+    of its affine part) and `lipschitz` (global constant); see the module docstring."""
+
+    value: Tensor
+    err: Tensor
+    mats: Tensor
+    interval: Tensor
+    vertex: Tensor
+    lipschitz: Tensor
 
 
 class Condition:
@@ -91,16 +116,24 @@ class Condition:
             bad[bad.clone()] = beyond(low[bad] - slack)
         return bad
 
-    def evaluate(self, c: Tensor, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Per cell `(B,)`: centre lambda_max, its error, the bound, interval < global; and the
-        centre matrices."""
+    def cell_bounds(self, c: Tensor, h: Tensor) -> CellBounds:
+        """The centre values and the three cell bounds of `(c, h) (B, 6)` (see `CellBounds`)."""
         value, err, mats = self.values(c)
         h = iv.round_up(h * (1.0 + _CELL_PAD) + _CELL_PAD * c.abs())
-        b_int = _deviation_norm(self.matrix(iv.Interval.cell(c, h)), mats)
+        enc = self.matrix(iv.Interval.cell(c, h))
         rho = torch.linalg.vector_norm(h * torch.tensor(XI_WEIGHTS, dtype=_DT), dim=-1)
         b_glob = iv.round_up(self.lipschitz * iv.round_up(rho))
-        bound = iv.round_up(torch.fmin(b_int, b_glob) + err)
-        return value, err, bound, b_int < b_glob, mats
+        inf = torch.full_like(value, math.inf)
+        return CellBounds(value, err, mats, interval=iv.round_up(_deviation_norm(enc, mats) + err),
+                          vertex=torch.nextafter(_vertex_upper(enc, c.shape[-1]) - value, inf),
+                          lipschitz=iv.round_up(b_glob + err))
+
+    def evaluate(self, c: Tensor, h: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Per cell `(B,)`: centre lambda_max, its error, the bound (the least of the three in
+        `cell_bounds`), whether a local bound beat the global one; and the centre matrices."""
+        b = self.cell_bounds(c, h)
+        local = torch.fmin(b.interval, b.vertex)
+        return b.value, b.err, torch.fmin(local, b.lipschitz), local < b.lipschitz, b.mats
 
 
 def _deviation_norm(enc: iv.Interval, point: Tensor) -> Tensor:
@@ -118,6 +151,39 @@ def _deviation_norm(enc: iv.Interval, point: Tensor) -> Tensor:
     linear = torch.minimum(iv.round_up(by_eig.sum(dim=0), g.shape[0] + 2),
                            iv.norm2_upper(iv.round_up(g.abs().sum(dim=0), g.shape[0] + 1)))
     return iv.round_up(iv.norm2_upper(dev) + linear, 2)
+
+
+def _vertex_upper(enc: iv.Interval, cell_symbols: int) -> Tensor:
+    """Upper bound `(B,)` of `lambda_max(Y)` over the symmetric members `Y` of `enc (B, n, n)`,
+    whose first `cell_symbols` symbols are the cell's coordinates (`Interval.cell`).
+
+    As in `_deviation_norm`, `Y = A(d) + e` with `A(d) = S + sum_k d_k G_k` (symmetrised floats,
+    exactly symmetric; `k` over the cell symbols), `|d_k| <= 1` and `|e| <= sym(rad) + sum_j |G_j|
+    over any later symbols (`iv.lift`) + symmetrisation slack`. `A(d)` is a convex combination of
+    the vertex matrices `A(s)`, `s in {-1, 1}^K'` (`K' <= cell_symbols` the cell symbols not zero
+    in the batch), and lambda_max is convex, so `lambda_max(Y) <= max_s lambda_max(A(s) + e)`.
+    The float vertex matrix `V_s` is within `F = gamma_(K'+1) (|S| + sum_k |G_k|)` of `A(s)`
+    entrywise, so by Weyl and Perron-Frobenius `lambda_max(Y) <= max_s [eigvalsh(V_s) + eig error]
+    + rho(|e| + F)`; the eig error uses `||V_s||_F <= || |S| + sum_k |G_k| + F ||_F`.
+    """
+    sym = lambda t: 0.5 * (t + t.transpose(-1, -2))  # noqa: E731
+    mid = sym(enc.mid)
+    g = mid.new_zeros((0, *mid.shape)) if enc.gen is None else sym(enc.gen)
+    rest = iv.round_up(g[cell_symbols:].abs().sum(dim=0), g.shape[0] + 1)  # later symbols
+    g = g[:cell_symbols]
+    g = g[(g != 0).flatten(1).any(dim=1)]  # (K', B, n, n); NaN counts as nonzero
+    k = g.shape[0]
+    total = iv.round_up(mid.abs() + g.abs().sum(dim=0), k + 1)  # >= |S| + sum_k |G_k|
+    forming = gamma(k + 1) * total
+    e = iv.round_up(sym(enc.rad) + rest + 2.0**-52 * (total + rest) + forming, 5)
+    signs = torch.tensor(list(itertools.product((-1.0, 1.0), repeat=k)), dtype=_DT)
+    top = torch.full(mid.shape[:-2], -math.inf, dtype=_DT)
+    for chunk in signs.reshape(2**k, k).split(16):  # V_s for 16 sign patterns at a time
+        v = mid + torch.einsum("sk,kbij->sbij", chunk, g)
+        top = torch.maximum(top, torch.linalg.eigvalsh(v)[..., -1].amax(dim=0))
+    up = torch.full_like(top, math.inf)
+    top = torch.nextafter(top + iv.eig_error_bound(iv.round_up(total + forming, 1)), up)
+    return torch.nextafter(top + iv.norm2_upper(e), up)
 
 
 class C1Condition(Condition):

@@ -2,7 +2,8 @@
 
 Independent references: `rccm_verify.lmi.assemble` (autograd jvp) for C1, the metric module
 itself for W, sampled difference quotients and sampled deviations for the Lipschitz and cell
-bounds, and a hand-built metric whose C1 eigenvalues have a closed form.
+bounds, an affine matrix whose largest eigenvalue over a cell is at a corner, and a hand-built
+metric whose C1 eigenvalues have a closed form.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import torch
 from certify import interval as iv
 from certify.grid_box import XI_WEIGHTS as _WEIGHTS
 from certify.grid_box import domain_witness as _domain_witness
+from certify.grid_conditions import Condition
+from certify.grid_conditions import _vertex_upper  # tested on a set with extra symbols
 from certify.grid_network import MetricNetwork as _Network  # tested for its tightness claims
 from certify.grid_network import lipschitz_parts as _lipschitz_parts
 from certify.gridding import (
@@ -204,15 +207,127 @@ def test_cell_bound_exceeds_observed_deviation(which: str) -> None:
         c = _uniform(WIDE_BOX, 20, 7)
         hw = h * torch.rand(20, 6, generator=gen, dtype=DT)
         value, _, bound, _, _ = cond.evaluate(c, hw)
+        by_interval = cond.cell_bounds(c, hw).interval  # the deviation-norm bound (+ err)
         pts = c[:, None] + hw[:, None] * (2 * torch.rand(20, 300, 6, generator=gen, dtype=DT) - 1)
         corners = torch.sign(torch.randn(20, 64, 6, generator=gen, dtype=DT))
         pts[:, :64] = c[:, None] + hw[:, None] * corners
         mats = cond.matrix(pts.reshape(-1, 6)).reshape(20, 300, *cond.matrix(c[:1]).shape[1:])
         dev = torch.linalg.matrix_norm(mats - cond.matrix(c)[:, None], ord=2).amax(dim=1)
         top = torch.linalg.eigvalsh(mats)[..., -1].amax(dim=1)
-        assert torch.all(dev <= bound) and torch.all(top <= value + bound)
+        assert torch.all(dev <= by_interval) and torch.all(top <= value + bound)
         if h == 1e-3:  # first-order tight for small cells: within 5x of what is observed
-            assert torch.all(bound <= 5.0 * dev + 1e-9)
+            assert torch.all(by_interval <= 5.0 * dev + 1e-9)
+
+
+class _AffineCondition(Condition):
+    """`A_0 + sum_k xi_k A_k` with random symmetric `A_k (n, n)`: affine in `xi`, so (lambda_max
+    being convex) its largest eigenvalue over a cell is attained at one of the 64 corners."""
+
+    name, strict, threshold, lipschitz = "affine", True, 0.0, math.inf
+
+    def __init__(self, n: int, seed: int) -> None:
+        a = torch.randn(7, n, n, generator=torch.Generator().manual_seed(seed), dtype=DT)
+        self.a = a + a.transpose(-1, -2)
+
+    def matrix(self, xi: iv.Value) -> iv.Value:
+        out: iv.Value = self.a[0]
+        for k in range(6):
+            out = iv.add(out, iv.mul(xi[..., k, None, None], self.a[k + 1]))
+        return out
+
+
+@pytest.mark.parametrize("which", ["c1", "metric"])
+def test_vertex_bound_covers_sampled_lambda_max(which: str) -> None:
+    # lambda_max at 400 points per cell (64 of them corners) by cond.values, less its eigensolver
+    # error, never exceeds value + the vertex bound; small cells, where that bound is nearly tight
+    # (its excess over the samples is at most ~30 % of the deviation-norm bound's at h = 1e-3).
+    metric = _random_metric(7, (8, 8))
+    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
+            else MetricCondition(metric, 0.1, WIDE_BOX))
+    gen = torch.Generator().manual_seed(6)
+    for h in (1e-3, 1e-2, 0.1):
+        c = _uniform(WIDE_BOX, 30, 7)
+        hw = h * torch.rand(30, 6, generator=gen, dtype=DT)
+        b = cond.cell_bounds(c, hw)
+        pts = c[:, None] + hw[:, None] * (2 * torch.rand(30, 400, 6, generator=gen, dtype=DT) - 1)
+        pts[:, :64] = c[:, None] + hw[:, None] * torch.sign(torch.randn(30, 64, 6, generator=gen,
+                                                                         dtype=DT))
+        value, err, _ = cond.values(pts.reshape(-1, 6))
+        top = (value - err).reshape(30, 400).amax(dim=1)
+        assert torch.all(top <= b.value + b.vertex)
+        assert torch.all(top <= b.value + cond.evaluate(c, hw)[2])
+
+
+class _LiftedMetricCondition(MetricCondition):
+    """W with the network's remainders lifted to fresh symbols (`theta(..., lift=True)`)."""
+
+    def matrix(self, xi: iv.Value) -> iv.Value:
+        R = iv.rotation_from_euler(xi[..., 3:6])
+        return self.net.gram(self.net.theta(self.net.inputs(xi[..., 0:3], R), lift=True)[0])
+
+
+def test_vertex_bound_treats_lifted_symbols_as_remainder() -> None:
+    # Symbols beyond the cell's coordinates (iv.lift's) are bounded as remainder, not enumerated:
+    # for an affine set with 6 + 2 symbols the bound covers the maximum over all 2^8 vertices,
+    # and a lifted network (6 + 12 + 16 symbols, 2^34 vertices) stays sound at sampled corners.
+    gen = torch.Generator().manual_seed(3)
+    a = torch.randn(9, 20, 4, 4, generator=gen, dtype=DT)
+    a = a + a.transpose(-1, -2)
+    signs = torch.tensor([[1.0 - 2.0 * ((i >> k) & 1) for k in range(8)] for i in range(256)],
+                         dtype=DT)
+    corners = a[0] + torch.einsum("sk,kbij->sbij", signs, a[1:])
+    exact = torch.linalg.eigvalsh(corners)[..., -1].amax(dim=0)
+    assert torch.all(_vertex_upper(iv.Interval(a[0], torch.zeros_like(a[0]), a[1:]), 6) >= exact)
+    cond = _LiftedMetricCondition(_random_metric(7, (8, 8)), 0.1, WIDE_BOX)
+    c = _uniform(WIDE_BOX, 30, 4)
+    hw = 1e-2 * torch.rand(30, 6, generator=gen, dtype=DT)
+    assert iv.symbols(cond.matrix(iv.Interval.cell(c, hw))) == 6 + 12 + 16
+    b = cond.cell_bounds(c, hw)
+    pts = c[:, None] + hw[:, None] * torch.sign(torch.randn(30, 64, 6, generator=gen, dtype=DT))
+    value, err, _ = cond.values(pts.reshape(-1, 6))
+    assert torch.all((value - err).reshape(30, 64).amax(dim=1) <= b.value + b.vertex)
+    assert torch.all(b.vertex < b.interval)
+
+
+def test_vertex_bound_is_exact_for_affine_matrices() -> None:
+    # The enclosure of an affine matrix is exact up to rounding, so value + bound must be the
+    # largest corner eigenvalue. Tolerance, relative to s = ||A_0||_F + sum_k (|c_k| + h_k)
+    # ||A_k||_F: the cell is widened by 2^-40 (h and |c|) before enclosing, which moves the max by
+    # <= 2^-40 s = 9.1e-13 s; the eigensolver allowance 64 n^2 u ||.||_F is 1.1e-13 s (n = 4);
+    # the enclosure's, the vertex sums' and the reference's own roundings are O(10 u) s.
+    cond = _AffineCondition(4, 0)
+    gen = torch.Generator().manual_seed(1)
+    c = torch.rand(50, 6, generator=gen, dtype=DT) - 0.5
+    h = 0.3 * torch.rand(50, 6, generator=gen, dtype=DT)
+    value, _, bound, won, _ = cond.evaluate(c, h)
+    signs = torch.tensor([[1.0 - 2.0 * ((i >> k) & 1) for k in range(6)] for i in range(64)],
+                         dtype=DT)
+    corners = cond.matrix((c[:, None] + h[:, None] * signs).reshape(-1, 6))
+    exact = torch.linalg.eigvalsh(corners)[:, -1].reshape(50, 64).amax(dim=1)
+    s = torch.linalg.matrix_norm(cond.a[0]) + (c.abs() + h) @ torch.linalg.matrix_norm(cond.a[1:])
+    assert torch.all(value + bound >= exact) and torch.all(value + bound <= exact + 1.2e-12 * s)
+    assert torch.all(won)  # a local bound beat the (infinite) global one
+    old = value + cond.cell_bounds(c, h).interval  # lambda_max(centre) + ||deviation|| bound
+    assert torch.all(old >= exact + 1e-3 * s)  # strictly, by O(h): the G_k do not align
+
+
+@pytest.mark.parametrize("which", ["c1", "metric"])
+def test_cell_bound_is_the_least_of_the_three(which: str) -> None:
+    # On random-network cells the vertex bound is below the deviation-norm bound everywhere,
+    # and the cell bound is the least of the three, never looser than the interval one.
+    metric = _random_metric(4)
+    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
+            else MetricCondition(metric, 0.1, WIDE_BOX))
+    gen = torch.Generator().manual_seed(8)
+    c = _uniform(WIDE_BOX, 60, 9)
+    hw = torch.logspace(-3, -0.5, 60, dtype=DT)[:, None] * torch.rand(60, 6, generator=gen,
+                                                                       dtype=DT)
+    b = cond.cell_bounds(c, hw)
+    _, _, bound, won, _ = cond.evaluate(c, hw)
+    assert torch.all(b.vertex < b.interval)
+    assert torch.equal(bound, torch.fmin(torch.fmin(b.interval, b.vertex), b.lipschitz))
+    assert torch.all(bound <= b.interval) and torch.all(bound <= b.lipschitz)
+    assert torch.equal(won, torch.fmin(b.interval, b.vertex) < b.lipschitz)
 
 
 def test_built_metric_matches_closed_form() -> None:

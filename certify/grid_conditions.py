@@ -12,7 +12,10 @@ for every `xi` in it, `value` the float `lambda_max(C(c))` and `bound` the least
 (`Condition.cell_bounds`), each with its eigensolver and rounding errors. The local two enclose
 `C` over the cell, `C(c + h d) in S + sum_k d_k G_k + [-E, E]` (`|d_k| <= 1`, symmetrised), by
 interval arithmetic with first-order generators through `R(rpy)`, the network and its
-directional derivative (`certify.interval`):
+directional derivative (`certify.interval`); when that adds at most `LIFT_MAX_SYMBOLS`, the
+remainders of the network's input and of every hidden layer are first lifted into fresh symbols
+(`MetricNetwork.theta(lift=True)`), so they cross the next layer and the products `Theta^T Theta`
+with their signs (for a 32-wide layer, `E` about 6x smaller at equal cell size):
 - vertex (the goal): lambda_max is convex and `S + sum_k d_k G_k` affine in `d`, so over the cube
   it is largest at one of the `2^K'` vertices `d in {-1, 1}^K'` (`K' <= 6` cell coordinates
   whose generators are not zero in the batch, 4 for C1 when the metric skips v_x, v_y; symbols
@@ -53,6 +56,10 @@ __all__ = ["Condition", "CellBounds", "C1Condition", "MetricCondition"]
 
 _DT = torch.float64
 _CELL_PAD = 2.0**-40  # relative widening of each cell: covers rounding of centres under splitting
+# Lift the network's remainders into fresh symbols (`MetricNetwork.theta(lift=True)`) when that
+# adds at most this many: the C1 bound of a one-layer, 32-wide metric shrinks ~6x at equal cell
+# size for ~4x the cost per cell; two 128-wide layers would need 528 symbols per cell.
+LIFT_MAX_SYMBOLS = 128
 
 
 class CellBounds(NamedTuple):
@@ -74,6 +81,7 @@ class Condition:
 
     threshold: float
     strict: bool  # counterexample when lambda_max >= threshold (True) or > threshold (False)
+    lift: bool = False  # enclose with the network's remainders lifted (LIFT_MAX_SYMBOLS)
     lipschitz: float  # global Lipschitz constant of xi -> matrix in the w-norm (fallback)
     name: str
     # which xi coordinates the matrix depends on; the others are fixed at the box centre while
@@ -221,6 +229,7 @@ class C1Condition(Condition):
         self.lipschitz = (l_dw + k * l_w + 2.0 * (b_dw + k * b_w)) * (1.0 + 1e-12)
         # v enters through the metric only (d_f W = dW/dv g_I, S_f constant); R also via E_perp
         self.active = self.net.reads()[:3] + (True, True, True)
+        self.lift = 6 + self.net.lifted_symbols(derivative=True) <= LIFT_MAX_SYMBOLS
 
     @staticmethod
     def _e_perp(R: iv.Value) -> iv.Value:
@@ -231,7 +240,7 @@ class C1Condition(Condition):
 
     def matrix_vr(self, v: iv.Value, R: iv.Value) -> iv.Value:
         """`C1 (B, 5, 5)` from `v (B, 3)` and `R (B, 3, 3)`."""
-        theta, dtheta = self.net.theta(self.net.inputs(v, R), self.dz)
+        theta, dtheta = self.net.theta(self.net.inputs(v, R), self.dz, lift=self.lift)
         w = self.net.gram(theta)
         dw = iv.matmul(iv.transpose(dtheta), theta)
         sw = iv.matmul(self.s_f, w)
@@ -263,10 +272,11 @@ class MetricCondition(Condition):
         p = lipschitz_parts(self.net, box, None)
         self.lipschitz = 2.0 * p["b_theta"] * p["l_theta"] * (1.0 + 1e-12)
         self.active = self.net.reads()
+        self.lift = 6 + self.net.lifted_symbols(derivative=False) <= LIFT_MAX_SYMBOLS
 
     def matrix(self, xi: iv.Value) -> iv.Value:
         R = iv.rotation_from_euler(xi[..., 3:6])
-        return self.net.gram(self.net.theta(self.net.inputs(xi[..., 0:3], R))[0])
+        return self.net.gram(self.net.theta(self.net.inputs(xi[..., 0:3], R), lift=self.lift)[0])
 
 
 def _uniform(box: StateBox, n: int, gen: torch.Generator) -> Tensor:

@@ -555,3 +555,24 @@ def test_coordinates_the_metric_does_not_read_are_not_gridded() -> None:
     full = grid_c1(_built_metric(), Quadrotor(), LAM, box, time_budget_s=60, max_cells=3000,
                    progress=False)
     assert result.certified_volume_fraction >= full.certified_volume_fraction
+
+
+def test_small_networks_are_enclosed_with_lifted_remainders_and_that_is_tighter() -> None:
+    """C1 and W lift the network's remainders when that adds <= LIFT_MAX_SYMBOLS symbols; on a
+    small net that gives a smaller cell bound (both sound: covered by the sampled-maximum
+    tests above, which run with it on); two 128-wide layers are enclosed as before."""
+    from certify.grid_conditions import LIFT_MAX_SYMBOLS
+
+    small = C1Condition(_random_metric(3, (16,)), Quadrotor(), LAM, WIDE_BOX)
+    assert small.lift and MetricCondition(_random_metric(3, (16,)), 0.1, WIDE_BOX).lift
+    wide = _random_metric(3, (128, 128))
+    assert 6 + _Network(wide).lifted_symbols(derivative=False) > LIFT_MAX_SYMBOLS
+    assert not C1Condition(wide, Quadrotor(), LAM, WIDE_BOX).lift
+    c = _uniform(WIDE_BOX, 40, 11)
+    h = torch.full((40, 6), 0.02, dtype=DT)
+    lifted = small.cell_bounds(c, h)
+    small.lift = False
+    plain = small.cell_bounds(c, h)
+    assert torch.equal(lifted.value, plain.value)
+    assert bool((lifted.vertex <= plain.vertex).all())
+    assert float((lifted.vertex - plain.vertex).median()) < 0.0

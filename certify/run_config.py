@@ -33,7 +33,7 @@ class CertifyConfig:
     sdp_max_active: int = 300  # largest active set of the cutting-plane SDP
     metric_correction: bool = True  # also try the richer family M' = c M + N by SDP
     grid: bool = True  # C1 and the metric upper bound over the whole state box by gridding
-    grid_time_s: float = 360.0  # time budget of the C1 gridding (seconds)
+    grid_time_s: float = 900.0  # C1 gridding budget (s): the shipped 32-wide metric needs ~1e6 cells
     metric_grid_time_s: float = 90.0  # time budget of the metric-bound gridding (seconds)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box

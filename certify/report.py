@@ -23,6 +23,7 @@ import numpy as np
 
 from certify.figures import ReportFigure, make_figures
 from certify.status import CheckKind, Verdict
+from certify.summary import percent
 from rccm_verify.atomic import write_with_atomic
 from rccm_verify.errors import InputError
 
@@ -54,20 +55,11 @@ def _finite(value: Any) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def _percent(v: float) -> str:
-    text = f"{100 * v:.3f} %"  # 3 decimals; never round a failure away to 100 % or 0 %
-    if text == "100.000 %" and v < 1:
-        return "> 99.999 %"
-    if text == "0.000 %" and v > 0:
-        return "< 0.001 %"
-    return text
-
-
 _FORMATS = {
     "gain": lambda v: f"{v:.4g}",  # gains, rates, scales: 4 significant digits
     "eig": lambda v: f"{v:.2e}",  # eigenvalues: 3 significant digits, scientific
     "sci": lambda v: f"{v:.2e}",  # eps, residuals, relative differences: 3 s.f. scientific
-    "pct": _percent,  # fractions as percentages, 3 decimals
+    "pct": percent,  # fractions as percentages, 3 decimals (never rounded to 100 % or 0 %)
     "seconds": lambda v: f"{v:.2f} s",
     "count": lambda v: f"{int(v):,}" if v == int(v) else f"{v:.6g}",
     "num": lambda v: f"{v:.6g}",  # anything else: 6 significant digits

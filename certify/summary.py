@@ -4,15 +4,25 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["format_summary"]
+__all__ = ["format_summary", "percent"]
 
 
 def _num(value: Any, spec: str = ".4g") -> str:
     return "n/a" if value is None else format(value, spec)
 
 
+def percent(v: float) -> str:
+    """A fraction as a percentage, 3 decimals; never rounds a failure away to 100 % or 0 %."""
+    text = f"{100 * v:.3f} %"
+    if text == "100.000 %" and v < 1:
+        return "> 99.999 %"
+    if text == "0.000 %" and v > 0:
+        return "< 0.001 %"
+    return text
+
+
 def _pct(value: Any) -> str:
-    return "n/a" if value is None else f"{100 * value:.3f} %"
+    return "n/a" if value is None else percent(value)
 
 
 def _floor(floor: dict[str, Any] | None) -> str:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from certify.summary import percent
+
 ROOT = Path(__file__).resolve().parent
 MODELS = (
     ("reference_cdc2026_rccm", "published reference RCCM (imported)"),
@@ -23,7 +25,16 @@ def _num(value, spec: str = ".4g") -> str:
 
 
 def _pct(value) -> str:
-    return "n/a" if value is None else f"{100 * value:.3f} %"
+    """As the reports print it: 3 decimals, never rounded to 100 % or 0 %."""
+    return "n/a" if value is None else percent(value)
+
+
+def _grid(grid: dict) -> str:
+    if not grid:
+        return "n/a"
+    cex, inside = grid.get("counterexamples"), grid.get("counterexamples_in_domain")
+    where = "" if inside is None else f", {inside} in domain"
+    return f"{_pct(grid.get('certified_volume_fraction'))} ({cex} cex cells{where})"
 
 
 def row(name: str, label: str) -> str | None:
@@ -45,7 +56,7 @@ def row(name: str, label: str) -> str | None:
         _num(corrected), _num((g.get("floor") or {}).get("alpha_floor")),
         _num(g.get("lambda")), _pct(p["ccm_fraction_ok"]), _num(p["worst_ccm_eig"], ".3e"),
         _pct((c.get("vertices") or {}).get("ccm_fraction_ok")),
-        _pct(grid.get("certified_volume_fraction")), _num(c["scenario"]["eps"], ".2e"),
+        _grid(grid), _num(c["scenario"]["eps"], ".2e"),
         _num(rccm.get("max_dev_after_3s")),
     ]
     return "| " + " | ".join(cells) + " |"
@@ -54,7 +65,8 @@ def row(name: str, label: str) -> str | None:
 def main() -> None:
     head = ("| model | verdict | alpha trained | alpha* (closed form, c M) "
             "| alpha (c M + N, verified) | floor at lambda* (hover) | lambda* | Ccm < 0 (points) "
-            "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume | scenario eps "
+            "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume (counterexamples) "
+            "| scenario eps "
             "| sim. max dev. t >= 3 s |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))

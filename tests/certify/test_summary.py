@@ -22,3 +22,11 @@ def test_summary_shows_the_gain_floor_or_why_there_is_none() -> None:
         "n/a (no hover in the domain)"
     cert["gain"]["floor"] = None
     assert _row(format_summary(cert), "gain floor at hover: lambda*, best") == "n/a"
+
+
+def test_summary_never_rounds_an_incomplete_gridding_to_100_percent() -> None:
+    cert = make_certificate()[0]
+    cert["c1_grid"]["certified_volume_fraction"] = 1 - 4e-9
+    assert _row(format_summary(cert), "C1 gridding").startswith("> 99.999 % of the volume")
+    cert["c1_grid"]["certified_volume_fraction"] = 1.0
+    assert _row(format_summary(cert), "C1 gridding").startswith("100.000 % of the volume")

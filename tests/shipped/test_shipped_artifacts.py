@@ -92,9 +92,10 @@ def test_shipped_gains_respect_the_hover_floor(name):
     ("quadrotor_rccm", "quadrotor_rccm_certify"), ("quadrotor_ccm", "quadrotor_ccm_certify"),
 ])
 def test_shipped_checkpoints_were_trained_with_the_shipped_configs(name, config):
-    """The config stored in each shipped checkpoint is its TOML under synthesis/configs. The RCCM
-    was trained before `select_on = "last"` existed: its run selected on val_loss and the final
-    epoch (its last.pt) was shipped, which is what the TOML's "last" writes as ckpt.pt."""
+    """The config stored in each shipped checkpoint is its TOML under synthesis/configs. A model
+    trained before `select_on = "last"` existed may have selected on val_loss with its final
+    epoch (last.pt) shipped, which is what a TOML's "last" writes as ckpt.pt; that case is
+    accepted when the checkpoint is the final epoch."""
     import dataclasses
 
     from synthesis.config import TrainConfig, load_train_config

@@ -51,7 +51,7 @@ def test_training_blocks_equal_the_full_jacobian_assembly() -> None:
         ref = getattr(full, name)
         # float32, different contraction order: ~1e3 roundings of 6e-8 relative to the scale
         torch.testing.assert_close(getattr(lean, name), ref, rtol=0,
-                                   atol=1e-4 * float(ref.abs().max()), msg=name)
+                                   atol=1e-4 * float(ref.detach().abs().max()), msg=name)
 
 
 def test_training_and_validation_sets_differ() -> None:

@@ -257,7 +257,7 @@ def test_c1_box_term_trains_c1_on_gridding_box_states(tmp_path: Path) -> None:
     batch, _ = make_datasets(cfg)
     terms, _ = batch_loss(model, system, type(batch)(*(t[:64] for t in batch)), cfg, box_x=box_x)
     ref = 2.0 * lpd_exact(-c1_block(system, model.metric, box_x, cfg.rccm.lam), cfg.loss.margin)
-    assert float(terms.terms["C1_box"]) == pytest.approx(float(ref.mean()), rel=1e-6)
+    assert float(terms.terms["C1_box"].detach()) == pytest.approx(float(ref.detach().mean()), rel=1e-6)
     straight = train(cfg, tmp_path / "straight", progress=False)
     assert "C1_box" in straight.history[0]["train"] and "C1_box" in straight.history[0]["val"]
     assert 0.0 <= straight.history[-1]["val_fraction"]["C1_box"] <= 1.0

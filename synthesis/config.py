@@ -123,8 +123,8 @@ class LossConfig:
 class DataConfig:
     """Sizes of the training and validation sets (drawn with different seeds) and batches;
     `vertex_fraction` of the training rows get `(u*, w)` at random box vertices (validation
-    stays uniform); `c1_box_batch` gridding-box states per step for `loss.c1_box_weight` (fresh
-    every step; validation uses `n_val // 8` fixed ones)."""
+    stays uniform); `c1_box_batch` gridding-box states per step for `loss.c1_box_weight`
+    (fresh every step; validation uses `n_val // 8` fixed ones)."""
 
     n_train: int = 131072
     n_val: int = 32768
@@ -209,6 +209,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.seed < 0:
             raise ConfigError(f"seed must be non-negative, got {self.seed}")
+        if self.loss.c1_box_weight > 0 and self.system.name != "quadrotor":
+            raise ConfigError("loss.c1_box_weight needs the quadrotor: the gridding box is in "
+                              f"(v, roll, pitch, yaw), got system {self.system.name!r}")
         if self.mine.pool and self.mine.keep > self.data.n_train:
             raise ConfigError(f"mine.keep ({self.mine.keep}) exceeds n_train ({self.data.n_train})")
         if self.loss.margin is None:  # resolve the documented default once, here

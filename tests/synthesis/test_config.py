@@ -99,6 +99,10 @@ def test_partial_domain_keeps_default_boxes() -> None:
     ({"system": {"name": "blimp"}}, "blimp"),
     ({"loss": {"c1_box_weight": -1.0}}, "c1_box_weight"),
     ({"data": {"c1_box_batch": 0}}, "c1_box_batch"),
+    ({"system": {"name": "linear", "params": {"A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
+                                              "Bw": [[1.0], [0.0]], "C": [[1.0, 0.0]],
+                                              "D": [[0.0]]}},
+      "loss": {"c1_box_weight": 1.0}}, "c1_box_weight"),
 ])
 def test_bad_values_raise_config_error_naming_the_key(data: dict, key: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(key)) as info:

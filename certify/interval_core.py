@@ -7,10 +7,10 @@ midpoint-radius interval `|y - mid| <= rad`. The `K` symbols are shared (the cel
 second-order terms go to `rad`. `lift` turns a value's remainder into fresh symbols appended
 after the existing ones (exact: `|e_j| <= rad_j` is `e_j = d_j rad_j`), so later linear maps and
 products keep its signs; values with fewer symbols are zero-padded when combined (a value does
-not depend on symbols created after it). Every operation encloses the exact real result and adds a bound
-on its own rounding error (`certify.rounding`; products as in Rump, BIT 39, 1999). The functions
-accept tensors or intervals, so one formula serves the point evaluation and the enclosure.
-Products act on the last axes, torch broadcasting. Elementary functions live in
+not depend on symbols created after it). Every operation encloses the exact real result and
+adds a bound on its own rounding error (`certify.rounding`; products as in Rump, BIT 39, 1999).
+The functions accept tensors or intervals, so one formula serves the point evaluation and the
+enclosure. Products act on the last axes, torch broadcasting. Elementary functions live in
 `certify.interval_elementary`; `certify.interval` gathers both.
 """
 

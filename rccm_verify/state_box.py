@@ -118,7 +118,8 @@ def box_from_domain(domain: Any) -> StateBox:
 def box_states(xi: Tensor) -> Tensor:
     """Quadrotor states `x (B, 15) = (0, v, vec R)` at box points `xi (B, 6) = (v, rpy)`."""
     if xi.ndim != 2 or xi.shape[1] != 6:
-        raise InputError(f"box points must be (B, 6) = (v, roll, pitch, yaw), got {tuple(xi.shape)}")
+        raise InputError(
+            f"box points must be (B, 6) = (v, roll, pitch, yaw), got {tuple(xi.shape)}")
     R = from_euler(xi[:, 3:6]).reshape(-1, 9)
     return torch.cat([torch.zeros_like(xi[:, :3]), xi[:, :3], R], dim=1)
 

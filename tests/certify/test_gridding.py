@@ -93,6 +93,13 @@ def _built_c1_lambda_max(vz: torch.Tensor, lam: float = LAM) -> torch.Tensor:
     return torch.maximum(x_pp, top)
 
 
+def _condition(which: str, metric: DualMetric) -> Condition:
+    """C1 at LAM, or the metric bound 1/m_low = 10, on WIDE_BOX."""
+    if which == "c1":
+        return C1Condition(metric, Quadrotor(), LAM, WIDE_BOX)
+    return MetricCondition(metric, 0.1, WIDE_BOX)
+
+
 def _uniform(box: StateBox, n: int, seed: int) -> torch.Tensor:
     lo, hi = box.tensors()
     gen = torch.Generator().manual_seed(seed)
@@ -128,8 +135,7 @@ def test_metric_condition_equals_metric() -> None:
 @pytest.mark.parametrize("which", ["c1", "metric"])
 def test_global_lipschitz_exceeds_difference_quotients(which: str) -> None:
     metric = _random_metric(3)
-    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
-            else MetricCondition(metric, 0.1, WIDE_BOX))
+    cond = _condition(which, metric)
     a = _uniform(WIDE_BOX, 4000, 4)
     b = torch.cat([_uniform(WIDE_BOX, 2000, 5), a[2000:] + 1e-4 * torch.randn(2000, 6, dtype=DT)])
     diff = torch.linalg.matrix_norm(cond.matrix(a) - cond.matrix(b), ord=2)
@@ -200,8 +206,7 @@ def test_constant_metric_lipschitz_covers_e_perp_rotation() -> None:
 @pytest.mark.parametrize("which", ["c1", "metric"])
 def test_cell_bound_exceeds_observed_deviation(which: str) -> None:
     metric = _random_metric(4)
-    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
-            else MetricCondition(metric, 0.1, WIDE_BOX))
+    cond = _condition(which, metric)
     gen = torch.Generator().manual_seed(6)
     for h in (1e-3, 3e-2, 0.3):
         c = _uniform(WIDE_BOX, 20, 7)
@@ -242,8 +247,7 @@ def test_vertex_bound_covers_sampled_lambda_max(which: str) -> None:
     # error, never exceeds value + the vertex bound; small cells, where that bound is nearly tight
     # (its excess over the samples is at most ~30 % of the deviation-norm bound's at h = 1e-3).
     metric = _random_metric(7, (8, 8))
-    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
-            else MetricCondition(metric, 0.1, WIDE_BOX))
+    cond = _condition(which, metric)
     gen = torch.Generator().manual_seed(6)
     for h in (1e-3, 1e-2, 0.1):
         c = _uniform(WIDE_BOX, 30, 7)
@@ -316,8 +320,7 @@ def test_cell_bound_is_the_least_of_the_three(which: str) -> None:
     # On random-network cells the vertex bound is below the deviation-norm bound everywhere,
     # and the cell bound is the least of the three, never looser than the interval one.
     metric = _random_metric(4)
-    cond = (C1Condition(metric, Quadrotor(), LAM, WIDE_BOX) if which == "c1"
-            else MetricCondition(metric, 0.1, WIDE_BOX))
+    cond = _condition(which, metric)
     gen = torch.Generator().manual_seed(8)
     c = _uniform(WIDE_BOX, 60, 9)
     hw = torch.logspace(-3, -0.5, 60, dtype=DT)[:, None] * torch.rand(60, 6, generator=gen,

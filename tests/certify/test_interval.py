@@ -223,8 +223,9 @@ def test_interval_rejects_float32_and_bad_shapes() -> None:
 
 def test_lift_is_the_same_set_and_mixed_symbol_counts_combine_soundly() -> None:
     """`lift` moves the remainder into fresh symbols without changing the set (its box radius
-    is the same up to the rounding pads of summing K symbols); values with fewer symbols combine with lifted ones by
-    zero padding, and the results enclose members drawn with shared symbols."""
+    is the same up to the rounding pads of summing K symbols); values with fewer symbols
+    combine with lifted ones by zero padding, and the results enclose members drawn with
+    shared symbols."""
     gen = torch.Generator().manual_seed(21)
     c, h = torch.randn(6, 3, generator=gen, dtype=DT), torch.full((6, 3), 0.2, dtype=DT)
     x = iv.tanh(iv.Interval.cell(c, h))

@@ -17,7 +17,7 @@ from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices, violation_score
 from synthesis.model import build_model
 from synthesis.train import train
-from tests.synthesis.tiny import tiny_config
+from tests.synthesis.tiny import interrupted_then_resumed, tiny_config
 
 torch.set_num_threads(1)
 
@@ -140,14 +140,7 @@ def test_training_with_vertices_and_mining_resumes_bit_for_bit(tmp_path: Path) -
     cfg = _cfg(epochs=3, data={"vertex_fraction": 0.5}, mine={"pool": 96, "keep": 32, "steps": 1})
     straight = train(cfg, tmp_path / "straight", progress=False)
     assert all("mine" in rec for rec in straight.history[:2]) and "mine" not in straight.history[2]
-
-    def stop(epoch: int, step: int) -> None:
-        if (epoch, step) == (1, 1):
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False, on_step=stop)
-    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    resumed = interrupted_then_resumed(cfg, tmp_path / "cut", at=(1, 1))
     strip = lambda h: [{k: v for k, v in r.items() if k != "elapsed_s"} for r in h]  # noqa: E731
     assert strip(resumed.history) == strip(straight.history)
     state = torch.load(tmp_path / "cut" / "state.pt", weights_only=True)

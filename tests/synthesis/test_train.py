@@ -14,7 +14,7 @@ from synthesis.cli import main
 from synthesis.config import TrainConfig
 from synthesis.model import build_model
 from synthesis.train import make_datasets, stream_seed, train, validate
-from tests.synthesis.tiny import tiny_config
+from tests.synthesis.tiny import interrupted_then_resumed, tiny_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
 
@@ -257,18 +257,12 @@ def test_c1_box_term_trains_c1_on_gridding_box_states(tmp_path: Path) -> None:
     batch, _ = make_datasets(cfg)
     terms, _ = batch_loss(model, system, type(batch)(*(t[:64] for t in batch)), cfg, box_x=box_x)
     ref = 2.0 * lpd_exact(-c1_block(system, model.metric, box_x, cfg.rccm.lam), cfg.loss.margin)
-    assert float(terms.terms["C1_box"].detach()) == pytest.approx(float(ref.detach().mean()), rel=1e-6)
+    assert float(terms.terms["C1_box"].detach()) == pytest.approx(float(ref.detach().mean()),
+                                                                  rel=1e-6)
     straight = train(cfg, tmp_path / "straight", progress=False)
     assert "C1_box" in straight.history[0]["train"] and "C1_box" in straight.history[0]["val"]
     assert 0.0 <= straight.history[-1]["val_fraction"]["C1_box"] <= 1.0
-
-    def stop(epoch: int, step: int) -> None:
-        if (epoch, step) == (1, 1):
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False, on_step=stop)
-    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False)
+    resumed = interrupted_then_resumed(cfg, tmp_path / "cut", at=(1, 1))
     assert _without_times(resumed.history) == _without_times(straight.history)
     plain = train(_tiny(epochs=1), tmp_path / "plain", progress=False)
     assert "C1_box" not in plain.history[0]["train"]

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import pytest
+
 from synthesis.config import TrainConfig
+from synthesis.train import TrainResult, train
 
 
 def tiny_config(epochs: int = 2, **sections: dict) -> TrainConfig:
@@ -14,3 +19,15 @@ def tiny_config(epochs: int = 2, **sections: dict) -> TrainConfig:
     for key, value in sections.items():
         data[key] = {**data.get(key, {}), **value}
     return TrainConfig.from_dict(data)
+
+
+def interrupted_then_resumed(cfg: TrainConfig, folder: Path, at: tuple[int, int]) -> TrainResult:
+    """Train `cfg` into `folder`, Ctrl-C after step `at = (epoch, step)`, then resume to the end."""
+
+    def stop(epoch: int, step: int) -> None:
+        if (epoch, step) == at:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, folder, progress=False, on_step=stop)
+    return train(cfg, folder, resume=True, progress=False)

@@ -20,6 +20,7 @@ class CellStatus(enum.IntEnum):
     CERTIFIED = 0
     UNCERTIFIED = 1
     COUNTEREXAMPLE = 2
+    OUTSIDE_DOMAIN = 3
 
     @property
     def hint(self) -> str:
@@ -27,6 +28,8 @@ class CellStatus(enum.IntEnum):
             CellStatus.CERTIFIED: "the condition holds at every point of the cell (rigorous bound)",
             CellStatus.UNCERTIFIED: "bound too loose within the budget; neither proved nor refuted",
             CellStatus.COUNTEREXAMPLE: "the cell holds a point where the condition fails",
+            CellStatus.OUTSIDE_DOMAIN: "not certified, but proved to hold no state of the "
+                                       "domain, where the condition is not needed",
         }[self]
 
 
@@ -41,7 +44,8 @@ class StopReason(enum.Enum):
     @property
     def hint(self) -> str:
         return {
-            StopReason.COMPLETE: "every cell was certified or holds a counterexample",
+            StopReason.COMPLETE: "every cell was certified, holds a counterexample, or holds no "
+                                 "state of the domain",
             StopReason.TIME_BUDGET: "the time budget ran out; undecided cells remain",
             StopReason.MAX_CELLS: "the cell budget ran out; undecided cells remain",
             StopReason.INTERRUPTED: "stopped by Ctrl-C; partial result",
@@ -61,7 +65,10 @@ class GridResult:
     `interval_tighter_fraction`: share of cells where the local enclosure beat it. `stopped` says
     why the run ended; `cells_per_second` counts cell evaluations over the wall time. `unread`:
     the coordinates the condition does not depend on; they were not split, and every cell spans
-    their whole range."""
+    their whole range. `n_outside`, `outside_volume_fraction`: leaves proved free of the domain's
+    states (`certify.grid_outside`; only when gridding a domain), `outside_violated` how many of
+    them had a provable violation at the centre (not counterexamples: no domain state there),
+    `outside_slack` the test's `theta + rho_A` in rad (None: no test ran)."""
 
     condition: str
     threshold: float
@@ -93,6 +100,10 @@ class GridResult:
     cells_per_second: float
     stopped: StopReason
     unread: tuple[str, ...] = ()  # xi coordinates the condition does not depend on (not gridded)
+    n_outside: int = 0
+    outside_volume_fraction: float = 0.0
+    outside_violated: int = 0
+    outside_slack: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready numbers (no per-cell arrays; non-finite numbers become None);
@@ -102,7 +113,8 @@ class GridResult:
                 "n_counterexample", "n_evaluated", "bound_min", "bound_max", "lipschitz_min",
                 "lipschitz_max", "lipschitz_global", "interval_tighter_fraction",
                 "max_centre_value", "max_certified_upper", "elapsed_s", "cells_per_second",
-                "stopped")
+                "stopped", "n_outside", "outside_volume_fraction", "outside_violated",
+                "outside_slack")
         def finite(v: Any) -> Any:
             return None if isinstance(v, float) and not math.isfinite(v) else v
 

@@ -6,7 +6,9 @@ result types in `certify.grid_result`; this module runs the refinement. Cells wh
 not certify them and that hold no provable counterexample at the centre get one random probe
 (seeded) and are halved along their longest side in the `w`-norm; cells are processed breadth
 first in vectorized batches until every cell is decided or a budget (time, cells, Ctrl-C) runs
-out. Everything runs in float64 under `no_grad`.
+out. When the box is a domain's cover, a cell that does not certify and that
+`certify.grid_outside` proves free of the domain's states is not split further: the conditions
+are needed only there. Everything runs in float64 under `no_grad`.
 
 The public names of the gridding modules are re-exported here (`from certify.gridding import
 grid_c1, StateBox, ...`).
@@ -38,6 +40,7 @@ from certify.grid_box import (
     finite_number,
 )
 from certify.grid_conditions import C1Condition, Condition, MetricCondition
+from certify.grid_outside import OutsideTest
 from certify.grid_result import CellStatus, GridResult, StopReason
 from rccm_verify.errors import InputError
 
@@ -118,7 +121,7 @@ class _Tally:
         self.cex: list[tuple[Tensor, Tensor]] = []
         self.bounds: list[Tensor] = []
         self.lips: list[Tensor] = []
-        self.won = self.evaluated = 0
+        self.won = self.evaluated = self.outside_violated = 0
         self.certified_volume = 0.0
         self.max_upper = -math.inf
         self.max_value = -math.inf
@@ -128,19 +131,30 @@ class _Tally:
         share = torch.where(self.h_full > 0, h / self.h0, torch.ones_like(h))
         return torch.prod(share, dim=1)
 
+    def extent(self, h: Tensor) -> Tensor:
+        """Half-widths `(N, 6)` of what cells `h` stand for: the box's full one where inactive."""
+        return torch.where(self.active, h, self.h_full.expand_as(h))
+
     def leaf(self, c: Tensor, h: Tensor, status: Tensor, value: Tensor, bound: Tensor) -> None:
-        h = torch.where(self.active, h, self.h_full.expand_as(h))
+        h = self.extent(h)
         self.leaves.append((c, h, status.to(torch.int8), value, bound))
         self.certified_volume += float(self.volume(h[status == CellStatus.CERTIFIED]).sum())
 
 
-def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally,
-           gen: torch.Generator) -> tuple[Tensor, Tensor]:
-    """Evaluate one batch, record its leaves; return the cells to split further."""
+def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally, gen: torch.Generator,
+           outside: OutsideTest | None) -> tuple[Tensor, Tensor]:
+    """Evaluate one batch, record its leaves; return the cells to split further. Cells that do
+    not certify and that `outside` proves free of domain states are leaves `OUTSIDE_DOMAIN`
+    (a violation at their centre is only counted)."""
     value, err, bound, won, mats = cond.evaluate(c, h)
     ok = value + bound < cond.limits()[0]
     bad = cond.violated(c, value, err, mats)
-    rest = ~ok & ~bad
+    out = torch.zeros_like(ok)
+    if outside is not None and bool((~ok).any()):
+        out[~ok] = outside(c[~ok], tally.extent(h[~ok]))
+        tally.outside_violated += int((bad & out).sum())
+        bad &= ~out
+    rest = ~ok & ~bad & ~out
     probe = c[rest] + h[rest] * (2.0 * torch.rand(h[rest].shape, generator=gen, dtype=_DT) - 1.0)
     p_value, p_err, p_mats = cond.values(probe)
     p_bad = torch.zeros_like(bad)
@@ -149,6 +163,7 @@ def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally,
     status = torch.full_like(value, float(CellStatus.UNCERTIFIED))
     status[ok] = float(CellStatus.CERTIFIED)
     status[bad | p_bad] = float(CellStatus.COUNTEREXAMPLE)
+    status[out] = float(CellStatus.OUTSIDE_DOMAIN)
     keep = ~split
     tally.leaf(c[keep], h[keep], status[keep], value[keep], bound[keep])
     tally.cex += [(c[bad], value[bad]), (probe[p_bad[rest]], p_value[p_bad[rest]])]
@@ -166,7 +181,8 @@ def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally,
 
 
 def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
-            batch_cells: int, progress: bool, domain: Any = None) -> GridResult:
+            batch_cells: int, progress: bool, domain: Any = None,
+            drop_outside: bool = True) -> GridResult:
     """Breadth-first adaptive refinement of the box within the budget (see module docstring)."""
     time_budget_s = finite_number(time_budget_s, "time_budget_s")
     for name, value, least in (("max_cells", max_cells, 1), ("batch_cells", batch_cells, 1),
@@ -180,6 +196,7 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     h0 = (hi - lo) / 2
     pending: deque = deque([(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])])
     tally, gen = _Tally(h0, active), torch.Generator().manual_seed(seed)
+    outside = OutsideTest.from_domain(domain) if domain is not None and drop_outside else None
     start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=f"grid {cond.name}",
                                              disable=not progress, leave=False) as bar:
@@ -194,7 +211,7 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
                 break
             c, h = _take(pending, min(batch_cells, max_cells - tally.evaluated))
             try:
-                children = _split(*_batch(cond, c, h, tally, gen))
+                children = _split(*_batch(cond, c, h, tally, gen, outside))
             except KeyboardInterrupt:  # no handler (not the main thread): keep the batch pending
                 pending.appendleft((c, h))
                 stopped = StopReason.INTERRUPTED
@@ -206,7 +223,8 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     for c, h in pending:
         nan = torch.full((len(c),), math.nan, dtype=_DT)
         tally.leaf(c, h, torch.full((len(c),), int(CellStatus.UNCERTIFIED)), nan, nan)
-    result = _result(cond, box, tally, time.perf_counter() - start, stopped)
+    result = _result(cond, box, tally, time.perf_counter() - start, stopped,
+                     None if outside is None else outside.slack)
     if domain is None:
         return result
     inside = domain_witness(domain, result.counterexample_states, gen)
@@ -214,7 +232,7 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
 
 
 def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
-            stopped: StopReason) -> GridResult:
+            stopped: StopReason, outside_slack: float | None) -> GridResult:
     c, h, status, value, bound = (torch.cat(parts) for parts in zip(*tally.leaves))
     cex_xi = torch.cat([p for p, _ in tally.cex]) if tally.cex else torch.zeros(0, 6, dtype=_DT)
     cex_val = torch.cat([v for _, v in tally.cex]) if tally.cex else torch.zeros(0, dtype=_DT)
@@ -223,11 +241,11 @@ def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
     bounds, lips = torch.cat(tally.bounds), torch.cat(tally.lips)
     stat = lambda t, f: float(f(t)) if t.numel() else math.nan  # noqa: E731
     count = lambda s: int((status == s).sum())  # noqa: E731
+    share = lambda s: float(tally.volume(h[status == s]).sum())  # noqa: E731
     return GridResult(
         condition=cond.name, threshold=cond.threshold, box=box,
         certified_volume_fraction=tally.certified_volume,
-        counterexample_volume_fraction=float(
-            tally.volume(h[status == CellStatus.COUNTEREXAMPLE]).sum()),
+        counterexample_volume_fraction=share(CellStatus.COUNTEREXAMPLE),
         n_certified=count(CellStatus.CERTIFIED), n_uncertified=count(CellStatus.UNCERTIFIED),
         n_counterexample=count(CellStatus.COUNTEREXAMPLE), n_evaluated=tally.evaluated,
         bound_min=stat(bounds, torch.min), bound_max=stat(bounds, torch.max),
@@ -240,6 +258,9 @@ def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
         counterexample_in_domain=None, elapsed_s=elapsed,
         cells_per_second=tally.evaluated / max(elapsed, 1e-9), stopped=stopped,
         unread=tuple(n for n, a in zip(XI_NAMES, cond.active) if not a),
+        n_outside=count(CellStatus.OUTSIDE_DOMAIN),
+        outside_volume_fraction=share(CellStatus.OUTSIDE_DOMAIN),
+        outside_violated=tally.outside_violated, outside_slack=outside_slack,
     )
 
 
@@ -250,28 +271,30 @@ def _as_box(box: Any) -> tuple[StateBox, Any]:
 
 def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: float = 600.0,
             max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
-            progress: bool = True) -> GridResult:
+            progress: bool = True, drop_outside: bool = True) -> GridResult:
     """Certify `C1 < 0` on the whole `box` (`StateBox` or `QuadrotorDomain`) for the quadrotor.
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
     decided, after `time_budget_s`, after `max_cells` cell evaluations, or at Ctrl-C (partial
     result, `stopped` says which). `seed` drives the random probes of failing cells (and the
-    domain-membership witnesses of counterexamples when `box` is a domain).
+    domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
+    domain and `drop_outside`, cells proved free of its states (`certify.grid_outside`) that do
+    not certify become `OUTSIDE_DOMAIN` leaves instead of being split.
     """
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = C1Condition(metric, system, lam, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain)
+                       domain, drop_outside)
 
 
 def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: float = 600.0,
                       max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
-                      progress: bool = True) -> GridResult:
+                      progress: bool = True, drop_outside: bool = True) -> GridResult:
     """Certify `lambda_max(W) <= 1/m_low` on the whole `box` (the lower bound `W >= I/m_up`
     holds by construction). Options as in `grid_c1`."""
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = MetricCondition(metric, m_low, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain)
+                       domain, drop_outside)

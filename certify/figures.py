@@ -286,7 +286,8 @@ FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
     ("grid_coverage", "Gridding coverage of C1",
      "2-D projections over pairs of the grid coordinates that C1 reads (unread ones are not "
      "split: every cell spans them): colour is the certified share of the cell volume above "
-     "each pixel (green all certified, amber none); red marks pixels with a counterexample "
+     "each pixel (green all certified, amber none), leaving out cells proved to hold no state "
+     "of the domain (white where only those lie); red marks pixels with a counterexample "
      "cell above them.", grid_coverage),
     ("tube", "Certified tube",
      "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.", tube),

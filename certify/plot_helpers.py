@@ -129,10 +129,14 @@ def coverage_image(lo: np.ndarray, hi: np.ndarray, weight: np.ndarray, status: n
                    extent: tuple[float, float, float, float],
                    shape: tuple[int, int] = (96, 96)) -> tuple[np.ndarray, np.ndarray]:
     """Projection of cells onto two coordinates. `lo, hi (C, 2)`: the cells' corners in them
-    (x, y); `weight (C,)`: each cell's volume in the other coordinates; `status (C,)` 0/1/2.
-    Returns `certified (H, W)`: the certified share of the cell volume above each pixel (NaN
-    where no cell lies), and `counterexample (H, W) bool`: a counterexample cell lies above it.
-    Row 0 is `y0` of `extent = (x0, x1, y0, y1)`."""
+    (x, y); `weight (C,)`: each cell's volume in the other coordinates; `status (C,)`
+    `CellStatus` values (0 certified, 1 uncertified, 2 counterexample, 3 outside the domain's
+    states). Cells outside the domain's states are left out: `certified (H, W)` is the
+    certified share of the other cells' volume above each pixel (NaN where none lies), and
+    `counterexample (H, W) bool`: a counterexample cell lies above it. Row 0 is `y0` of
+    `extent = (x0, x1, y0, y1)`."""
+    needed = status != 3
+    lo, hi, weight, status = lo[needed], hi[needed], weight[needed], status[needed]
     start, stop = _pixel_ranges(lo, hi, extent, shape)
     total = _paint(start, stop, weight, shape)
     ok = status == 0

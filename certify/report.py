@@ -140,15 +140,22 @@ def _row(name: str, kind: CheckKind, checked: Iterable[tuple[Any, str]],
 
 def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
     cells = _get(grid, "cells") or {}
-    stopped = _get(grid, "stopped")
+    stopped, outside = _get(grid, "stopped"), cells.get("outside")
+    kinds = [("certified", "certified"), ("uncertified", "uncertified"),
+             ("counterexample", "counterexample cells")]
+    if outside is not None:
+        kinds.append(("outside", "outside the domain's states"))
+    excluded = "" if outside is None else (
+        f"; {fmt(_get(grid, 'outside_volume_fraction'), 'pct')} of the volume is in cells proved "
+        f"to hold no state of the domain (not split further; "
+        f"{fmt(_get(grid, 'outside_violated'), 'count')} of them violate at the centre)")
     return _row(name, CheckKind.WORST_CASE_OVER_CELLS,
-                [(cells.get(k), f"{k} cells" if k == "counterexample" else k)
-                 for k in ("certified", "uncertified", "counterexample")],
+                [(cells.get(k), label) for k, label in kinds],
                 _get(grid, "certified_volume_fraction"),
                 [("counterexamples", _get(grid, "counterexamples"), "count")],
                 note=f"satisfied = certified share of the box volume; cell bound from "
                      f"{fmt(_get(grid, 'bound', 'tightest'), 'sci')} to "
-                     f"{fmt(_get(grid, 'bound', 'loosest'), 'sci')}"
+                     f"{fmt(_get(grid, 'bound', 'loosest'), 'sci')}" + excluded
                      + ("" if stopped is None else f"; refinement stopped: {stopped}"),
                 join=" + ")
 

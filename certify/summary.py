@@ -64,8 +64,11 @@ def format_summary(cert: dict[str, Any]) -> str:
     for key, label in (("c1_grid", "C1 gridding"), ("metric_grid", "metric gridding")):
         if cert.get(key):
             gr = cert[key]
+            outside = gr.get("outside_volume_fraction")
             rows.append((label, f"{_pct(gr['certified_volume_fraction'])} of the volume, "
-                                f"{gr['counterexamples']} counterexamples"))
+                                f"{gr['counterexamples']} counterexamples"
+                                + ("" if not outside else
+                                   f", {_pct(outside)} proved outside the domain's states")))
     if cert.get("tube"):
         t = cert["tube"]
         rows.append(("tube: beta, radius alpha* wbar", f"{_num(t['default']['beta'])}, "

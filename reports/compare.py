@@ -34,7 +34,9 @@ def _grid(grid: dict) -> str:
         return "n/a"
     cex, inside = grid.get("counterexamples"), grid.get("counterexamples_in_domain")
     where = "" if inside is None else f", {inside} in domain"
-    return f"{_pct(grid.get('certified_volume_fraction'))} ({cex} cex cells{where})"
+    outside = grid.get("outside_volume_fraction")
+    rest = "" if not outside else f"; {_pct(outside)} proved outside the domain's states"
+    return f"{_pct(grid.get('certified_volume_fraction'))} ({cex} cex cells{where}{rest})"
 
 
 def row(name: str, label: str) -> str | None:

@@ -131,6 +131,19 @@ def test_numbers_formatted_with_stated_precision() -> None:
         assert "1.2345678" not in text and "0.000123456" not in text  # no raw floats leak
 
 
+def test_grid_row_reports_cells_outside_the_domain() -> None:
+    data, _ = make_certificate(CERTIFIED)
+    md, _ = render_documents(data, _note_only_figures())
+    assert "outside the domain's states" not in md  # a box, not a domain: no such cells
+    data["c1_grid"]["cells"]["outside"] = 1234
+    data["c1_grid"].update(outside_volume_fraction=0.0421, outside_violated=56)
+    md, html = render_documents(data, _note_only_figures())
+    for text in (md, html_lib.unescape(html)):
+        assert "1,234 outside the domain's states" in text
+        assert ("4.210 % of the volume is in cells proved to hold no state of the domain "
+                "(not split further; 56 of them violate at the centre)") in text
+
+
 def test_user_text_is_escaped_in_both_documents() -> None:
     data, _ = make_certificate(CERTIFIED)
     data["checkpoint"]["name"] = "<script>alert(1)</script>"
@@ -353,7 +366,7 @@ def test_coverage_image_matches_a_brute_force_projection() -> None:
     so overlap and centre membership agree exactly; 1e-12 covers summation order)."""
     rng = np.random.default_rng(3)
     cells = _dyadic_partition(rng, dim=4, splits=60)
-    status = rng.choice(3, size=len(cells), p=(0.7, 0.25, 0.05))
+    status = rng.choice(4, size=len(cells), p=(0.6, 0.25, 0.05, 0.1))  # 3: outside the domain
     lo, hi = cells[:, 0], cells[:, 1]
     share, counter = coverage_image(lo[:, :2], hi[:, :2], np.prod(hi[:, 2:] - lo[:, 2:], 1),
                                     status, (0.0, 1.0, 0.0, 1.0), shape=(32, 32))
@@ -363,7 +376,12 @@ def test_coverage_image_matches_a_brute_force_projection() -> None:
             above = (lo[:, 0] < x) & (x < hi[:, 0]) & (lo[:, 1] < y) & (y < hi[:, 1])
             volume = np.prod(hi[above, 2:] - lo[above, 2:], axis=1)
             assert volume.sum() == pytest.approx(1.0, abs=1e-12)  # a partition: full column
-            assert share[r, c] == pytest.approx(volume[status[above] == 0].sum(), abs=1e-12)
+            needed = volume[status[above] != 3].sum()  # cells outside the domain are left out
+            if needed == 0:
+                assert np.isnan(share[r, c])
+            else:
+                assert share[r, c] == pytest.approx(volume[status[above] == 0].sum() / needed,
+                                                    abs=1e-12)
             assert counter[r, c] == (status[above] == 2).any()
 
 

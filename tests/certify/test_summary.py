@@ -30,3 +30,11 @@ def test_summary_never_rounds_an_incomplete_gridding_to_100_percent() -> None:
     assert _row(format_summary(cert), "C1 gridding").startswith("> 99.999 % of the volume")
     cert["c1_grid"]["certified_volume_fraction"] = 1.0
     assert _row(format_summary(cert), "C1 gridding").startswith("100.000 % of the volume")
+
+
+def test_summary_states_the_share_proved_outside_the_domain() -> None:
+    cert = make_certificate()[0]
+    assert "outside" not in _row(format_summary(cert), "C1 gridding")  # no test ran: silent
+    cert["c1_grid"]["outside_volume_fraction"] = 0.123456
+    assert _row(format_summary(cert), "C1 gridding").endswith(
+        "12.346 % proved outside the domain's states")

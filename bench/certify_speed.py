@@ -2,11 +2,12 @@
 
 - points per second of steps 3-4: block assembly at sampled points plus the closed-form gain;
 - the cutting-plane SDP time at N = 10^5 points;
-- gridding cells per second (C1 over the state box, fixed short budget).
+- gridding cells per second (C1 over the state box, fixed short budget);
+- cells per second of the outside-the-domain test (`certify.grid_outside`) on random cells.
 
 Usage: `python bench/certify_speed.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
 the shipped `checkpoints/quadrotor_rccm.pt`. The last line is one JSON object
-`{"points_per_s": ..., "sdp_s_at_1e5": ..., "cells_per_s": ...}`.
+`{"points_per_s": ..., "sdp_s_at_1e5": ..., "cells_per_s": ..., "outside_cells_per_s": ...}`.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import torch
 
 from certify.evaluate import evaluate_points
 from certify.gain import closed_form_gain
+from certify.grid_outside import OutsideTest
 from certify.gridding import box_from_domain, grid_c1
 from certify.sdp import scaling_sdp
 from rccm_verify.checkpoint import load_checkpoint
@@ -53,14 +55,29 @@ def main() -> None:
     print(f"cutting-plane SDP on {int(ok.sum())} points: {t_sdp:.1f} s, alpha = {sdp.alpha:.6g} "
           f"({sdp.status.value}, {sdp.iterations} iterations, {len(sdp.active)} active)")
 
-    grid = grid_c1(ckpt.metric, ckpt.system, ckpt.lam, box_from_domain(ckpt.domain),
+    grid = grid_c1(ckpt.metric, ckpt.system, ckpt.lam, ckpt.domain,
                    time_budget_s=args.grid_seconds, progress=False)
     print(f"C1 gridding: {grid.n_evaluated} cells in {grid.elapsed_s:.1f} s "
           f"({grid.cells_per_second:.0f} cells/s), certified volume "
-          f"{100 * grid.certified_volume_fraction:.2f} %")
+          f"{100 * grid.certified_volume_fraction:.2f} %, outside the domain's states "
+          f"{100 * grid.outside_volume_fraction:.2f} %")
+
+    box, n_cells = box_from_domain(ckpt.domain), 200_000
+    lo, hi = box.tensors()
+    gen = torch.Generator().manual_seed(2)
+    centres = lo + (hi - lo) * torch.rand(n_cells, 6, generator=gen, dtype=torch.float64)
+    half = (hi - lo) / 64 * torch.rand(n_cells, 1, generator=gen, dtype=torch.float64)
+    t0 = time.perf_counter()
+    test = OutsideTest.from_domain(ckpt.domain)
+    outside = test(centres, half)
+    t_out = time.perf_counter() - t0
+    print(f"outside test: {n_cells} cells in {t_out:.2f} s ({n_cells / t_out:.0f} cells/s, "
+          f"{len(test.ref_rotations)} grid rotations), {100 * float(outside.double().mean()):.1f} "
+          f"% outside")
     scale = 1e5 / args.points
     print(json.dumps({"points_per_s": args.points / t_points, "sdp_s_at_1e5": t_sdp * scale,
-                      "cells_per_s": grid.cells_per_second}))
+                      "cells_per_s": grid.cells_per_second,
+                      "outside_cells_per_s": n_cells / t_out}))
 
 
 if __name__ == "__main__":

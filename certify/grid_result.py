@@ -28,8 +28,9 @@ class CellStatus(enum.IntEnum):
             CellStatus.CERTIFIED: "the condition holds at every point of the cell (rigorous bound)",
             CellStatus.UNCERTIFIED: "bound too loose within the budget; neither proved nor refuted",
             CellStatus.COUNTEREXAMPLE: "the cell holds a point where the condition fails",
-            CellStatus.OUTSIDE_DOMAIN: "not certified, but proved to hold no state of the "
-                                       "domain, where the condition is not needed",
+            CellStatus.OUTSIDE_DOMAIN: "not certified (violated or undecided), but proved to "
+                                       "hold no state of the domain, where the condition is "
+                                       "not needed",
         }[self]
 
 
@@ -66,8 +67,9 @@ class GridResult:
     why the run ended; `cells_per_second` counts cell evaluations over the wall time. `unread`:
     the coordinates the condition does not depend on; they were not split, and every cell spans
     their whole range. `n_outside`, `outside_volume_fraction`: leaves proved free of the domain's
-    states (`certify.grid_outside`; only when gridding a domain), `outside_violated` how many of
-    them had a provable violation at the centre (not counterexamples: no domain state there),
+    states and not certified (`certify.grid_outside`; only when gridding a domain),
+    `outside_violated` how many of them hold a provable violation (not counterexamples: no
+    domain state there),
     `outside_slack` the test's `theta + rho_A` in rad (None: no test ran)."""
 
     condition: str

@@ -6,9 +6,11 @@ result types in `certify.grid_result`; this module runs the refinement. Cells wh
 not certify them and that hold no provable counterexample at the centre get one random probe
 (seeded) and are halved along their longest side in the `w`-norm; cells are processed breadth
 first in vectorized batches until every cell is decided or a budget (time, cells, Ctrl-C) runs
-out. When the box is a domain's cover, a cell that does not certify and that
-`certify.grid_outside` proves free of the domain's states is not split further: the conditions
-are needed only there. Everything runs in float64 under `no_grad`.
+out. When the box is a domain's cover, `certify.grid_outside` asks of each cell that does not
+certify whether it is free of the domain's states, where the conditions are not needed: such
+cells are refined only after every other cell is decided, a violation found in one is counted
+(`outside_violated`) but is no counterexample, and one left undecided is `OUTSIDE_DOMAIN`, not
+`UNCERTIFIED`. Everything runs in float64 under `no_grad`.
 
 The public names of the gridding modules are re-exported here (`from certify.gridding import
 grid_c1, StateBox, ...`).
@@ -94,8 +96,9 @@ def _take(pending: deque, k: int) -> tuple[Tensor, Tensor]:
     return torch.cat(cs), torch.cat(hs)
 
 
-def _split(c: Tensor, h: Tensor) -> tuple[Tensor, Tensor]:
-    """Halve each cell along its longest `w`-scaled side: `2N` children."""
+def _split(c: Tensor, h: Tensor, out: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Halve each cell along its longest `w`-scaled side: `2N` children (a child of a cell
+    without domain states, `out`, has none either)."""
     dim = (h * torch.tensor(XI_WEIGHTS, dtype=_DT)).argmax(dim=1)
     rows = torch.arange(len(c))
     h = h.clone()
@@ -103,7 +106,7 @@ def _split(c: Tensor, h: Tensor) -> tuple[Tensor, Tensor]:
     left, right = c.clone(), c.clone()
     left[rows, dim] -= h[rows, dim]
     right[rows, dim] += h[rows, dim]
-    return torch.cat([left, right]), torch.cat([h, h])
+    return torch.cat([left, right]), torch.cat([h, h]), torch.cat([out, out])
 
 
 class _Tally:
@@ -141,32 +144,45 @@ class _Tally:
         self.certified_volume += float(self.volume(h[status == CellStatus.CERTIFIED]).sum())
 
 
-def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally, gen: torch.Generator,
-           outside: OutsideTest | None) -> tuple[Tensor, Tensor]:
-    """Evaluate one batch, record its leaves; return the cells to split further. Cells that do
-    not certify and that `outside` proves free of domain states are leaves `OUTSIDE_DOMAIN`
-    (a violation at their centre is only counted)."""
+def _batch(cond: Condition, c: Tensor, h: Tensor, known_out: Tensor, tally: _Tally,
+           gen: torch.Generator, outside: OutsideTest | None) -> tuple[Tensor, Tensor, Tensor]:
+    """Evaluate one batch, record its leaves; return the cells to split further and whether
+    each is proved free of domain states (`known_out (N,)`: proved for the parent already,
+    else `outside` is asked about every cell that does not certify).
+
+    A violation (at the centre, or else at one random probe) makes a counterexample leaf,
+    except where `outside` proves it irrelevant: in a cell free of domain states the cell is an
+    `OUTSIDE_DOMAIN` leaf; at a point free of them in another cell the cell is split further.
+    Both are counted in `tally.outside_violated`, neither is a counterexample."""
     value, err, bound, won, mats = cond.evaluate(c, h)
     ok = value + bound < cond.limits()[0]
     bad = cond.violated(c, value, err, mats)
-    out = torch.zeros_like(ok)
-    if outside is not None and bool((~ok).any()):
-        out[~ok] = outside(c[~ok], tally.extent(h[~ok]))
-        tally.outside_violated += int((bad & out).sum())
-        bad &= ~out
-    rest = ~ok & ~bad & ~out
-    probe = c[rest] + h[rest] * (2.0 * torch.rand(h[rest].shape, generator=gen, dtype=_DT) - 1.0)
-    p_value, p_err, p_mats = cond.values(probe)
-    p_bad = torch.zeros_like(bad)
-    p_bad[rest] = cond.violated(probe, p_value, p_err, p_mats)
-    split = rest & ~p_bad & ((h * torch.tensor(XI_WEIGHTS, dtype=_DT)).amax(dim=1) > 0)
+    rest = ~ok & ~bad
+    point, point_value = c.clone(), value.clone()  # the violating point of each cell
+    point[rest] = c[rest] + h[rest] * (
+        2.0 * torch.rand(h[rest].shape, generator=gen, dtype=_DT) - 1.0)
+    p_value, p_err, p_mats = cond.values(point[rest])
+    point_value[rest] = p_value
+    hit = bad.clone()
+    hit[rest] = cond.violated(point[rest], p_value, p_err, p_mats)
+    out, irrelevant = known_out.clone(), torch.zeros_like(ok)
+    if outside is not None:
+        ask = ~ok & ~known_out
+        if bool(ask.any()):
+            out[ask] = outside(c[ask], tally.extent(h[ask]))
+        ask = hit & ~out
+        if bool(ask.any()):
+            irrelevant[ask] = outside(point[ask], tally.extent(torch.zeros_like(h[ask])))
+    cex = hit & ~out & ~irrelevant
+    split = ~ok & ~cex & ~(hit & out) & ((h * torch.tensor(XI_WEIGHTS, dtype=_DT)).amax(dim=1) > 0)
     status = torch.full_like(value, float(CellStatus.UNCERTIFIED))
     status[ok] = float(CellStatus.CERTIFIED)
-    status[bad | p_bad] = float(CellStatus.COUNTEREXAMPLE)
-    status[out] = float(CellStatus.OUTSIDE_DOMAIN)
+    status[cex] = float(CellStatus.COUNTEREXAMPLE)
+    status[~ok & ~cex & out] = float(CellStatus.OUTSIDE_DOMAIN)
     keep = ~split
     tally.leaf(c[keep], h[keep], status[keep], value[keep], bound[keep])
-    tally.cex += [(c[bad], value[bad]), (probe[p_bad[rest]], p_value[p_bad[rest]])]
+    tally.outside_violated += int((hit & (out | irrelevant)).sum())
+    tally.cex.append((point[cex], point_value[cex]))
     finite = torch.isfinite(bound)
     rho = torch.linalg.vector_norm(h * torch.tensor(XI_WEIGHTS, dtype=_DT), dim=1)
     tally.bounds.append(bound[finite])
@@ -177,7 +193,7 @@ def _batch(cond: Condition, c: Tensor, h: Tensor, tally: _Tally, gen: torch.Gene
         tally.max_upper = max(tally.max_upper, float((value + bound)[ok].max()))
     if bool(torch.isfinite(value).any()):
         tally.max_value = max(tally.max_value, float(value[torch.isfinite(value)].max()))
-    return c[split], h[split]
+    return c[split], h[split], out[split]
 
 
 def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
@@ -194,13 +210,15 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     lo, hi = box.tensors()
     active = torch.tensor(cond.active, dtype=torch.bool)
     h0 = (hi - lo) / 2
+    # Cells that may hold domain states first; cells proved free of them only after those.
     pending: deque = deque([(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])])
+    pending_out: deque = deque()
     tally, gen = _Tally(h0, active), torch.Generator().manual_seed(seed)
     outside = OutsideTest.from_domain(domain) if domain is not None and drop_outside else None
     start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=f"grid {cond.name}",
                                              disable=not progress, leave=False) as bar:
-        while pending:
+        while pending or pending_out:
             if interrupted():
                 stopped = StopReason.INTERRUPTED
             elif time.perf_counter() - start >= time_budget_s:
@@ -209,26 +227,41 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
                 stopped = StopReason.MAX_CELLS
             if stopped is not StopReason.COMPLETE:
                 break
-            c, h = _take(pending, min(batch_cells, max_cells - tally.evaluated))
+            queue = pending if pending else pending_out
+            c, h = _take(queue, min(batch_cells, max_cells - tally.evaluated))
+            known = torch.full((len(c),), queue is pending_out, dtype=torch.bool)
             try:
-                children = _split(*_batch(cond, c, h, tally, gen, outside))
+                c2, h2, out2 = _split(*_batch(cond, c, h, known, tally, gen, outside))
             except KeyboardInterrupt:  # no handler (not the main thread): keep the batch pending
-                pending.appendleft((c, h))
+                queue.appendleft((c, h))
                 stopped = StopReason.INTERRUPTED
                 break
-            if len(children[0]):
-                pending.append(children)
+            for target, rows in ((pending, ~out2), (pending_out, out2)):
+                if bool(rows.any()):
+                    target.append((c2[rows], h2[rows]))
             bar.update(len(c))
             bar.set_postfix(certified=f"{tally.certified_volume:.4f}")
-    for c, h in pending:
-        nan = torch.full((len(c),), math.nan, dtype=_DT)
-        tally.leaf(c, h, torch.full((len(c),), int(CellStatus.UNCERTIFIED)), nan, nan)
+    _leave_pending(tally, pending, pending_out, outside)
     result = _result(cond, box, tally, time.perf_counter() - start, stopped,
                      None if outside is None else outside.slack)
     if domain is None:
         return result
     inside = domain_witness(domain, result.counterexample_states, gen)
     return dataclasses.replace(result, counterexample_in_domain=inside)
+
+
+def _leave_pending(tally: _Tally, pending: deque, pending_out: deque,
+                   outside: OutsideTest | None) -> None:
+    """Record the cells left when the budget ran out: `OUTSIDE_DOMAIN` where proved free of
+    domain states, `UNCERTIFIED` otherwise (NaN value and bound: never evaluated)."""
+    for queue, known in ((pending, False), (pending_out, True)):
+        for c, h in queue:
+            out = torch.full((len(c),), known, dtype=torch.bool)
+            if not known and outside is not None:
+                out = outside(c, tally.extent(h))
+            status = torch.where(out, int(CellStatus.OUTSIDE_DOMAIN), int(CellStatus.UNCERTIFIED))
+            nan = torch.full((len(c),), math.nan, dtype=_DT)
+            tally.leaf(c, h, status, nan, nan)
 
 
 def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
@@ -278,8 +311,8 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     decided, after `time_budget_s`, after `max_cells` cell evaluations, or at Ctrl-C (partial
     result, `stopped` says which). `seed` drives the random probes of failing cells (and the
     domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
-    domain and `drop_outside`, cells proved free of its states (`certify.grid_outside`) that do
-    not certify become `OUTSIDE_DOMAIN` leaves instead of being split.
+    domain and `drop_outside`, cells proved free of its states (`certify.grid_outside`) come
+    last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN` leaf.
     """
     with torch.no_grad():
         state_box, domain = _as_box(box)

@@ -146,9 +146,9 @@ def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
     if outside is not None:
         kinds.append(("outside", "outside the domain's states"))
     excluded = "" if outside is None else (
-        f"; {fmt(_get(grid, 'outside_volume_fraction'), 'pct')} of the volume is in cells proved "
-        f"to hold no state of the domain (not split further; "
-        f"{fmt(_get(grid, 'outside_violated'), 'count')} of them violate at the centre)")
+        f"; {fmt(_get(grid, 'outside_volume_fraction'), 'pct')} of the volume is in cells not "
+        f"certified but proved to hold no state of the domain "
+        f"({fmt(_get(grid, 'outside_violated'), 'count')} of them hold a violation)")
     return _row(name, CheckKind.WORST_CASE_OVER_CELLS,
                 [(cells.get(k), label) for k, label in kinds],
                 _get(grid, "certified_volume_fraction"),

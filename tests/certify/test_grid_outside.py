@@ -164,7 +164,7 @@ class _Undecided:
         return (xi[:, 3:6].abs() > self.corner).all(dim=1)
 
 
-def test_refinement_drops_only_cells_without_domain_states() -> None:
+def test_refinement_marks_only_cells_without_domain_states() -> None:
     domain = DOMAINS[0]
     box = box_from_domain(domain)
     # The cover box reaches roll 1.05, pitch 0.66, yaw 0.75; violations only in its far corners.
@@ -206,10 +206,39 @@ def test_violation_in_a_dropped_cell_is_counted_not_reported() -> None:
     corner = torch.cat([torch.zeros(3, dtype=DT), hi[3:] - 0.01])  # violating, far outside
     c = torch.stack([corner, torch.zeros(6, dtype=DT)])
     h = torch.tensor([[0.0] * 3 + [0.01] * 3] * 2, dtype=DT)
-    rest_c, _ = _batch(cond, c, h, tally, torch.Generator().manual_seed(0),
-                       OutsideTest.from_domain(domain))
+    known = torch.zeros(2, dtype=torch.bool)
+    rest_c, _, rest_out = _batch(cond, c, h, known, tally, torch.Generator().manual_seed(0),
+                                 OutsideTest.from_domain(domain))
     assert tally.outside_violated == 1
     assert sum(len(v) for _, v in tally.cex) == 0  # no counterexample recorded
     status = tally.leaves[0][2]
     assert status.tolist() == [int(CellStatus.OUTSIDE_DOMAIN)]  # the centre cell is split
-    assert torch.equal(rest_c, torch.zeros(1, 6, dtype=DT))
+    assert torch.equal(rest_c, torch.zeros(1, 6, dtype=DT)) and rest_out.tolist() == [False]
+    # Known to be outside (the parent was): not asked again, violation counted the same way.
+    tally = _Tally(h0, torch.tensor(cond.active))
+    _batch(cond, c[:1], h[:1], torch.ones(1, dtype=torch.bool), tally,
+           torch.Generator().manual_seed(0), None)
+    assert tally.outside_violated == 1 and sum(len(v) for _, v in tally.cex) == 0
+
+
+def test_violation_at_a_point_outside_the_domain_splits_its_cell() -> None:
+    # A cell reaching into the domain whose centre (far corner) violates: the point is provably
+    # free of domain states, so the cell is refined instead of becoming a counterexample.
+    domain = DOMAINS[0]
+    box = box_from_domain(domain)
+    cond = _Undecided(corner=(1.0, 0.62, 0.7))
+    lo, hi = box.tensors()
+    tally = _Tally((hi - lo) / 2, torch.tensor(cond.active))
+    c = torch.cat([torch.zeros(3, dtype=DT), hi[3:] - 0.01])[None]
+    h = torch.tensor([[0.0, 0.0, 0.0, 0.5, 0.3, 0.35]], dtype=DT)
+    test = OutsideTest.from_domain(domain)
+    assert test(c, tally.extent(h)).tolist() == [False]  # the cell itself may hold domain states
+    split_c, _, split_out = _batch(cond, c, h, torch.zeros(1, dtype=torch.bool), tally,
+                                   torch.Generator().manual_seed(0), test)
+    assert torch.equal(split_c, c) and split_out.tolist() == [False]
+    assert tally.outside_violated == 1 and sum(len(v) for _, v in tally.cex) == 0
+    # Without the test the same cell is a counterexample.
+    tally = _Tally((hi - lo) / 2, torch.tensor(cond.active))
+    split_c, _, _ = _batch(cond, c, h, torch.zeros(1, dtype=torch.bool), tally,
+                           torch.Generator().manual_seed(0), None)
+    assert len(split_c) == 0 and tally.leaves[0][2].tolist() == [int(CellStatus.COUNTEREXAMPLE)]

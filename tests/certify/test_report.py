@@ -140,8 +140,8 @@ def test_grid_row_reports_cells_outside_the_domain() -> None:
     md, html = render_documents(data, _note_only_figures())
     for text in (md, html_lib.unescape(html)):
         assert "1,234 outside the domain's states" in text
-        assert ("4.210 % of the volume is in cells proved to hold no state of the domain "
-                "(not split further; 56 of them violate at the centre)") in text
+        assert ("4.210 % of the volume is in cells not certified but proved to hold no state "
+                "of the domain (56 of them hold a violation)") in text
 
 
 def test_user_text_is_escaped_in_both_documents() -> None:

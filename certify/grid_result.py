@@ -68,8 +68,8 @@ class GridResult:
     the coordinates the condition does not depend on; they were not split, and every cell spans
     their whole range. `n_outside`, `outside_volume_fraction`: leaves proved free of the domain's
     states and not certified (`certify.grid_outside`; only when gridding a domain),
-    `outside_violated` how many of them hold a provable violation (not counterexamples: no
-    domain state there),
+    `outside_violated` how many violations were found at points proved free of them (in those
+    cells, or in cells then split further; not counterexamples),
     `outside_slack` the test's `theta + rho_A` in rad (None: no test ran)."""
 
     condition: str

@@ -147,8 +147,11 @@ def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
         kinds.append(("outside", "outside the domain's states"))
     excluded = "" if outside is None else (
         f"; {fmt(_get(grid, 'outside_volume_fraction'), 'pct')} of the volume is in cells not "
-        f"certified but proved to hold no state of the domain "
-        f"({fmt(_get(grid, 'outside_violated'), 'count')} of them hold a violation)")
+        f"certified but proved to hold no state of the domain; violations found at points "
+        f"proved outside the domain's states (not counterexamples): "
+        f"{fmt(_get(grid, 'outside_violated'), 'count')}"
+        + ("; every cell that may hold a domain state is decided"
+           if cells.get("uncertified") == 0 else ""))
     return _row(name, CheckKind.WORST_CASE_OVER_CELLS,
                 [(cells.get(k), label) for k, label in kinds],
                 _get(grid, "certified_volume_fraction"),

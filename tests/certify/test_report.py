@@ -141,7 +141,12 @@ def test_grid_row_reports_cells_outside_the_domain() -> None:
     for text in (md, html_lib.unescape(html)):
         assert "1,234 outside the domain's states" in text
         assert ("4.210 % of the volume is in cells not certified but proved to hold no state "
-                "of the domain (56 of them hold a violation)") in text
+                "of the domain; violations found at points proved outside the domain's states "
+                "(not counterexamples): 56") in text
+        assert "every cell that may hold a domain state is decided" not in text
+    data["c1_grid"]["cells"]["uncertified"] = 0
+    md, _ = render_documents(data, _note_only_figures())
+    assert "(not counterexamples): 56; every cell that may hold a domain state is decided" in md
 
 
 def test_user_text_is_escaped_in_both_documents() -> None:

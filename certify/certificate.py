@@ -213,7 +213,8 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "simulation": None if res.simulation is None else res.simulation,
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
         "settings": dataclasses.asdict(res.config), "seed": res.config.seed,
-        "timings": res.timings, "versions": package_versions(), "git_commit": git_commit(),
+        "timings": res.timings, "versions": package_versions(),
+        "git_commit": res.git_commit if res.git_commit is not None else git_commit(),
     }
     return to_jsonable(cert)
 

@@ -27,6 +27,7 @@ from certify.status import Verdict
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
+from rccm_verify.provenance import git_commit
 
 __all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict"]
 
@@ -73,6 +74,7 @@ class CertifyResult:
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     gain_floor: dict[str, Any] | None = None  # certify.gain_floor.floor_summary at gain.lam
     timings: dict[str, float] = field(default_factory=dict)
+    git_commit: str | None = None  # of the code when the run started (the tree may change after)
 
 
 def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
@@ -162,6 +164,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
 
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
     """
+    commit = git_commit()
     torch.set_default_dtype(torch.float64)
     if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
         config = dataclasses.replace(config, lambda_mode="fixed", sdp=False,
@@ -210,7 +213,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor)
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
                            failures, _scenario(config, gain), timings=timings,
-                           gain_floor=floor)
+                           gain_floor=floor, git_commit=commit)
     _run_optional_stages(result, ccm_path)
     return result
 

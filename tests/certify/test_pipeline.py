@@ -203,3 +203,15 @@ def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):
     assert verdict == Verdict.VIOLATED and "gain floor" in failures[-1]
     cert = build_certificate(res, "test")
     assert cert["gain"]["floor"]["alpha_floor"] == floor["alpha_floor"]
+
+
+def test_certificate_records_the_commit_the_run_started_from(reference_ckpt, monkeypatch):
+    # The tree can change during a 20-minute run; the certificate names the code that ran.
+    import certify.certificate
+    import certify.pipeline
+
+    monkeypatch.setattr(certify.pipeline, "git_commit", lambda: "commit-at-start")
+    res = certify_checkpoint(reference_ckpt, CertifyConfig(**dict(FAST, points=200),
+                                                           lambda_mode="fixed", lambda_value=0.05))
+    monkeypatch.setattr(certify.certificate, "git_commit", lambda: "commit-at-end")
+    assert build_certificate(res, "test")["git_commit"] == "commit-at-start"

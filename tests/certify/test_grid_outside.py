@@ -170,7 +170,7 @@ def test_refinement_marks_only_cells_without_domain_states() -> None:
     # The cover box reaches roll 1.05, pitch 0.66, yaw 0.75; violations only in its far corners.
     cond = _Undecided(corner=(1.0, 0.62, 0.7))
     kept = _refine(cond, box, 60.0, 20000, 0, 2048, False, domain)
-    plain = _refine(cond, box, 60.0, 20000, 0, 2048, False, domain, drop_outside=False)
+    plain = _refine(cond, box, 60.0, 20000, 0, 2048, False, domain, outside_test=False)
     assert plain.n_outside == 0 and plain.outside_slack is None
     assert not bool((plain.status == CellStatus.OUTSIDE_DOMAIN).any())
     out = kept.status == CellStatus.OUTSIDE_DOMAIN
@@ -196,7 +196,7 @@ def test_refinement_marks_only_cells_without_domain_states() -> None:
     assert summary["outside_volume_fraction"] == kept.outside_volume_fraction
 
 
-def test_violation_in_a_dropped_cell_is_counted_not_reported() -> None:
+def test_violation_in_a_cell_outside_the_domain_is_counted_not_reported() -> None:
     domain = DOMAINS[0]
     box = box_from_domain(domain)
     cond = _Undecided(corner=(1.0, 0.62, 0.7))

@@ -72,18 +72,20 @@ class ModelConfig:
 @dataclass(frozen=True)
 class RCCMConfig:
     """Certificate scalars: `lam` fixed; `alpha = softplus(.)`, `mu = softplus(.)` learned from
-    `alpha_init`, `mu_init`; metric bounds `m_low I <= M <= m_up I`; `robust = false`: plain CCM."""
+    `alpha_init`, `mu_init`; metric bounds `m_low I <= M <= m_up I`; `robust = false`: plain CCM.
+    The loss penalises `alpha_weight * ReLU(alpha - alpha_low)`."""
 
     robust: bool = True
     lam: float = 0.5
     m_low: float = 0.1
     m_up: float = 10.0
     alpha_low: float = 0.7
+    alpha_weight: float = 1.0
     alpha_init: float = 1.0
     mu_init: float = 0.5
 
     def __post_init__(self) -> None:
-        _positive(self, "lam", "m_low", "m_up", "alpha_low", "alpha_init", "mu_init")
+        _positive(self, "lam", "m_low", "m_up", "alpha_low", "alpha_weight", "alpha_init", "mu_init")
         if self.m_low >= self.m_up:
             raise ConfigError(f"m_low ({self.m_low}) must be below m_up ({self.m_up})")
 

@@ -165,12 +165,14 @@ def rccm_loss(
     estimator: Estimator = "exact", num_dirs: int = 1024,
     generator: torch.Generator | None = None, ccm_weight: float = 0.0,
     equality_weight: float = 1.0, c1_box: Tensor | None = None, c1_box_weight: float = 0.0,
+    alpha_weight: float = 1.0,
 ) -> LossTerms:
     """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`,
     `C1_box` if `c1_box` is given).
 
     `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + e (sum_i ||C2_i||_F + sum_j ||C3_j||_F)
-         + L_PD((1/m_low) I - W) + ReLU(alpha - alpha_low)`, `e = equality_weight`,
+         + L_PD((1/m_low) I - W) + a ReLU(alpha - alpha_low)`, `e = equality_weight`,
+    `a = alpha_weight`,
     every `L_PD` with the strictness `margin`. `blocks` has `R1, R2, C1, C2, C3, W` as in
     `RCCMBlocks`; `alpha` is a scalar tensor. The equalities C2, C3 only guide training (the
     certificate does not use them). `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
@@ -192,7 +194,7 @@ def rccm_loss(
         per_sample["Ccm"] = ccm_weight * lpd(-blocks.Ccm, margin, estimator, **kw)
     per_sample["C1_box"] = _c1_box_term(c1_box, c1_box_weight, margin, estimator, **kw)
     terms = _collect(per_sample)
-    alpha_term = torch.relu(alpha - alpha_low).reshape(())
+    alpha_term = alpha_weight * torch.relu(alpha - alpha_low).reshape(())
     return LossTerms(total=terms.total + alpha_term, terms={**terms.terms, "alpha": alpha_term})
 
 

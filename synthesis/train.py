@@ -100,7 +100,7 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
           "c1_box": None if box_x is None else c1_block(system, model.metric, box_x, r.lam),
           "c1_box_weight": cfg.loss.c1_box_weight}
     if r.robust:
-        return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low,
+        return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low, alpha_weight=r.alpha_weight,
                          ccm_weight=cfg.loss.ccm_weight,
                          equality_weight=cfg.loss.equality_weight, **kw), blocks
     return ccm_loss(blocks, equality_weight=cfg.loss.equality_weight, **kw), blocks

@@ -148,6 +148,13 @@ def test_rccm_loss_positive_only_on_the_violated_term(name: str) -> None:
         assert terms[name] == pytest.approx(0.3 / 8)
 
 
+def test_alpha_weight_scales_only_the_alpha_term() -> None:
+    """`alpha_weight * ReLU(alpha - alpha_low)`: 4 * 0.25 above alpha_low, 0 below it."""
+    blocks, alpha = _violate("alpha")
+    assert _rccm(blocks, alpha, alpha_weight=4.0)["alpha"] == pytest.approx(1.0)
+    assert _rccm(blocks, ALPHA_LOW - 0.1, alpha_weight=4.0)["alpha"] == 0.0
+
+
 def test_margin_is_enforced() -> None:
     """A block with eigenvalue -0.01 holds strictly but not with margin 0.05."""
     b = _good_blocks()

@@ -70,13 +70,23 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         d_rich = 3 + rich.N_corr.shape[0] * (rich.N_corr.shape[0] + 1) // 2 \
             if rich.N_corr is not None else None
         rich_block["scenario_d"] = d_rich
-        rich_block["scenario_eps"] = None if d_rich is None else scenario_eps(
+        # The scenario bound is for the optimum of the sampled program; a metric inside the
+        # segment (theta < 1) is not that optimum, so it gets no bound of its own.
+        on_sdp = g.corrected.theta is None or g.corrected.theta == 1.0
+        rich_block["scenario_eps"] = None if d_rich is None or not on_sdp else scenario_eps(
             res.config.points, d_rich, res.config.confidence, 1)
-        ok = rich.verified and g.corrected.vertex_ok is not False
-        if ok and best is not None and g.corrected.alpha < best:
-            best, best_metric = g.corrected.alpha, "c M + N"
-        rich_block["alpha"], rich_block["mu"] = g.corrected.alpha, g.corrected.mu
-        rich_block["vertex_verified"] = g.corrected.vertex_ok
+        cg = g.corrected
+        ok = cg.verified and cg.vertex_ok is not False
+        if ok and best is not None and cg.alpha < best:
+            best, best_metric = cg.alpha, "c M + N"
+        rich_block["alpha_sdp_metric"], rich_block["c_sdp_metric"] = rich.alpha, rich.c
+        rich_block["N_sdp_metric"] = rich_block["N"]
+        rich_block["alpha"], rich_block["mu"] = cg.alpha, cg.mu
+        rich_block["c"] = cg.c
+        rich_block["N"] = None if cg.N is None else np.asarray(cg.N).tolist()
+        rich_block["theta"] = cg.theta
+        rich_block["verified"] = cg.verified
+        rich_block["vertex_verified"] = cg.vertex_ok
         rich_block["seconds"] = g.timings.get("metric_correction")
     return {
         "applicable": robust,

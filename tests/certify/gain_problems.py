@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Problem", "random_problem", "full_r1_r2_ok", "brute_force_gain"]
+__all__ = ["Problem", "random_problem", "full_r1_r2_ok", "brute_force_gain",
+           "brute_force_fixed_gain"]
 
 
 @dataclass(frozen=True)
@@ -85,3 +86,15 @@ def brute_force_gain(pr: Problem) -> tuple[float, float]:
 
     alpha = _bisect(feasible, 1e12, 1e-12)
     return alpha, c_hi(alpha)
+
+
+def brute_force_fixed_gain(pr: Problem) -> float:
+    """Smallest alpha passing the full matrices with the metric exactly as given (c = 1) and
+    mu = alpha (best for R1; alpha >= mu caps it); inf when no alpha up to 1e12 does."""
+    def feasible(alpha: float) -> bool:
+        return bool((_r1_max(pr, 1.0, alpha) <= 0).all()
+                    and (_r2_min(pr, 1.0, alpha, alpha) >= 0).all())
+
+    if not feasible(1e12):
+        return float("inf")
+    return _bisect(feasible, 1e12, 1e-12)

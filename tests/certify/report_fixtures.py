@@ -121,6 +121,8 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
         "metric_correction": None if violated else {
             "status": "optimal", "alpha": 0.93 * alpha_star, "mu": 0.9 * mu_star, "c": 1.1 * c,
             "N": (0.01 * np.eye(9)).tolist(), "verified": True, "vertex_verified": True,
+            "theta": 1.0, "alpha_sdp_metric": 0.93 * alpha_star, "c_sdp_metric": 1.1 * c,
+            "N_sdp_metric": (0.01 * np.eye(9)).tolist(), "converged": True,
             "scenario_d": 48, "scenario_eps": 2.3e-3, "seconds": 6.5},
         "lambda_search": {"mode": "auto", "lambda": lam.tolist(),
                           "alpha_star": [None if not np.isfinite(a) else float(a)

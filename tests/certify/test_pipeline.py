@@ -105,18 +105,32 @@ def test_config_rejects_bad_values():
 
 @pytest.mark.slow
 def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
+    from certify.evaluate import ccm_at_lambda, vertex_signs
+
     cfg = CertifyConfig(**dict(FAST, points=400, metric_correction=True))
     res = certify_checkpoint(reference_ckpt, cfg)
-    cor = res.gain.corrected
-    assert cor is not None and cor.sdp.verified
-    pool = res.gain.pool
-    # Independent re-check on the pool by full-matrix eigenvalues with the corrected metric.
-    chk = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, res.gain.lam, cor.sdp.c, cor.mu,
-                     cor.alpha, cor.sdp.N_corr, Acal=pool.Acal)
+    cor, g = res.gain.corrected, res.gain
+    assert cor is not None and cor.verified and cor.vertex_ok
+    assert cor.theta is not None and 0.0 <= cor.theta <= 1.0
+    # Never worse than its member c* M (the segment's start).
+    assert cor.alpha <= g.closed.alpha_star * (1 + 1e-12)
+    pool = g.pool
+    # Independent re-check on the pool by full-matrix eigenvalues with the chosen metric.
+    chk = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, g.lam, cor.c, cor.mu, cor.alpha,
+                     cor.N, Acal=pool.Acal)
     assert chk.all_ok
-    assert cor.alpha >= cor.sdp.alpha and cor.mu >= cor.sdp.mu
-    if cor.vertex_ok:
-        assert math.isfinite(cor.alpha)
+    # ... and at every vertex of the vertex states, each vertex's blocks written out in full.
+    vd = res.vertices
+    signs = vertex_signs(vd.dCcm.shape[1], torch.float64)
+    Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, g.lam)
+    for i in range(vd.n_states):
+        Ccm_v = Ccm0[i] + torch.einsum("vk,kij->vij", signs, vd.dCcm[i])
+        Acal_v = vd.Acal0[i] + torch.einsum("vk,kij->vij", signs, vd.dAcal[i])
+        nv = signs.shape[0]
+        rep = lambda t: t[i].expand(nv, *t.shape[1:])  # noqa: E731
+        chk_v = check_gain(Ccm_v, rep(vd.M), rep(vd.E_w), rep(vd.Ccal), g.lam, cor.c, cor.mu,
+                           cor.alpha, cor.N, Acal=Acal_v)
+        assert chk_v.all_ok, i
 
 
 @pytest.mark.slow
@@ -161,7 +175,7 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
 
     from certify.certificate import _gain
 
-    def fake(alpha_rich, vertex_ok):
+    def fake(alpha_rich, vertex_ok, theta=1.0, verified=True):
         closed = SimpleNamespace(alpha_star=6.0, mu_star=6.0, c_star=1.0, all_ccm_ok=True,
                                  status=SimpleNamespace(value="optimal", hint="h"), U0=1.0,
                                  A0=1.0, argmax_mu0=0, argmax_alpha0=0)
@@ -171,7 +185,9 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
         gain = SimpleNamespace(closed=closed, sdp=None, search=None, lam=0.2, lambda_mode="auto",
                                trained_check=None, trained_vertex_ok=None, timings={},
                                corrected=SimpleNamespace(sdp=rich, vertex_ok=vertex_ok,
-                                                         alpha=alpha_rich, mu=alpha_rich),
+                                                         alpha=alpha_rich, mu=alpha_rich,
+                                                         theta=theta, c=1.0, verified=verified,
+                                                         N=torch.zeros(9, 9).numpy()),
                                rel_diff=None, methods_agree=None)
         res = SimpleNamespace(gain=gain, ckpt=SimpleNamespace(robust=True, alpha=1.0, mu=1.0,
                                                               lam=0.5),
@@ -184,6 +200,12 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
     assert g["metric_correction"]["scenario_eps"] > 0
     g = fake(2.5, False)
     assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"
+    g = fake(2.5, True, verified=False)  # fails the eigenvalue check at a point
+    assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"
+    # Inside the segment the metric is not the sampled program's optimum: no scenario bound.
+    g = fake(2.5, True, theta=0.4)
+    assert g["alpha_certified"] == 2.5 and g["metric_correction"]["theta"] == 0.4
+    assert g["metric_correction"]["scenario_eps"] is None
 
 
 def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):

@@ -131,6 +131,17 @@ def test_numbers_formatted_with_stated_precision() -> None:
         assert "1.2345678" not in text and "0.000123456" not in text  # no raw floats leak
 
 
+def test_corrected_metric_inside_the_segment_claims_no_scenario_bound() -> None:
+    data, _ = make_certificate(CERTIFIED)
+    md, _ = render_documents(data, _note_only_figures())
+    assert "θ = 1" in md and "its own scenario bound (d = 48): eps = 2.30e-03" in md
+    data["gain"]["metric_correction"].update(theta=0.4321, scenario_eps=None)
+    md, html = render_documents(data, _note_only_figures())
+    for text in (md, html_lib.unescape(html)):
+        assert "θ = 0.4321" in text and "its own scenario bound" not in text
+        assert "no scenario bound of its own (θ < 1" in text
+
+
 def test_grid_row_reports_cells_outside_the_domain() -> None:
     data, _ = make_certificate(CERTIFIED)
     md, _ = render_documents(data, _note_only_figures())

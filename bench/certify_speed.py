@@ -2,12 +2,15 @@
 
 - points per second of steps 3-4: block assembly at sampled points plus the closed-form gain;
 - the cutting-plane SDP time at N = 10^5 points;
+- the segment search of the corrected metric (`certify.metric_segment`) at N = 10^5 points, from
+  c* M to c* (M + 0.1 I) (its cost barely depends on the segment's end);
 - gridding cells per second (C1 over the state box, fixed short budget);
 - cells per second of the outside-the-domain test (`certify.grid_outside`) on random cells.
 
 Usage: `python bench/certify_speed.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
 the shipped `checkpoints/quadrotor_rccm.pt`. The last line is one JSON object
-`{"points_per_s": ..., "sdp_s_at_1e5": ..., "cells_per_s": ..., "outside_cells_per_s": ...}`.
+`{"points_per_s": ..., "sdp_s_at_1e5": ..., "segment_s_at_1e5": ..., "cells_per_s": ...,
+"outside_cells_per_s": ...}`.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import torch
 from certify.evaluate import evaluate_points
 from certify.gain import closed_form_gain
 from certify.grid_outside import OutsideTest
+from certify.metric_segment import segment_gain
 from certify.gridding import box_from_domain, grid_c1
 from certify.sdp import scaling_sdp
 from rccm_verify.checkpoint import load_checkpoint
@@ -55,6 +59,14 @@ def main() -> None:
     print(f"cutting-plane SDP on {int(ok.sum())} points: {t_sdp:.1f} s, alpha = {sdp.alpha:.6g} "
           f"({sdp.status.value}, {sdp.iterations} iterations, {len(sdp.active)} active)")
 
+    q = pd.M.shape[-1]
+    t0 = time.perf_counter()
+    seg = segment_gain(pd.Ccm[ok], pd.M[ok], pd.E_w[ok], pd.Ccal[ok], pd.Acal[ok], ckpt.lam,
+                       gain.c_star, gain.c_star, 0.1 * gain.c_star * torch.eye(q).numpy())
+    t_seg = time.perf_counter() - t0
+    print(f"segment search on {int(ok.sum())} points: {t_seg:.1f} s, {seg.evaluations} gain "
+          f"evaluations, theta = {seg.theta:.3f}, alpha = {seg.alpha:.6g}")
+
     grid = grid_c1(ckpt.metric, ckpt.system, ckpt.lam, ckpt.domain,
                    time_budget_s=args.grid_seconds, progress=False)
     print(f"C1 gridding: {grid.n_evaluated} cells in {grid.elapsed_s:.1f} s "
@@ -76,6 +88,7 @@ def main() -> None:
           f"% outside")
     scale = 1e5 / args.points
     print(json.dumps({"points_per_s": args.points / t_points, "sdp_s_at_1e5": t_sdp * scale,
+                      "segment_s_at_1e5": t_seg * scale,
                       "cells_per_s": grid.cells_per_second,
                       "outside_cells_per_s": n_cells / t_out}))
 

@@ -76,6 +76,26 @@ def test_segment_reaches_the_grid_minimum_and_never_exceeds_its_start(seed):
     assert (mu, alpha) == (seg.mu, seg.alpha)
 
 
+@pytest.mark.parametrize("seed", [9, 10])
+def test_cutting_planes_over_the_points_reach_the_full_set_optimum(seed):
+    """With an active set of 2 points per end at first, the rounds must add points until the
+    active set's optimum is the full set's: the same answer as the search on every point. The
+    segment ends at twice the SDP's correction, so its optimum (theta ~ 0.5) is interior and
+    ~14 % below c* M."""
+    pr = random_problem(seed, n=300)
+    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    r = rich_sdp(*_t(pr), pr.lam)
+    N1 = 2.0 * np.asarray(r.N_corr)
+    every = segment_gain(*_t(pr), pr.lam, cf.c_star, r.c, N1, tol=1e-6, k=10_000)
+    few = segment_gain(*_t(pr), pr.lam, cf.c_star, r.c, N1, tol=1e-6, k=2)
+    assert 0.3 < every.theta < 0.7 and every.alpha < 0.9 * cf.alpha_star
+    assert few.evaluations > every.evaluations  # it did need more than one round
+    assert few.alpha == pytest.approx(every.alpha, rel=REL)
+    assert few.alpha <= _grid_min(pr, cf.c_star, r.c, N1) * (1 + REL)
+    Cp, Mp = corrected_blocks(*_t(pr)[:2], pr.lam, few.c, torch.as_tensor(few.N), _t(pr)[4])
+    assert fixed_metric_gain(Cp, Mp, *_t(pr)[2:4], pr.lam) == (few.mu, few.alpha)
+
+
 def test_segment_goes_to_the_sdp_metric_when_it_is_better():
     pr = _jordan(0.5)
     cf = closed_form_gain(*_t(pr)[:4], pr.lam)

@@ -107,3 +107,18 @@ def test_shipped_checkpoints_were_trained_with_the_shipped_configs(name, config)
         assert ckpt.provenance["epoch"] == shipped.optim.epochs
         stored = dataclasses.replace(stored, runtime=shipped.runtime)
     assert stored == shipped
+
+
+@pytest.mark.slow
+def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
+    """Issue 9, target 1: in the spiral benchmark both RCCM cases, with and without the UDE,
+    spend no time outside the checkpoint's domain, judged on (x, x*, u*) and on the residual
+    disturbance w - w* (with the UDE, f_d - f_hat dips below zero while the estimate lags);
+    the shipped report records the same."""
+    from certify.simulate import run_case_study
+
+    res = run_case_study(load_checkpoint(REPO_ROOT / SHIPPED["quadrotor_rccm"]))
+    for case in ("rccm", "rccm_ude"):
+        assert res.summaries[case].time_outside_domain_s == 0.0, case
+        recorded = _certificate("quadrotor_rccm")["simulation"]["cases"][case]
+        assert recorded["time_outside_domain_s"] == 0.0, case

@@ -28,8 +28,8 @@ from certify.metric_segment import SegmentGain, segment_gain
 from certify.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
 from certify.sdp import SdpResult, rich_sdp, scaling_sdp
 
-__all__ = ["Pool", "CorrectedGain", "GainStageResult", "build_pool", "choose_lambda", "run_gain_stage", "quantiles",
-           "METHODS_RTOL"]
+__all__ = ["Pool", "CorrectedGain", "GainStageResult", "build_pool", "choose_lambda",
+           "run_gain_stage", "quantiles", "METHODS_RTOL"]
 
 METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference (issue 4)
 

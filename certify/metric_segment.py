@@ -2,9 +2,9 @@
 
 For a fixed set of points, the triples `(M', mu, alpha)` that meet R1 and R2 with `alpha >= mu`
 form a convex set: for `M' = c M + N` the contraction block `c Ccm + N Acal + Acal^T N + 2 lam N`
-and every other block are linear in `(c, N, mu, alpha)`. So the least gain of a metric,
-`h(c, N)` (`certify.gain.fixed_metric_gain`), is convex in `(c, N)` (infinite where `Ccm' < 0` fails),
-and so is its restriction to a segment. On
+and every other block are linear in `(c, N, mu, alpha)` (R2 after a Schur complement). So the
+least gain of a metric, `h(c, N)` (`certify.gain.fixed_metric_gain`), is convex in `(c, N)`
+(infinite where `Ccm' < 0` fails), and so is its restriction to a segment. On
   `theta -> ((1 - theta) c0 + theta c1, theta N1)`, `theta in [0, 1]`,
 `theta = 0` is the closed-form optimum of the scaled family (vertex-exact on the pool) and
 `theta = 1` the SDP's corrected metric, which the solver may return at reduced accuracy or fit

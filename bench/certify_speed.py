@@ -25,8 +25,8 @@ import torch
 from certify.evaluate import evaluate_points
 from certify.gain import closed_form_gain
 from certify.grid_outside import OutsideTest
-from certify.metric_segment import segment_gain
 from certify.gridding import box_from_domain, grid_c1
+from certify.metric_segment import segment_gain
 from certify.sdp import scaling_sdp
 from rccm_verify.checkpoint import load_checkpoint
 

@@ -24,9 +24,10 @@ from torch import Tensor
 
 from certify.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
-from certify.metric_segment import SegmentGain, segment_gain
 from certify.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
+from certify.metric_segment import SegmentGain, segment_gain
 from certify.sdp import SdpResult, rich_sdp, scaling_sdp
+from rccm_verify.errors import InputError
 
 __all__ = ["Pool", "CorrectedGain", "GainStageResult", "build_pool", "choose_lambda",
            "run_gain_stage", "quantiles", "METHODS_RTOL"]
@@ -231,7 +232,11 @@ def _corrected(pool: Pool, vd: VertexData | None, lam: float, closed: GainResult
         return CorrectedGain(res, None, res.c, res.N_corr, ok, None, res.mu, res.alpha)
     vertex_ok, mu_v = None, -math.inf
     for _ in range(rounds):
-        seg = segment_gain(*parts, lam, closed.c_star, res.c, res.N_corr)
+        try:
+            seg = segment_gain(*parts, lam, closed.c_star, res.c, res.N_corr)
+        except InputError:  # c* M without a finite gain on the grown pool: keep the SDP's metric
+            return CorrectedGain(res, None, res.c, res.N_corr, bool(res.verified), None, res.mu,
+                                 res.alpha)
         if vd is None or vd.n_states == 0:
             break
         failing, Cv, Av, mu_v = _vertex_failures(vd, seg.c, seg.N, seg.mu, lam)

@@ -167,3 +167,19 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
     assert bad.sdp.alpha > cf.alpha_star  # the spoiled end is worse than c* M ...
     assert bad.verified and bad.alpha < cf.alpha_star  # ... the segment is not
     assert bad.alpha >= good.alpha * (1 - 1e-6)  # and never beats the true optimum
+
+
+def test_gain_stage_keeps_the_sdp_metric_when_the_segment_cannot_start(monkeypatch):
+    """A segment that cannot start (c* M without a finite gain) must not abort the run: the
+    SDP's own metric and its checked values are kept, with no segment position."""
+    import certify.gain_stage as gs
+
+    pr = _jordan(0.5)
+    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+
+    def refuse(*args, **kw):
+        raise InputError("the segment's start c0 M has no finite gain at these points")
+
+    monkeypatch.setattr(gs, "segment_gain", refuse)
+    cor = gs._corrected(_pool(pr), None, pr.lam, cf, 50)
+    assert cor.theta is None and cor.alpha == cor.sdp.alpha and cor.verified == cor.sdp.verified

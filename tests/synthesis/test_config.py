@@ -90,6 +90,7 @@ def test_partial_domain_keeps_default_boxes() -> None:
     ({"optim": {"lr": "fast"}}, "optim.lr"),
     ({"rccm": {"m_low": 20.0}}, "m_low"),
     ({"rccm": {"lam": -1.0}}, "lam"),
+    ({"rccm": {"alpha_weight": 0.0}}, "alpha_weight"),
     ({"loss": {"estimator": "maybe"}}, "loss.estimator"),
     ({"data": {"batch_size": 10, "n_train": 5}}, "batch_size"),
     ({"runtime": {"device": "tpu"}}, "runtime.device"),

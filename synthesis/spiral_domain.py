@@ -3,8 +3,11 @@
 `python -m synthesis.spiral_domain` prints, over t in [0, 15] s, the ranges of the reference
 position, velocity, Euler angles (roll, pitch, yaw of `R = Rz Ry Rx`), thrust/m and body rates,
 and of the injected disturbance `w = [f_d/m, omega_d]`, for the nominal reference and for the
-reference re-planned with an ideal UDE estimate. `synthesis/configs/quadrotor_rccm_spiral.toml`
-records these numbers with margins.
+reference re-planned with an ideal UDE estimate. For the UDE case it also prints `w_residual =
+[f_d/m - f_hat/m, omega_d]`, the disturbance left after the re-planning: the controller sees this
+residual, not `w`, and it dips below zero while the estimate lags, so a domain for the UDE case
+needs its range too (the estimate covers the force only; omega_d is passed on unchanged).
+`synthesis/configs/quadrotor_rccm_spiral.toml` records these numbers with margins.
 
 Independent of `rccm_verify.planner` on purpose (a cross-check, in numpy): `R*` is built by
 flatness, `R* = [x_B, y_B, z_B]`, `z_B = a/|a|` with `a = p*'' - g_I - f_hat/m`,
@@ -22,8 +25,8 @@ import math
 
 import numpy as np
 
-__all__ = ["spiral_position", "injected_disturbance", "ude_estimate", "spiral_reference",
-           "spiral_ranges", "main"]
+__all__ = ["spiral_position", "injected_disturbance", "ude_estimate", "ude_residual",
+           "spiral_reference", "spiral_ranges", "main"]
 
 GRAVITY = 9.81
 T_END = 15.0
@@ -67,6 +70,11 @@ def ude_estimate(t: np.ndarray, lambda_d: float = 0.5) -> np.ndarray:
     return phi[:, None] * _FORCE_DIR
 
 
+def ude_residual(w: np.ndarray, f_hat: np.ndarray) -> np.ndarray:
+    """`(T, 6)`: `[f_d/m - f_hat/m, omega_d]` from `w (T, 6)` and `f_hat (T, 3)` (per unit mass)."""
+    return np.concatenate([w[:, :3] - f_hat, w[:, 3:]], axis=1)
+
+
 def _euler_zyx(R: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) `(T, 3)` of `R = Rz(yaw) Ry(pitch) Rx(roll)` `(T, 3, 3)`."""
     roll = np.arctan2(R[:, 2, 1], R[:, 2, 2])
@@ -104,7 +112,8 @@ def _range(values: np.ndarray) -> dict[str, list[float]]:
 
 
 def spiral_ranges(dt: float = 1e-3) -> dict[str, dict[str, dict[str, list[float]]]]:
-    """Per case ("nominal", "ude") min/max of p, v, rpy, thrust, omega and w over [0, 15] s."""
+    """Per case ("nominal", "ude") min/max of p, v, rpy, thrust, omega and w over [0, 15] s,
+    and for "ude" also of `w_residual` (`ude_residual` with the ideal estimate)."""
     t = np.linspace(0.0, T_END, int(round(T_END / dt)) + 1)
     w = injected_disturbance(t)
     out = {}
@@ -112,6 +121,8 @@ def spiral_ranges(dt: float = 1e-3) -> dict[str, dict[str, dict[str, list[float]
         ref = spiral_reference(t, f_hat)
         out[case] = {k: _range(ref[k]) for k in ("p", "v", "rpy", "thrust", "omega")}
         out[case]["w"] = _range(w)
+        if f_hat is not None:
+            out[case]["w_residual"] = _range(ude_residual(w, f_hat))
     return out
 
 

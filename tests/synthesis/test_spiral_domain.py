@@ -11,6 +11,7 @@ import torch
 from synthesis.config import load_train_config
 from synthesis.spiral_domain import (
     injected_disturbance, spiral_position, spiral_ranges, spiral_reference, ude_estimate,
+    ude_residual,
 )
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
@@ -72,6 +73,48 @@ def test_ude_estimate_follows_the_first_order_filter() -> None:
     f_dot = np.gradient(f_hat, T, axis=0, edge_order=2)
     residual = f_dot - 0.5 * (injected_disturbance(T)[:, :3] - f_hat)
     assert np.abs(residual).max() < 1e-5  # FD error of a smooth signal at dt = 1e-3
+
+
+def _ideal_estimate_closed_form(t: np.ndarray, lam: float = 0.5) -> np.ndarray:
+    """phi of phi' = lam (s - phi), phi(0) = 0, s = 0.8 + 0.2 sin(om t), om = 0.2 pi, solved by
+    hand: phi = 0.8 + a (lam sin(om t) - om cos(om t)) + C exp(-lam t), a = 0.2 lam / (lam^2 +
+    om^2), C = a om - 0.8."""
+    om = 0.2 * np.pi
+    a = 0.2 * lam / (lam**2 + om**2)
+    return 0.8 + a * (lam * np.sin(om * t) - om * np.cos(om * t)) + (a * om - 0.8) * np.exp(-lam * t)
+
+
+def test_ude_residual_range_matches_closed_form() -> None:
+    """The printed residual range is (s - phi) d from the hand-solved filter; nominal has none."""
+    ranges = spiral_ranges(dt=1e-3)
+    assert "w_residual" not in ranges["nominal"]
+    got = ranges["ude"]["w_residual"]
+    gap = (0.8 + 0.2 * np.sin(0.2 * np.pi * T)) - _ideal_estimate_closed_form(T)
+    d = np.array([0.6, 0.7, 0.3])
+    # ranges are rounded to 4 decimals and RK4 at dt = 1e-3 is exact to ~1e-13: 6e-5 covers the
+    # rounding (5e-5) and nothing else
+    np.testing.assert_allclose(got["min"][:3], gap.min() * d, atol=6e-5)
+    np.testing.assert_allclose(got["max"][:3], gap.max() * d, atol=6e-5)
+    assert gap.min() < 0  # the estimate overshoots while s falls: the residual changes sign
+    np.testing.assert_array_equal(got["min"][3:], ranges["ude"]["w"]["min"][3:])
+    np.testing.assert_array_equal(got["max"][3:], ranges["ude"]["w"]["max"][3:])
+
+
+def test_ude_residual_subtracts_the_estimate_from_the_force_only() -> None:
+    w = injected_disturbance(T)
+    f_hat = ude_estimate(T)
+    res = ude_residual(w, f_hat)
+    np.testing.assert_array_equal(res[:, :3], w[:, :3] - f_hat)
+    np.testing.assert_array_equal(res[:, 3:], w[:, 3:])
+
+
+@pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify"])
+def test_rccm_domain_contains_the_ude_residual(config: str) -> None:
+    """An RCCM's conditions read w, and with the UDE the closed loop sees the residual."""
+    x_star, u_star, _ = _points(ude_estimate(T))
+    res = torch.from_numpy(ude_residual(injected_disturbance(T), ude_estimate(T)))
+    spiral = load_train_config(CONFIGS / f"{config}.toml").domain
+    assert bool(spiral.contains(x_star, x_star, u_star, res).all())
 
 
 @pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify",

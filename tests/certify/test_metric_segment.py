@@ -143,12 +143,12 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
     were) no longer makes the corrected family look worse than its member c* M."""
     import dataclasses
 
-    import certify.gain_stage as gs
+    import certify.corrected_metric as cm
 
     pr = _jordan(0.5)
     pool = _pool(pr)
     cf = closed_form_gain(*_t(pr)[:4], pr.lam)
-    good = gs._corrected(pool, None, pr.lam, cf, 50)
+    good = cm.corrected_gain(pool, None, pr.lam, cf, 50)
     assert good.verified and good.theta > 1 - 1e-2
     assert good.alpha == pytest.approx(good.sdp.alpha, rel=1e-3)
 
@@ -162,8 +162,8 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
         mu, alpha = fixed_metric_gain(Cp, Mp, *_t(pr)[2:4], pr.lam)
         return dataclasses.replace(r, N_corr=N, mu=mu, alpha=alpha)
 
-    monkeypatch.setattr(gs, "rich_sdp", spoiled)
-    bad = gs._corrected(pool, None, pr.lam, cf, 50)
+    monkeypatch.setattr(cm, "rich_sdp", spoiled)
+    bad = cm.corrected_gain(pool, None, pr.lam, cf, 50)
     assert bad.sdp.alpha > cf.alpha_star  # the spoiled end is worse than c* M ...
     assert bad.verified and bad.alpha < cf.alpha_star  # ... the segment is not
     assert bad.alpha >= good.alpha * (1 - 1e-6)  # and never beats the true optimum
@@ -172,7 +172,7 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
 def test_gain_stage_keeps_the_sdp_metric_when_the_segment_cannot_start(monkeypatch):
     """A segment that cannot start (c* M without a finite gain) must not abort the run: the
     SDP's own metric and its checked values are kept, with no segment position."""
-    import certify.gain_stage as gs
+    import certify.corrected_metric as cm
 
     pr = _jordan(0.5)
     cf = closed_form_gain(*_t(pr)[:4], pr.lam)
@@ -180,6 +180,6 @@ def test_gain_stage_keeps_the_sdp_metric_when_the_segment_cannot_start(monkeypat
     def refuse(*args, **kw):
         raise InputError("the segment's start c0 M has no finite gain at these points")
 
-    monkeypatch.setattr(gs, "segment_gain", refuse)
-    cor = gs._corrected(_pool(pr), None, pr.lam, cf, 50)
+    monkeypatch.setattr(cm, "segment_gain", refuse)
+    cor = cm.corrected_gain(_pool(pr), None, pr.lam, cf, 50)
     assert cor.theta is None and cor.alpha == cor.sdp.alpha and cor.verified == cor.sdp.verified

@@ -98,7 +98,8 @@ class LossConfig:
     terms `||C2||_F, ||C3||_F` (`equality_weight`; the certificate never uses C2, C3), weight of
     `L_PD(-C1)` at states drawn from the gridding box of the domain (`c1_box_weight`, 0: none;
     `rccm_verify.state_box.box_from_domain`, a superset of the domain's states, which is where
-    certify grids C1)."""
+    certify grids C1), and of `L_PD(-C1)` at the training points (`c1_weight`, default 1; 0
+    drops C1 from training altogether, an experiment only: certify grids C1 regardless)."""
 
     estimator: Literal["exact", "random"] = "exact"
     num_dirs: int = 1024
@@ -106,9 +107,12 @@ class LossConfig:
     ccm_weight: float = 0.0
     equality_weight: float = 1.0
     c1_box_weight: float = 0.0
+    c1_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _positive(self, "num_dirs")
+        if not (self.c1_weight >= 0 and math.isfinite(self.c1_weight)):
+            raise ConfigError(f"c1_weight must be non-negative and finite, got {self.c1_weight!r}")
         if not (self.c1_box_weight >= 0 and math.isfinite(self.c1_box_weight)):
             raise ConfigError(
                 f"c1_box_weight must be non-negative and finite, got {self.c1_box_weight!r}")

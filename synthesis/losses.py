@@ -146,6 +146,14 @@ def _weighted(weight: float, value: Tensor | None) -> Tensor | None:
     return None if value is None else weight * value
 
 
+def _c1_term(C1: Tensor, weight: float, margin: float, estimator: Estimator,
+             **kw: Any) -> Tensor | None:
+    """`weight L_PD(-C1)` per sample, or None when `weight` is 0 (the term is left out)."""
+    if weight == 0:
+        return None
+    return weight * lpd(-C1, margin, estimator, **kw)
+
+
 def _c1_box_term(c1_box: Tensor | None, weight: float, margin: float, estimator: Estimator,
                  **kw: Any) -> Tensor | None:
     """`weight L_PD(-C1)` per box state, or None (no box states, or weight 0)."""
@@ -165,14 +173,14 @@ def rccm_loss(
     estimator: Estimator = "exact", num_dirs: int = 1024,
     generator: torch.Generator | None = None, ccm_weight: float = 0.0,
     equality_weight: float = 1.0, c1_box: Tensor | None = None, c1_box_weight: float = 0.0,
-    alpha_weight: float = 1.0,
+    alpha_weight: float = 1.0, c1_weight: float = 1.0,
 ) -> LossTerms:
     """RCCM loss, terms `R1, R2, C1, C2, C3, W_upper, alpha` (and `Ccm` if `ccm_weight > 0`,
     `C1_box` if `c1_box` is given).
 
-    `L = L_PD(-R1) + L_PD(R2) + L_PD(-C1) + e (sum_i ||C2_i||_F + sum_j ||C3_j||_F)
+    `L = L_PD(-R1) + L_PD(R2) + k L_PD(-C1) + e (sum_i ||C2_i||_F + sum_j ||C3_j||_F)
          + L_PD((1/m_low) I - W) + a ReLU(alpha - alpha_low)`, `e = equality_weight`,
-    `a = alpha_weight`,
+    `a = alpha_weight`, `k = c1_weight` (0: the term is left out),
     every `L_PD` with the strictness `margin`. `blocks` has `R1, R2, C1, C2, C3, W` as in
     `RCCMBlocks`; `alpha` is a scalar tensor. The equalities C2, C3 only guide training (the
     certificate does not use them). `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
@@ -185,7 +193,7 @@ def rccm_loss(
     per_sample = {
         "R1": lpd(-blocks.R1, margin, estimator, **kw),
         "R2": _lpd_r2(blocks.R2, blocks.W.shape[-1], margin, estimator, **kw),
-        "C1": lpd(-blocks.C1, margin, estimator, **kw),
+        "C1": _c1_term(blocks.C1, c1_weight, margin, estimator, **kw),
         "C2": _weighted(equality_weight, frobenius_sum(blocks.C2)),
         "C3": _weighted(equality_weight, frobenius_sum(getattr(blocks, "C3", None))),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
@@ -202,16 +210,18 @@ def ccm_loss(
     blocks: Any, *, m_low: float, margin: float, estimator: Estimator = "exact",
     num_dirs: int = 1024, generator: torch.Generator | None = None,
     equality_weight: float = 1.0, c1_box: Tensor | None = None, c1_box_weight: float = 0.0,
+    c1_weight: float = 1.0,
 ) -> LossTerms:
     """CCM loss (blocks assembled with `robust=False`), terms `Ccm, C1, C2, W_upper` (and
     `C1_box` as in `rccm_loss`).
 
-    `L = L_PD(-Ccm) + L_PD(-C1) + equality_weight sum_i ||C2_i||_F + L_PD((1/m_low) I - W)`.
+    `L = L_PD(-Ccm) + c1_weight L_PD(-C1) + equality_weight sum_i ||C2_i||_F
+         + L_PD((1/m_low) I - W)` (`c1_weight` 0: no C1 term).
     """
     kw = {"num_dirs": num_dirs, "generator": generator}
     return _collect({
         "Ccm": lpd(-blocks.Ccm, margin, estimator, **kw),
-        "C1": lpd(-blocks.C1, margin, estimator, **kw),
+        "C1": _c1_term(blocks.C1, c1_weight, margin, estimator, **kw),
         "C2": _weighted(equality_weight, frobenius_sum(blocks.C2)),
         "W_upper": _metric_upper(blocks.W, m_low, margin, estimator, **kw),
         "C1_box": _c1_box_term(c1_box, c1_box_weight, margin, estimator, **kw),

@@ -98,7 +98,7 @@ def batch_loss(model: RCCMModel, system, batch: Samples, cfg: TrainConfig, *,
     kw = {"m_low": r.m_low, "margin": cfg.loss.margin, "estimator": estimator or cfg.loss.estimator,
           "num_dirs": cfg.loss.num_dirs, "generator": generator,
           "c1_box": None if box_x is None else c1_block(system, model.metric, box_x, r.lam),
-          "c1_box_weight": cfg.loss.c1_box_weight}
+          "c1_box_weight": cfg.loss.c1_box_weight, "c1_weight": cfg.loss.c1_weight}
     if r.robust:
         return rccm_loss(blocks, model.alpha, alpha_low=r.alpha_low, alpha_weight=r.alpha_weight,
                          ccm_weight=cfg.loss.ccm_weight,

@@ -99,6 +99,8 @@ def test_partial_domain_keeps_default_boxes() -> None:
     ({"system": {"params": {"mass": -1.0}}}, "mass"),
     ({"system": {"name": "blimp"}}, "blimp"),
     ({"loss": {"c1_box_weight": -1.0}}, "c1_box_weight"),
+    ({"loss": {"c1_weight": -0.5}}, "c1_weight"),
+    ({"loss": {"c1_weight": float("inf")}}, "c1_weight"),
     ({"data": {"c1_box_batch": 0}}, "c1_box_batch"),
     ({"system": {"name": "linear", "params": {"A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
                                               "Bw": [[1.0], [0.0]], "C": [[1.0, 0.0]],

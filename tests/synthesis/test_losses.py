@@ -298,3 +298,22 @@ def test_c1_box_term_is_the_weighted_hinge_on_its_own_states() -> None:
     assert "C1_box" not in plain and "C1_box" not in _rccm(blocks, c1_box=box)
     ccm = ccm_loss(blocks, m_low=M_LOW, margin=MARGIN, c1_box=box, c1_box_weight=0.7).as_floats()
     assert ccm["C1_box"] == pytest.approx(expected, abs=1e-5)
+
+
+def test_c1_weight_scales_the_c1_term_and_zero_leaves_it_out() -> None:
+    """`k L_PD(-C1)` with C1 eigenvalues set by hand: k = 0.3 gives 0.3 x the closed-form hinge,
+    k = 0 drops the term from both losses and from the total."""
+    g = torch.Generator().manual_seed(12)
+    blocks = _good_blocks(B=6, seed=6)
+    eigs = -torch.rand(6, Q - M_IN, generator=g) - 0.2
+    eigs[:, 0] = torch.linspace(-0.1, 0.3, 6)
+    blocks.C1 = _rotated(eigs, g)
+    hinge = float(torch.relu(MARGIN + eigs).sum(-1).mean())
+    full, scaled, none = (_rccm(blocks, c1_weight=k) for k in (1.0, 0.3, 0.0))
+    # float32 eigvalsh of a rotated 5x5 at this scale: ~1e-6 absolute per eigenvalue
+    assert full["C1"] == pytest.approx(hinge, abs=1e-5)
+    assert scaled["C1"] == pytest.approx(0.3 * hinge, abs=1e-5)
+    assert "C1" not in none
+    assert none["total"] == pytest.approx(full["total"] - hinge, abs=1e-5)
+    ccm = ccm_loss(blocks, m_low=M_LOW, margin=MARGIN, c1_weight=0.0).as_floats()
+    assert "C1" not in ccm and "Ccm" in ccm

@@ -540,3 +540,25 @@ def test_c1_block_gradients_reach_the_metric_and_bad_states_are_rejected(quad) -
     assert all(g is not None for g in grads) and any(float(g.abs().max()) > 0 for g in grads)
     with pytest.raises(InputError, match="shape"):
         c1_block(system, metric, x[:, :14], LAM)
+
+
+def test_c1_velocity_block_is_the_metric_decay_along_gravity(quad) -> None:
+    """For a metric that does not read p, C1's rows for the velocities normal to the thrust are
+    `E_v^T (g dW/dv_z + 2 lam W) E_v`: the drift moves only v_z (by -g) there, and `S_f` has no
+    velocity rows. So C1 < 0 forces that block of W to shrink along v_z at least at the rate
+    `2 lam / g` (the README's account of target 3). Reference: dW/dv_z by central differences
+    (FD_TOL)."""
+    system, *_ = quad
+    metric = _quad_nets(system, seed=17, metric_inputs=tuple(range(3, 15)))[0]
+    x = _quad_points(5, seed=9)[0]
+    Ep = system.E_perp(x)
+    Ev = Ep[:, :, 3:5]  # the two columns normal to the thrust direction R e3
+    assert float(Ev[:, :3].abs().max()) == 0.0 and float(Ev[:, 6:].abs().max()) == 0.0
+    e_vz = torch.zeros_like(x)
+    e_vz[:, 5] = 1.0
+    W = metric(x)
+    dW_dvz = (metric(x + FD_H * e_vz) - metric(x - FD_H * e_vz)) / (2 * FD_H)
+    g = system.params.gravity
+    ref = Ev.transpose(1, 2) @ (g * dW_dvz + 2 * LAM * W) @ Ev
+    got = c1_block(system, metric, x, LAM)[:, 3:5, 3:5]
+    assert _close(got, ref, FD_TOL)

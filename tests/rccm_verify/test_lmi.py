@@ -21,7 +21,6 @@ from rccm_verify.errors import InputError
 from rccm_verify.linear_system import LinearSystem
 from rccm_verify.lmi import (
     RCCMBlocks,
-    _jvp_field_terms,
     _metric_directions,
     assemble,
     assemble_chunks,
@@ -31,6 +30,7 @@ from rccm_verify.lmi import (
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
 from rccm_verify.quadrotor import Quadrotor, QuadrotorParams, state_from
 from rccm_verify.so3 import exp, vee
+from rccm_verify.system_terms import _jvp_field_terms
 
 LAM, ALPHA, MU = 0.7, 3.0, 1.5
 # Closed forms: O(1) data, a 4x4 inverse and a few products in float64; 1e-11 leaves ~1e4 ulp

@@ -32,7 +32,7 @@ __all__ = ["CorrectedGain", "blocks_at_worst_vertex", "vertex_failures", "sdp_wi
 
 
 def blocks_at_worst_vertex(vw: VertexWorst, vd: VertexData, Ccm0: Tensor
-                            ) -> tuple[Tensor, Tensor]:
+                           ) -> tuple[Tensor, Tensor]:
     """`Ccm (V,q,q)` (from the centre value `Ccm0`) and `Acal` at each state's worst vertex of
     `vw` (largest `mu0`, or largest eigenvalue where some vertex fails)."""
     pick = torch.where(torch.isnan(vw.mu0), vw.argmax_eig, vw.argmax_mu0)
@@ -43,7 +43,7 @@ def blocks_at_worst_vertex(vw: VertexWorst, vd: VertexData, Ccm0: Tensor
 
 
 def vertex_failures(vd: VertexData, c: float, N: np.ndarray, mu: float, lam: float
-                     ) -> tuple[Tensor, Tensor, Tensor, float]:
+                    ) -> tuple[Tensor, Tensor, Tensor, float]:
     """States where the corrected metric `c M + N` fails at some box vertex with `mu`.
 
     Returns `(failing (V,) bool, Ccm (V,q,q), Acal (V,q,q), mu_v)`: the blocks of the plain
@@ -106,7 +106,7 @@ def sdp_with_vertices(pool: Pool, vd: VertexData | None, lam: float, max_active:
 
 
 def corrected_gain(pool: Pool, vd: VertexData | None, lam: float, closed: GainResult,
-               max_active: int, rounds: int = 3) -> CorrectedGain:
+                   max_active: int, rounds: int = 3) -> CorrectedGain:
     """SDP for `c M + N`, then the best metric on the segment from `c* M` to the SDP's metric,
     with failing box vertices added to the segment's pool (at most `rounds` searches)."""
     res, parts = sdp_with_vertices(pool, vd, lam, max_active)

@@ -50,6 +50,7 @@ class SystemTerms:
 
 
 def check_state_batch(system, x: Tensor, name: str) -> None:
+    """Raise `InputError` (naming `name`) unless `x` is a floating `(B, n)` tensor, `B >= 1`."""
     if not isinstance(x, Tensor) or x.ndim != 2 or x.shape[1] != system.n or x.shape[0] == 0:
         got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
         raise InputError(f"{name} must have shape (B, {system.n}) with B >= 1, got {got}")

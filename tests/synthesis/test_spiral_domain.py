@@ -91,8 +91,8 @@ def test_ude_residual_range_matches_closed_form() -> None:
     got = ranges["ude"]["w_residual"]
     gap = (0.8 + 0.2 * np.sin(0.2 * np.pi * T)) - _ideal_estimate_closed_form(T)
     d = np.array([0.6, 0.7, 0.3])
-    # ranges are rounded to 4 decimals and RK4 at dt = 1e-3 is exact to ~1e-13: 6e-5 covers the
-    # rounding (5e-5) and nothing else
+    # ranges are rounded to 4 decimals and RK4 at dt = 1e-3 has global error ~dt^4 = 1e-12: 6e-5
+    # covers the rounding (5e-5) and nothing else
     np.testing.assert_allclose(got["min"][:3], gap.min() * d, atol=6e-5)
     np.testing.assert_allclose(got["max"][:3], gap.max() * d, atol=6e-5)
     assert gap.min() < 0  # the estimate overshoots while s falls: the residual changes sign

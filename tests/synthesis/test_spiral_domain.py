@@ -81,7 +81,8 @@ def _ideal_estimate_closed_form(t: np.ndarray, lam: float = 0.5) -> np.ndarray:
     om^2), C = a om - 0.8."""
     om = 0.2 * np.pi
     a = 0.2 * lam / (lam**2 + om**2)
-    return 0.8 + a * (lam * np.sin(om * t) - om * np.cos(om * t)) + (a * om - 0.8) * np.exp(-lam * t)
+    periodic = a * (lam * np.sin(om * t) - om * np.cos(om * t))
+    return 0.8 + periodic + (a * om - 0.8) * np.exp(-lam * t)
 
 
 def test_ude_residual_range_matches_closed_form() -> None:

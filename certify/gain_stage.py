@@ -32,7 +32,7 @@ from certify.sdp import SdpResult, scaling_sdp
 __all__ = ["Pool", "GainStageResult", "build_pool", "choose_lambda",
            "run_gain_stage", "quantiles", "METHODS_RTOL"]
 
-METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference (issue 4)
+METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference
 
 
 @dataclass

@@ -133,7 +133,7 @@ def spectral_effective(weight_orig: Tensor, u: Tensor, v: Tensor) -> Tensor:
 
 
 def reference_domain() -> QuadrotorDomain:
-    """The reference implementation's training domain (see the importer issue)."""
+    """The reference implementation's training domain."""
     sym = lambda *r: Box(tuple(-v for v in r), tuple(r))  # noqa: E731 - symmetric box
     return QuadrotorDomain(
         ref_pos=sym(5.0, 5.0, 5.0),

@@ -58,7 +58,7 @@ __all__ = [
 
 CASES = ("rccm", "rccm_ude", "geometric", "ccm")
 UDE_VARIANTS = ("principled", "reference")
-# The public reference implementation's seed-0 start on the spiral (issue 6).
+# The public reference implementation's seed-0 start on the spiral benchmark.
 REFERENCE_X0 = (
     0.3863079741, 3.2131033879, 0.5524491868, 0.5703016352, 0.1193267318, 2.8436908762,
     0.9994058032, -0.0163160997, 0.0303615765, 0.0266893223, 0.9237259548, -0.3821230699,
@@ -112,7 +112,7 @@ class CaseStudyResult:
         return np.sqrt(self.radius**2 + self.beta * np.exp(-2.0 * self.lam * self.t))
 
     def summary_dict(self) -> dict[str, Any]:
-        """The `summary.json` content (issue 6 schema plus `alpha_source` and `provenance`)."""
+        """The `summary.json` content: the gain and its source, `wbar`, each case, provenance."""
         return {
             "alpha_star": self.alpha_star,
             "alpha_source": self.alpha_source,

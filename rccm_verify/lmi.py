@@ -41,7 +41,7 @@ Scalar = float | Tensor
 
 @dataclass(frozen=True)
 class RCCMBlocks:
-    """All RCCM quantities at `B` points (see docs/design.md and issue 2 for the formulas).
+    """All RCCM quantities at `B` points (see docs/design.md and the RCCM paper for the formulas).
 
     `W, M, Wdot, Mdot, Acal, Ccm, dual_ccm (B, q, q)`; `A (B, n, n)`; `K (B, m, n)`; `u (B, m)`;
     `xdot (B, n)`; `Ccal (B, l, q)`; `R1, R2, dual_R1 (B, q + p, q + p)`; `C1 (B, q-m, q-m)`;

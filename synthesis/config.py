@@ -1,7 +1,7 @@
 """`TrainConfig`: the frozen, nested configuration of one training run, with its defaults.
 
 Defaults are the paper's hyperparameters and the public reference implementation's sampling
-domain (issue 3). Precedence is CLI > TOML file > defaults (`load_train_config`); unknown keys,
+domain. Precedence is CLI > TOML file > defaults (`load_train_config`); unknown keys,
 wrong types and invalid values raise `ConfigError` naming the dotted key. TOML has no null, so an
 optional value (`loss.margin`) is given by leaving its key out; the resolved config (every value
 filled in, `TrainConfig.to_dict`) is what runs record.

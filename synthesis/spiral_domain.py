@@ -1,4 +1,4 @@
-"""Ranges of the spiral benchmark (issue 6), computed numerically to size the spiral domain.
+"""Ranges of the spiral benchmark of the case study, computed numerically to size the spiral domain.
 
 `python -m synthesis.spiral_domain` prints, over t in [0, 15] s, the ranges of the reference
 position, velocity, Euler angles (roll, pitch, yaw of `R = Rz Ry Rx`), thrust/m and body rates,

@@ -1,5 +1,5 @@
-"""Emulation of the public reference implementation's RCCM + UDE run, for the cross-check of
-the spiral benchmark only (the case study's default stays the principled `rccm_verify.ude.UDE` + `plan`).
+"""Emulation of the public reference implementation's RCCM + UDE run, for the cross-check on
+the spiral benchmark only (the case study's default: the principled `rccm_verify.ude.UDE` + `plan`).
 
 Read off the reference's simulation loop and its closed-form spiral planner, three differences
 reproduce its published maxima of `||z - z*||` (0.9788 / 0.3342 / 0.1380 over all t / t >= 3 s /

@@ -1,40 +1,58 @@
 """Verdicts and check statuses of a certificate, each with a one-line human-readable hint.
 
-Statuses are enums, never strings matched by substring. `Verdict.CERTIFIED_ON_SAMPLES` is given
-only when every checked condition held (see `certify.pipeline.decide_verdict`).
+Statuses are enums, never strings matched by substring. The verdict ladder (certify.verdict):
+`VIOLATED` when any stage found a counterexample to a claim, else `INCOMPLETE` when a check a
+claim rests on was skipped or ran below the default strength, else `CERTIFIED_ON_SAMPLES`.
 """
 
 from __future__ import annotations
 
 import enum
 
-__all__ = ["Verdict", "CheckKind"]
+__all__ = ["Verdict", "CheckKind", "EXIT_CODES"]
 
 
 class Verdict(enum.Enum):
-    """Overall verdict of `certify run`; the exit code follows it (0 certified, 1 violated)."""
+    """Overall verdict of `certify run`; the exit code follows it (see `EXIT_CODES`)."""
 
     CERTIFIED_ON_SAMPLES = "CERTIFIED_ON_SAMPLES"
+    INCOMPLETE = "INCOMPLETE"
     VIOLATED = "VIOLATED"
 
     @property
     def hint(self) -> str:
+        """One line: what the verdict means."""
         return _VERDICT_HINTS[self]
 
     @property
     def exit_code(self) -> int:
-        return 0 if self is Verdict.CERTIFIED_ON_SAMPLES else 1
+        """0 certified on samples, 1 violated, 3 incomplete (2 is bad input, 130 Ctrl-C)."""
+        return {Verdict.CERTIFIED_ON_SAMPLES: 0, Verdict.VIOLATED: 1, Verdict.INCOMPLETE: 3}[self]
+
+
+EXIT_CODES = (
+    (0, "CERTIFIED_ON_SAMPLES: every claim held at every check, each at default strength"),
+    (1, "VIOLATED: a counterexample to a claim was found (or a certificate failed verification)"),
+    (2, "bad input: unreadable or corrupt file, wrong shapes, invalid flag"),
+    (3, "INCOMPLETE: no counterexample, but a check was skipped or ran below default strength"),
+    (130, "interrupted (Ctrl-C)"),
+)
 
 
 _VERDICT_HINTS = {
     Verdict.CERTIFIED_ON_SAMPLES: (
-        "the contraction block is negative definite and the metric bounds hold at every sampled "
-        "point and input/disturbance vertex; the gain alpha* holds on the samples, and by the "
-        "scenario bound on all but a fraction eps of the domain"
+        "every claim held at every check, each run at default strength or stronger: at every "
+        "sampled point and input/disturbance vertex, with no counterexample from the metric "
+        "gridding; by the scenario bound the claims fail on at most a fraction eps of the "
+        "domain. Not a worst case over every state"
+    ),
+    Verdict.INCOMPLETE: (
+        "no counterexample was found, but a check the claims rest on was skipped or ran below "
+        "default strength (listed under 'incomplete'): nothing is certified until it is rerun"
     ),
     Verdict.VIOLATED: (
-        "at least one checked condition failed at a sampled point; no gain is certified for the "
-        "domain (alpha* on the passing subset is reported for information only)"
+        "a stage found a counterexample to a claim (listed under 'violations'); no gain is "
+        "certified (numbers on the passing subset are for information only)"
     ),
 }
 

@@ -67,7 +67,7 @@ def test_closed_form_matches_brute_force_bisection(seed):
     pr = random_problem(seed, n=10, q=4, p=2, l=3)
     r = closed_form_gain(*_args(pr))
     alpha_bf, c_bf = brute_force_gain(pr)
-    # The bisection ends at float resolution; 1e-6 is the agreement the issue asks for.
+    # The bisection ends at float resolution; 1e-6 is the agreement the certificate requires.
     assert r.alpha_star == pytest.approx(alpha_bf, rel=1e-6)
     assert r.c_star == pytest.approx(c_bf, rel=1e-6)
 

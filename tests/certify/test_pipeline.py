@@ -146,7 +146,7 @@ def test_plain_ccm_is_judged_on_ccm_alone_and_never_given_a_gain(tmp_path):
     cert = build_certificate(res, "test")
     assert cert["gain"]["applicable"] is False and cert["gain"]["alpha_star"] is None
     assert res.gain.lam == ckpt.lam  # judged at its own rate, no search
-    # The published CCM contracts on about 10% of its domain (issue 9): never certified.
+    # The published CCM contracts on about 10% of its domain: never certified.
     assert res.verdict is Verdict.VIOLATED
     assert 0.02 < cert["points"]["ccm_fraction_ok"] < 0.3
 

@@ -1,7 +1,7 @@
 """Importer of the public reference implementation's checkpoints.
 
 The converted model is compared with an independent numpy evaluation written from the format's
-description (issue 8), not with our torch modules: W, u, and K = du/dx (by central differences
+description, not with our torch modules: W, u, and K = du/dx (by central differences
 of the numpy controller). Tolerances: both sides evaluate the same float32 weights in float64,
 so W and u agree to round-off (1e-10 relative to their size); K by central differences with
 step 1e-6 has truncation error O(h^2 * |u'''|) ~ 1e-10 and round-off ~ 1e-16 / 1e-6 = 1e-10,
@@ -26,7 +26,7 @@ CCM = "ccm_model_best.pth.tar"
 
 
 def _np_reference(data: dict) -> tuple:
-    """Independent numpy evaluation of the reference formulas (issue 8)."""
+    """Independent numpy evaluation of the reference formulas."""
     f64 = lambda t: t.detach().cpu().numpy().astype(np.float64)  # noqa: E731
     w = {k: f64(v) for k, v in data["model_W"].items()}
 

@@ -166,7 +166,7 @@ def test_missing_checkpoint_exits_2(tmp_path, capsys) -> None:
     assert capsys.readouterr().err.startswith("error: checkpoint not found")
 
 
-# Published maxima of ||z - z*|| over all t / t >= 3 s / t >= 7 s (issue 6).
+# Published maxima of ||z - z*|| over all t / t >= 3 s / t >= 7 s (the reference implementation's).
 PUBLISHED = {
     "rccm": (0.8852, 0.7944, 0.6158),
     "rccm_ude": (0.9788, 0.3342, 0.1380),
@@ -188,7 +188,7 @@ def published_study(tmp_path_factory):
 
     if not REFERENCE_FIXTURES.is_dir():
         pytest.skip(f"needs the published checkpoints in {REFERENCE_FIXTURES}")
-    importer = pytest.importorskip("certify.reference_import", reason="needs the importer (issue 8)")
+    importer = pytest.importorskip("certify.reference_import", reason="needs the importer")
     base = tmp_path_factory.mktemp("published")
     rccm, ccm = base / "rccm.pt", base / "ccm.pt"
     importer.import_reference(REFERENCE_FIXTURES / "rccm_model_best.pth.tar", rccm, kind="rccm")

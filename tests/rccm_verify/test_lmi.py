@@ -546,7 +546,7 @@ def test_c1_velocity_block_is_the_metric_decay_along_gravity(quad) -> None:
     """For a metric that does not read p, C1's rows for the velocities normal to the thrust are
     `E_v^T (g dW/dv_z + 2 lam W) E_v`: the drift moves only v_z (by -g) there, and `S_f` has no
     velocity rows. So C1 < 0 forces that block of W to shrink along v_z at least at the rate
-    `2 lam / g` (the README's account of target 3). Reference: dW/dv_z by central differences
+    `2 lam / g` (docs/findings.md: what C1 costs). Reference: dW/dv_z by central differences
     (FD_TOL)."""
     system, *_ = quad
     metric = _quad_nets(system, seed=17, metric_inputs=tuple(range(3, 15)))[0]

@@ -42,8 +42,8 @@ def _time_varying_estimate(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
 CASES = {
     "spiral": (Spiral(), None, 1.0),
     "spiral_constant_estimate": (Spiral(), torch.tensor([0.3, -0.5, 0.2]), 1.0),
-    # A lateral (x) estimate at psi = 0 is where the yaw rate formula as printed in issue 6
-    # (Faessler et al.'s, written for x_B _|_ y_C) is not consistent with y_B _|_ x_C.
+    # A lateral (x) estimate at psi = 0 is where the yaw rate formula of Faessler et al.
+    # (written for x_B _|_ y_C) is not consistent with y_B _|_ x_C.
     "spiral_lateral_estimate_heavy": (Spiral(), torch.tensor([0.8, 0.0, 0.0]), 1.7),
     "circle_yawing_constant_estimate": (Circle(yaw_rate=0.4), torch.tensor([0.3, -0.5, 0.2]), 1.0),
     "spiral_time_varying_estimate": (Spiral(), "tv", 1.0),

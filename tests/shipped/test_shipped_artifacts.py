@@ -3,7 +3,7 @@
 Each report under `reports/` names the checkpoint it certified; when that checkpoint is shipped
 under `checkpoints/`, its SHA-256 must equal the one recorded in the certificate, and the
 rendered files must be there. The reference model's report certifies a checkpoint converted from
-`../shared` (not shipped); its recorded source hash must match the fixture when present.
+`../shared` (outside this repository); its recorded source hash must match the fixture when present.
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_shipped_checkpoints_were_trained_with_the_shipped_configs(name, config)
 
 @pytest.mark.slow
 def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
-    """Issue 9, target 1: in the spiral benchmark both RCCM cases, with and without the UDE,
+    """In the spiral benchmark both RCCM cases, with and without the UDE,
     spend no time outside the checkpoint's domain, judged on (x, x*, u*) and on the residual
     disturbance w - w* (with the UDE, f_d - f_hat dips below zero while the estimate lags);
     the shipped report records the same."""

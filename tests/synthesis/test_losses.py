@@ -93,7 +93,7 @@ def test_exact_and_random_agree_in_sign() -> None:
 
 
 def test_random_estimator_is_blind_to_a_thin_violation() -> None:
-    """The failure mode of issue 3: eigenvalues +0.2 .. -100 of a contraction block."""
+    """A thin violation: eigenvalues +0.2 .. -100 of a contraction block."""
     eigs = torch.cat([torch.tensor([0.2]), -torch.logspace(0, 2, 8)])[None]  # of Ccm
     A = -_rotated(eigs, torch.Generator().manual_seed(5))  # L_PD argument is -Ccm
     assert float(lpd_exact(A)) == pytest.approx(0.2, abs=1e-10)

@@ -16,7 +16,7 @@ from synthesis.spiral_domain import (
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
 T = np.linspace(0.0, 15.0, 15001)
-# The benchmark's start (issue 6): the reference implementation's seed-0 state on the spiral.
+# The benchmark's start: the reference implementation's seed-0 state on the spiral.
 X0 = [0.3863079741, 3.2131033879, 0.5524491868, 0.5703016352, 0.1193267318, 2.8436908762,
       0.9994058032, -0.0163160997, 0.0303615765, 0.0266893223, 0.9237259548, -0.3821230699,
       -0.0218110182, 0.3827063435, 0.9236125455]
@@ -129,4 +129,4 @@ def test_spiral_domain_contains_the_benchmark(case: str, config: str) -> None:
     assert bool(spiral.contains(x0, x_star[:1], u_star[:1], w[:1]).all())
     paper = load_train_config(CONFIGS / "quadrotor_rccm.toml").domain
     inside = paper.contains(x_star, x_star, u_star, w).double().mean()
-    assert float(inside) < 0.5  # the published domain misses most of the spiral (issue 9)
+    assert float(inside) < 0.5  # the published domain misses most of the spiral

@@ -139,8 +139,8 @@ def _pool(pr: Problem):
 
 
 def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkeypatch):
-    """An SDP metric worse than c* M (as Clarabel's "inaccurate" answers on the shipped model's pool
-    can be) never makes the corrected family look worse than its member c* M."""
+    """An SDP metric worse than c* M (as Clarabel's "inaccurate" answers on the shipped pool can
+    be) never makes the corrected family look worse than its member c* M."""
     import dataclasses
 
     import certify.corrected_metric as cm

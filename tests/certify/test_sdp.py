@@ -15,7 +15,7 @@ from rccm_verify.errors import InputError
 from tests.certify.gain_problems import Problem, brute_force_gain, full_r1_r2_ok, random_problem
 
 # Clarabel's default feasibility and gap tolerances are 1e-8; 1e-6 relative is the agreement the
-# certificate requires between the SDP and the closed form (certify.gain_stage.METHODS_RTOL).
+# certificate requires between the SDP and the closed form (gain_stage.METHODS_RTOL).
 AGREE = 1e-6
 # Inflating (mu, alpha) by this factor turns exact saturation into strict feasibility, so the
 # tolerance-free sign test of gain_problems can confirm the answers independently.

@@ -166,7 +166,7 @@ def test_missing_checkpoint_exits_2(tmp_path, capsys) -> None:
     assert capsys.readouterr().err.startswith("error: checkpoint not found")
 
 
-# Published maxima of ||z - z*|| over all t / t >= 3 s / t >= 7 s (the reference implementation's).
+# Published maxima of ||z - z*|| over all t / t >= 3 s / t >= 7 s (reference code).
 PUBLISHED = {
     "rccm": (0.8852, 0.7944, 0.6158),
     "rccm_ude": (0.9788, 0.3342, 0.1380),

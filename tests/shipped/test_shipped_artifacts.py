@@ -3,7 +3,7 @@
 Each report under `reports/` names the checkpoint it certified; when that checkpoint is shipped
 under `checkpoints/`, its SHA-256 must equal the one recorded in the certificate, and the
 rendered files must be there. The reference model's report certifies a checkpoint converted from
-`../shared` (outside this repository); its recorded source hash must match the fixture when present.
+`../shared` (outside the tree); its recorded source hash must match the fixture when present.
 """
 
 from __future__ import annotations

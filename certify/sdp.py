@@ -1,7 +1,8 @@
 """Tightest RCCM gain by SDP (cvxpy + Clarabel) with a cutting-plane loop over the points.
 
-The only module of the project that imports cvxpy or Clarabel. Inputs are the float64 per-point
-blocks of `certify.gain` (`Ccm, M (N, q, q)`, `E_w (N, q, p)`, `Ccal (N, l, q)`, `Acal (N, q, q)`).
+One of the two modules that import cvxpy (the other, `certify/sdp_floor.py`, solves the gain
+floor's SDP); Clarabel is reached only through cvxpy. Inputs are the float64 per-point blocks
+of `certify.gain` (`Ccm, M (N, q, q)`, `E_w (N, q, p)`, `Ccal (N, l, q)`, `Acal (N, q, q)`).
 
 Two metric families, both with variables `mu, alpha` and objective `min alpha`:
 - scaling: `M' = c M`, `c >= 0` (the closed form of `certify.gain` solves this one exactly);

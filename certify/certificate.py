@@ -18,14 +18,16 @@ import torch
 
 from certify.gain_stage import quantiles
 from certify.scenario import eps as scenario_eps
+from certify.digest import DIGEST_KEY, content_digest, file_digest
 from certify.pipeline import CertifyResult
+from certify.tube import disturbance_bound
 from rccm_verify.atomic import atomic_path, write_text_atomic
 from rccm_verify.provenance import git_commit, package_versions
 
 __all__ = ["SCHEMA_VERSION", "build_certificate", "certificate_arrays", "write_certificate",
-           "to_jsonable"]
+           "to_jsonable", "certified_gain", "seal_certificate"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 N_WORST = 10
 
 
@@ -65,7 +67,7 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
     search = g.search
     robust = res.ckpt.robust
     rich_block = _sdp_block(rich)
-    best, best_metric = (closed.alpha_star, "c M") if robust and closed.all_ccm_ok else (None, None)
+    no_rate = search is not None and not search.feasible  # no rate certifies: no alpha* at all
     if rich_block is not None:
         d_rich = 3 + rich.N_corr.shape[0] * (rich.N_corr.shape[0] + 1) // 2 \
             if rich.N_corr is not None else None
@@ -76,9 +78,6 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         rich_block["scenario_eps"] = None if d_rich is None or not on_sdp else scenario_eps(
             res.config.points, d_rich, res.config.confidence, 1)
         cg = g.corrected
-        ok = cg.verified and cg.vertex_ok is not False
-        if ok and best is not None and cg.alpha < best:
-            best, best_metric = cg.alpha, "c M + N"
         rich_block["alpha_sdp_metric"], rich_block["c_sdp_metric"] = rich.alpha, rich.c
         rich_block["N_sdp_metric"] = rich_block["N"]
         rich_block["alpha"], rich_block["mu"] = cg.alpha, cg.mu
@@ -88,12 +87,14 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         rich_block["verified"] = cg.verified
         rich_block["vertex_verified"] = cg.vertex_ok
         rich_block["seconds"] = g.timings.get("metric_correction")
+        rich_block["use"] = ("information only: the certified gain, the tube and the simulation "
+                             "use the metric c* M")
+    gain_ok = robust and not no_rate
     return {
         "applicable": robust,
-        "lambda": g.lam, "alpha_star": closed.alpha_star if robust else None,
-        "alpha_certified": best, "alpha_certified_metric": best_metric,
-        "mu_star": closed.mu_star if robust else None,
-        "scale_c": closed.c_star if robust else None,
+        "lambda": g.lam, "alpha_star": closed.alpha_star if gain_ok else None,
+        "mu_star": closed.mu_star if gain_ok else None,
+        "scale_c": closed.c_star if gain_ok else None,
         "status": closed.status.value if robust else "not_applicable",
         "status_hint": closed.status.hint if robust else (
             "plain CCM: no disturbance input, so no L-infinity gain; only Ccm < 0 is checked"),
@@ -204,16 +205,42 @@ def _worst_points(res: CertifyResult) -> list[dict[str, Any]]:
              "u_star": s.u_star[i].tolist(), "w": s.w[i].tolist()} for i in idx]
 
 
+def certified_gain(res: CertifyResult) -> dict[str, Any] | None:
+    """The one gain every verb uses (tube, simulate, report), or None when none is certified:
+    a VIOLATED verdict, a plain CCM, or no rate that certifies. `wbar` = max of ||w||_2 over the
+    domain's w box (`certify.tube.disturbance_bound`); `radius` = alpha wbar."""
+    g = res.gain
+    if not res.report.gain_certified or (g.search is not None and not g.search.feasible):
+        return None
+    alpha = float(g.closed.alpha_star)
+    if not math.isfinite(alpha):
+        return None
+    wbar = disturbance_bound(res.domain)
+    return {"alpha": alpha, "mu": float(g.closed.mu_star), "c": float(g.closed.c_star),
+            "lambda": float(g.lam), "metric": "c M", "wbar": wbar, "radius": alpha * wbar}
+
+
+def _verdict_section(res: CertifyResult) -> dict[str, Any]:
+    rep = res.report
+    from certify.verdict import NOT_CLAIMED
+
+    return {"verdict": rep.verdict.value, "verdict_hint": rep.verdict.hint,
+            "scope": rep.scope, "claims": [c.to_dict() for c in rep.claims],
+            "not_claimed": [{"name": n, "why": why} for n, why in NOT_CLAIMED],
+            "violations": [v.to_dict() for v in rep.violations],
+            "incomplete": list(rep.incomplete), "warnings": list(rep.warnings),
+            "failures": rep.failures, "certified_gain": certified_gain(res)}
+
+
 def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
-    """The `certificate.json` dict (schema in docs/certificate.md)."""
+    """The `certificate.json` dict (schema in docs/certificate.md), without the digests."""
     ck = res.ckpt
     cert = {
-        "schema_version": SCHEMA_VERSION, "verdict": res.verdict.value,
-        "verdict_hint": res.verdict.hint, "failures": res.failures,
+        "schema_version": SCHEMA_VERSION, **_verdict_section(res),
         "checkpoint_sha256": ck.sha256,
         "checkpoint": {"path": str(ck.path), "name": Path(str(ck.path)).stem,
                        "system": ck.system.name, "robust": ck.robust,
-                       "tangent_scale": ck.system.params.tangent_scale,
+                       "tangent_scale": getattr(ck.system.params, "tangent_scale", None),
                        "provenance": ck.provenance},
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": command, "gain": _gain(res), "points": _points(res),
@@ -267,5 +294,14 @@ def write_certificate(res: CertifyResult, out_dir: str | Path, command: str) -> 
     with atomic_path(out_dir / "certificate_data.npz") as tmp:
         with open(tmp, "wb") as handle:
             np.savez_compressed(handle, **arrays)
+    seal_certificate(cert, out_dir / "certificate_data.npz")
     write_text_atomic(out_dir / "certificate.json", json.dumps(cert, indent=2) + "\n")
+    return cert
+
+
+def seal_certificate(cert: dict[str, Any], data_path: str | Path) -> dict[str, Any]:
+    """Add `data_sha256` (of the npz at `data_path`) and then `content_sha256` to `cert`."""
+    cert.pop(DIGEST_KEY, None)
+    cert["data_sha256"] = file_digest(data_path)
+    cert[DIGEST_KEY] = content_digest(cert)
     return cert

@@ -24,12 +24,14 @@ from certify.gain_stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
 from certify.status import Verdict
+from certify.verdict import StageEvidence, VerdictReport, decide
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
 from rccm_verify.provenance import git_commit
 
-__all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict"]
+__all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
+           "stage_evidence"]
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
 DESIGN_SEED_OFFSET = 2  # the lambda design sample uses the certification seed + 2
@@ -63,8 +65,7 @@ class CertifyResult:
     vertices: VertexData | None
     gain: GainStageResult
     checks: PointChecks
-    verdict: Verdict
-    failures: list[str]
+    report: VerdictReport
     scenario: dict[str, Any]
     c1_grid: Any = None
     metric_grid: Any = None
@@ -75,6 +76,16 @@ class CertifyResult:
     gain_floor: dict[str, Any] | None = None  # certify.gain_floor.floor_summary at gain.lam
     timings: dict[str, float] = field(default_factory=dict)
     git_commit: str | None = None  # of the code when the run started (the tree may change after)
+
+    @property
+    def verdict(self) -> Verdict:
+        """The verdict of the ladder (`report.verdict`)."""
+        return self.report.verdict
+
+    @property
+    def failures(self) -> list[str]:
+        """One line per counterexample found (`report.failures`)."""
+        return self.report.failures
 
 
 def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
@@ -89,42 +100,55 @@ def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
                        w_min, w_max, ok, lower, upper)
 
 
+def stage_evidence(gain: GainStageResult, checks: PointChecks, robust: bool,
+                   floor: dict[str, Any] | None, metric_grid: Any = None) -> StageEvidence:
+    """Reduce the stage results to the counts the verdict reads (`certify.verdict`)."""
+    vw = gain.pool.vertex
+    chk = gain.check
+    n = checks.ccm_max_eig.numel()
+    grid_in = grid_worst = None
+    if metric_grid is not None:
+        inside = metric_grid.counterexample_in_domain
+        values = metric_grid.counterexample_values
+        mask = torch.ones_like(values, dtype=torch.bool) if inside is None else inside.bool()
+        grid_in = int(mask.sum())
+        grid_worst = float(values[mask].max()) if grid_in else None
+    search = gain.search
+    return StageEvidence(
+        robust=robust, n_points=n, ccm_points=int((checks.ccm_max_eig >= 0).sum()),
+        n_vertex_states=None if vw is None else int(vw.max_eig.numel()),
+        ccm_vertices=0 if vw is None else int((vw.max_eig >= 0).sum()),
+        metric_points=int((~checks.metric_ok).sum()),
+        metric_grid_ran=metric_grid is not None, metric_grid_in_domain=grid_in,
+        metric_grid_worst=grid_worst,
+        lambda_feasible=None if search is None else bool(search.feasible),
+        gain_finite=bool(np.isfinite(gain.closed.alpha_star)),
+        gain_all_points=bool(gain.closed.all_ccm_ok),
+        gain_check_failed=None if chk is None else chk.n_failed,
+        r1_failed=None if chk is None else int((~chk.r1_ok).sum()),
+        r2_failed=None if chk is None else int((~chk.r2_ok).sum()),
+        methods_agree=gain.methods_agree,
+        alpha_star=float(gain.closed.alpha_star) if np.isfinite(gain.closed.alpha_star) else None,
+        alpha_floor=None if not floor else floor.get("alpha_floor"),
+        floor_consistent=None if not floor else floor.get("consistent"))
+
+
 def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = True,
-                   floor: dict[str, Any] | None = None) -> tuple[Verdict, list[str]]:
-    """`CERTIFIED_ON_SAMPLES` only if every checked condition held; else the list of failures.
+                   floor: dict[str, Any] | None = None, *, config: CertifyConfig | None = None,
+                   metric_grid: Any = None, metric_grid_needed: bool = False,
+                   domain: Any = None, scenario_eps: float = 0.0) -> VerdictReport:
+    """The verdict ladder (`certify.verdict.decide`) over one run's stage results.
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
-    contraction block (points and vertices) and the metric bounds are checked. `floor`: the
+    contraction block (points and vertices) and the metric bounds are claimed. `floor`: the
     `certify.gain_floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
-    domain's hover point, so it is a failure too.
+    domain's hover point, so it is a violation too. `metric_grid`: the metric-bound gridding,
+    whose in-domain counterexamples refute the metric bounds. `config` (default settings when
+    None) decides which checks ran below the default strength.
     """
-    failures: list[str] = []
-    n_bad = int((checks.ccm_max_eig >= 0).sum())
-    if n_bad:
-        failures.append(f"Ccm < 0 fails at {n_bad} of {checks.ccm_max_eig.numel()} points")
-    vw = gain.pool.vertex
-    if vw is not None and bool((vw.max_eig >= 0).any()):
-        failures.append(f"Ccm < 0 fails at a box vertex for {int((vw.max_eig >= 0).sum())} "
-                        f"of {vw.max_eig.numel()} vertex states")
-    if not bool(checks.metric_ok.all()):
-        failures.append(f"metric bounds fail at {int((~checks.metric_ok).sum())} points")
-    if not robust:
-        pass
-    elif not gain.closed.all_ccm_ok:
-        failures.append("no gain for the whole sample: the reported alpha* holds on the passing "
-                        "points only")
-    elif not np.isfinite(gain.closed.alpha_star):
-        failures.append("no finite gain: the closed form has no feasible scaling")
-    elif gain.check is None or not gain.check.all_ok:
-        n = "all" if gain.check is None else gain.check.n_failed
-        failures.append(f"eigenvalue check of R1/R2 at (alpha*, mu*, c*) fails at {n} points")
-    if gain.methods_agree is False:
-        failures.append("closed form and SDP disagree beyond 1e-6 relative")
-    if robust and floor is not None and floor.get("consistent") is False:
-        failures.append(f"alpha* = {gain.closed.alpha_star:.6g} is below the gain floor "
-                        f"{floor['alpha_floor']:.6g} at hover: it cannot hold on the whole domain")
-    verdict = Verdict.VIOLATED if failures else Verdict.CERTIFIED_ON_SAMPLES
-    return verdict, failures
+    ev = stage_evidence(gain, checks, robust, floor, metric_grid)
+    return decide(ev, config if config is not None else CertifyConfig(), scenario_eps,
+                  metric_grid_needed, domain)
 
 
 def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
@@ -210,11 +234,17 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         floor = floor_summary(ckpt.system, domain, gain.lam,
                               alpha if gain.closed.all_ccm_ok and np.isfinite(alpha) else None)
         timings["gain_floor"] = time.perf_counter() - t0
-    verdict, failures = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor)
-    result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, verdict,
-                           failures, _scenario(config, gain), timings=timings,
+    c1_grid, metric_grid, global_bound = _run_gridding(ckpt, config, domain, gain.lam, timings)
+    scenario = _scenario(config, gain)
+    needed = not (global_bound is not None and global_bound <= 1.0 / ckpt.m_low)
+    report = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
+                            metric_grid=metric_grid, metric_grid_needed=needed, domain=domain,
+                            scenario_eps=scenario["eps"])
+    result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, report,
+                           scenario, c1_grid=c1_grid, metric_grid=metric_grid,
+                           metric_global_bound=global_bound, timings=timings,
                            gain_floor=floor, git_commit=commit)
-    _run_optional_stages(result, ccm_path)
+    _run_tube_and_simulation(result, ccm_path)
     return result
 
 
@@ -235,32 +265,42 @@ def _run_simulation(result: CertifyResult, ccm_path: str | None) -> None:
     result.simulation_arrays = arrays
 
 
-def _run_optional_stages(result: CertifyResult, ccm_path: str | None) -> None:
-    """Gridding, tube and simulation (each optional, each timed)."""
+def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDomain, lam: float,
+                  timings: dict[str, float]) -> tuple[Any, Any, float | None]:
+    """C1 and metric-bound gridding over the domain's state box: `(c1, metric, global_bound)`;
+    the metric grid runs only when the weight-only bound does not already prove the bound."""
+    if not config.grid:
+        return None, None, None
+    from certify.gridding import grid_c1, grid_metric_upper
+
+    t0 = time.perf_counter()
+    c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, time_budget_s=config.grid_time_s,
+                 seed=config.seed, progress=config.progress)
+    timings["c1_grid"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    bound = metric_saturation_bound(ckpt.metric)
+    metric = None
+    if not bound <= 1.0 / ckpt.m_low:
+        metric = grid_metric_upper(ckpt.metric, ckpt.m_low, domain,
+                                   time_budget_s=config.metric_grid_time_s, seed=config.seed,
+                                   progress=config.progress)
+    timings["metric_grid"] = time.perf_counter() - t0
+    return c1, metric, bound
+
+
+def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> None:
+    """Tube and simulation (each optional, each timed), only with a certified gain: a VIOLATED
+    certificate has no gain to draw a tube with."""
     from certify import tube_stage
 
     config, ckpt, timings = result.config, result.ckpt, result.timings
-    if config.grid:
-        from certify.gridding import grid_c1, grid_metric_upper
-
-        box = result.domain  # gridded on box_from_domain(domain); counterexamples get witnesses
-        t0 = time.perf_counter()
-        result.c1_grid = grid_c1(ckpt.metric, ckpt.system, result.gain.lam, box,
-                                 time_budget_s=config.grid_time_s, seed=config.seed,
-                                 progress=config.progress)
-        timings["c1_grid"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        result.metric_global_bound = metric_saturation_bound(ckpt.metric)
-        if not result.metric_global_bound <= 1.0 / ckpt.m_low:
-            result.metric_grid = grid_metric_upper(ckpt.metric, ckpt.m_low, box,
-                                                   time_budget_s=config.metric_grid_time_s,
-                                                   seed=config.seed, progress=config.progress)
-        timings["metric_grid"] = time.perf_counter() - t0
-    if config.tube and np.isfinite(result.gain.closed.alpha_star) and ckpt.robust:
+    if not (result.report.gain_certified and np.isfinite(result.gain.closed.alpha_star)):
+        return
+    if config.tube:
         t0 = time.perf_counter()
         result.tube = tube_stage.run_tube_stage(result)
         timings["tube"] = time.perf_counter() - t0
-    if config.simulate and np.isfinite(result.gain.closed.alpha_star) and ckpt.robust:
+    if config.simulate:
         t0 = time.perf_counter()
         _run_simulation(result, ccm_path)
         timings["simulation"] = time.perf_counter() - t0

@@ -67,6 +67,7 @@ class CheckKind(enum.Enum):
 
     @property
     def hint(self) -> str:
+        """One line: what a number from this kind of check means."""
         return _KIND_HINTS[self]
 
 

@@ -49,9 +49,12 @@ def _flipped(ckpt):
 
 
 @pytest.mark.slow
-def test_reference_model_at_reduced_rate_is_certified_on_few_samples(reference_ckpt):
+def test_reference_model_at_reduced_rate_passes_few_samples_but_is_incomplete(reference_ckpt):
     res = certify_checkpoint(reference_ckpt, CertifyConfig(**FAST))
-    assert res.verdict is Verdict.CERTIFIED_ON_SAMPLES, res.failures
+    # No counterexample, but 600 points and 20 vertex states are below the default strength.
+    assert res.verdict is Verdict.INCOMPLETE, res.failures
+    assert not res.failures and res.report.incomplete
+    assert any("--points 600" in r for r in res.report.incomplete)
     g = res.gain
     assert g.lam < reference_ckpt.lam  # the trained rate fails at some points; auto lowers it
     # Independent re-check of the reported optimum by full-matrix eigenvalues on the pool.
@@ -63,7 +66,12 @@ def test_reference_model_at_reduced_rate_is_certified_on_few_samples(reference_c
     # The trained values do not certify (mu = 1.21 is far below the points' mu0).
     cert = build_certificate(res, "test")
     assert cert["gain"]["trained_values_certify"] is False
-    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES"
+    assert cert["verdict"] == "INCOMPLETE"
+    assert {c["name"] for c in cert["claims"]} == {"Ccm", "metric_bounds", "R1", "R2",
+                                                   "gain_floor"}
+    assert all(c["status"] != "violated" for c in cert["claims"])
+    assert cert["scope"] == "contraction and L-infinity gain"
+    assert cert["certified_gain"]["alpha"] == g.closed.alpha_star
     for key in ("alpha_star", "mu_star", "lambda", "scale_c", "alpha_sdp", "alpha_trained",
                 "mu_trained", "trained_values_certify"):
         assert key in cert["gain"]
@@ -77,6 +85,9 @@ def test_flipped_controller_is_violated_never_certified(reference_ckpt):
     assert res.failures
     cert = build_certificate(res, "test")
     assert cert["verdict"] == "VIOLATED"
+    assert cert["certified_gain"] is None
+    assert any(v["claim"] == "Ccm" and v["stage"] == "points" for v in cert["violations"])
+    assert next(c for c in cert["claims"] if c["name"] == "Ccm")["status"] == "violated"
     assert cert["points"]["ccm_fraction_ok"] < 1.0
     assert len(cert["worst_points"]) == 10
     assert cert["worst_points"][0]["value"] >= cert["worst_points"][-1]["value"]
@@ -145,6 +156,8 @@ def test_plain_ccm_is_judged_on_ccm_alone_and_never_given_a_gain(tmp_path):
     res = certify_checkpoint(ckpt, CertifyConfig(**dict(FAST, points=300)))
     cert = build_certificate(res, "test")
     assert cert["gain"]["applicable"] is False and cert["gain"]["alpha_star"] is None
+    assert cert["scope"] == "contraction only, no gain" and cert["certified_gain"] is None
+    assert {c["name"] for c in cert["claims"]} == {"Ccm", "metric_bounds"}
     assert res.gain.lam == ckpt.lam  # judged at its own rate, no search
     # The published CCM contracts on about 10% of its domain: never certified.
     assert res.verdict is Verdict.VIOLATED
@@ -168,9 +181,9 @@ def test_design_lambda_keeps_its_margin_below_the_feasible_supremum(reference_ck
     assert float(torch.linalg.eigvalsh(shifted)[:, -1].max()) < 0
 
 
-def test_best_certified_gain_prefers_a_verified_corrected_metric():
-    """`gain.alpha_certified` is the smaller of the closed form and a fully verified corrected
-    metric, and falls back to the closed form when the correction fails at a vertex."""
+def test_corrected_metric_is_information_only_and_never_the_certified_gain():
+    """The metric correction c M + N keeps its own scenario bound (none inside the segment) but
+    the certificate's gain is always the closed form on c* M: no `alpha_certified` key."""
     from types import SimpleNamespace
 
     from certify.certificate import _gain
@@ -195,16 +208,14 @@ def test_best_certified_gain_prefers_a_verified_corrected_metric():
         return _gain(res)
 
     g = fake(2.5, True)
-    assert g["alpha_certified"] == 2.5 and g["alpha_certified_metric"] == "c M + N"
+    assert "alpha_certified" not in g and g["alpha_star"] == 6.0
+    assert g["metric_correction"]["alpha"] == 2.5
+    assert "information only" in g["metric_correction"]["use"]
     assert g["metric_correction"]["scenario_d"] == 48
     assert g["metric_correction"]["scenario_eps"] > 0
-    g = fake(2.5, False)
-    assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"
-    g = fake(2.5, True, verified=False)  # fails the eigenvalue check at a point
-    assert g["alpha_certified"] == 6.0 and g["alpha_certified_metric"] == "c M"
     # Inside the segment the metric is not the sampled program's optimum: no scenario bound.
     g = fake(2.5, True, theta=0.4)
-    assert g["alpha_certified"] == 2.5 and g["metric_correction"]["theta"] == 0.4
+    assert g["metric_correction"]["theta"] == 0.4
     assert g["metric_correction"]["scenario_eps"] is None
 
 
@@ -218,11 +229,13 @@ def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):
     floor = res.gain_floor
     assert floor["applicable"] and floor["lambda"] == pytest.approx(0.05)
     assert floor["alpha_floor"] <= res.gain.closed.alpha_star and floor["consistent"] is True
-    verdict, failures = decide_verdict(res.gain, res.checks, floor=floor)
-    assert verdict == res.verdict
+    report = decide_verdict(res.gain, res.checks, floor=floor, config=cfg,
+                            scenario_eps=res.scenario["eps"])
+    assert report.verdict == res.verdict
     bad = dict(floor, consistent=False)
-    verdict, failures = decide_verdict(res.gain, res.checks, floor=bad)
-    assert verdict == Verdict.VIOLATED and "gain floor" in failures[-1]
+    report = decide_verdict(res.gain, res.checks, floor=bad, config=cfg)
+    assert report.verdict == Verdict.VIOLATED and "gain floor" in report.failures[-1]
+    assert report.violations[-1].claim == "gain_floor"
     cert = build_certificate(res, "test")
     assert cert["gain"]["floor"]["alpha_floor"] == floor["alpha_floor"]
 

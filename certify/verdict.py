@@ -1,0 +1,284 @@
+"""The verdict of `certify run`: which claims the certificate makes, which stage refuted them,
+which checks ran below the default strength, and the verdict ladder (docs/certificate.md).
+
+Ladder: `VIOLATED` (any stage found a counterexample to a claim) > `INCOMPLETE` (no
+counterexample, but a check a claim rests on was skipped or weaker than the default, or the
+scenario eps exceeds `max_scenario_eps`) > `CERTIFIED_ON_SAMPLES`. Pure functions of the
+stage results; nothing here computes a block or writes a file.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from certify.run_config import CertifyConfig
+from certify.status import Verdict
+
+__all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence",
+           "decide", "strength_shortfalls", "domain_warnings", "SCOPE_GAIN", "SCOPE_CCM",
+           "NOT_CLAIMED"]
+
+SCOPE_GAIN = "contraction and L-infinity gain"
+SCOPE_CCM = "contraction only, no gain"
+
+NOT_CLAIMED = (
+    ("C1", "a training guide (Killing-type condition on W along the input directions); "
+           "no gain reads it. It is reported and gridded, never part of the verdict"),
+    ("C2", "a training guide (residual reported at the points); the gain uses the explicit "
+           "controller, not C2"),
+    ("C3", "a training guide (residual reported at the points); the gain uses the explicit "
+           "controller, not C3"),
+)
+
+_STATEMENTS = {
+    "Ccm": "the contraction block Ccm at the certificate's rate lambda is negative definite",
+    "metric_bounds": "the dual metric satisfies I/m_up <= W(x) <= I/m_low",
+    "R1": "R1 <= 0 at (lambda, mu*, c*)",
+    "R2": "R2 >= 0 at (lambda, alpha*, mu*, c*)",
+    "gain_floor": "alpha* is no smaller than the gain floor at the domain's hover point",
+}
+
+
+class ClaimStatus(enum.Enum):
+    """Outcome of one claim over every stage that tested it."""
+
+    HELD = "held"
+    VIOLATED = "violated"
+    NOT_CHECKED = "not_checked"
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A counterexample to `claim` found by `stage` (points, vertices, metric_grid, ...)."""
+
+    claim: str
+    stage: str
+    detail: str
+
+    def to_dict(self) -> dict[str, str]:
+        """JSON form `{claim, stage, detail}`."""
+        return {"claim": self.claim, "stage": self.stage, "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the certificate, the stages that tested it and its status."""
+
+    name: str
+    statement: str
+    checks: tuple[str, ...]
+    status: ClaimStatus
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form `{name, statement, status, checks}`."""
+        return {"name": self.name, "statement": self.statement, "status": self.status.value,
+                "checks": list(self.checks)}
+
+
+@dataclass(frozen=True)
+class StageEvidence:
+    """What each stage found, reduced to counts (built by `certify.pipeline`).
+
+    Counts of failures: `ccm_points`, `ccm_vertices` (vertex states), `metric_points`,
+    `metric_grid_in_domain` (metric-grid counterexamples with a witness in the domain; None
+    when that grid did not run), `gain_check` (points where R1 or R2 fail at the gain; None when
+    no gain was checked), and the flags below. `n_*` are the sizes the counts refer to.
+    """
+
+    robust: bool
+    n_points: int
+    ccm_points: int
+    n_vertex_states: int | None
+    ccm_vertices: int
+    metric_points: int
+    metric_grid_ran: bool
+    metric_grid_in_domain: int | None
+    metric_grid_worst: float | None
+    lambda_feasible: bool | None
+    gain_finite: bool
+    gain_all_points: bool
+    gain_check_failed: int | None
+    r1_failed: int | None
+    r2_failed: int | None
+    methods_agree: bool | None
+    alpha_star: float | None
+    alpha_floor: float | None
+    floor_consistent: bool | None
+
+
+@dataclass(frozen=True)
+class VerdictReport:
+    """The verdict with its scope, claims, counterexamples, shortfalls and warnings."""
+
+    verdict: Verdict
+    scope: str
+    claims: tuple[Claim, ...]
+    violations: tuple[Violation, ...]
+    incomplete: tuple[str, ...]
+    warnings: tuple[str, ...]
+
+    @property
+    def failures(self) -> list[str]:
+        """One line per counterexample (the `detail` of each violation)."""
+        return [v.detail for v in self.violations]
+
+    @property
+    def gain_certified(self) -> bool:
+        """True when the certificate may quote a gain (robust and not violated)."""
+        return self.scope == SCOPE_GAIN and self.verdict is not Verdict.VIOLATED
+
+
+def _violations(ev: StageEvidence) -> list[Violation]:
+    out: list[Violation] = []
+    if ev.lambda_feasible is False:
+        out.append(Violation("Ccm", "lambda_search", "no rate certifies: no positive lambda "
+                             "makes Ccm < 0 at every point of the design sample"))
+    if ev.ccm_points:
+        out.append(Violation("Ccm", "points",
+                             f"Ccm < 0 fails at {ev.ccm_points} of {ev.n_points} points"))
+    if ev.ccm_vertices:
+        out.append(Violation("Ccm", "vertices", f"Ccm < 0 fails at a box vertex for "
+                             f"{ev.ccm_vertices} of {ev.n_vertex_states} vertex states"))
+    if ev.metric_points:
+        out.append(Violation("metric_bounds", "points",
+                             f"metric bounds fail at {ev.metric_points} of {ev.n_points} points"))
+    if ev.metric_grid_in_domain:
+        worst = "" if ev.metric_grid_worst is None else \
+            f" (worst lambda_max(W) = {ev.metric_grid_worst:.6g})"
+        out.append(Violation("metric_bounds", "metric_grid",
+                             f"lambda_max(W) <= 1/m_low fails at {ev.metric_grid_in_domain} "
+                             f"in-domain counterexamples of the metric gridding{worst}"))
+    if ev.robust:
+        out.extend(_gain_violations(ev))
+    return out
+
+
+def _gain_violations(ev: StageEvidence) -> list[Violation]:
+    out: list[Violation] = []
+    if ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices:
+        return out  # no gain exists; the Ccm violation already says why
+    if not ev.gain_finite:
+        out.append(Violation("R2", "gain_check", "no finite gain: the closed form has no "
+                             "feasible scaling c"))
+        return out
+    if ev.gain_check_failed is None:
+        out.append(Violation("R1", "gain_check", "the eigenvalue check of R1/R2 did not run"))
+    elif ev.gain_check_failed:
+        if ev.r1_failed:
+            out.append(Violation("R1", "gain_check", f"R1 <= 0 fails at {ev.r1_failed} points "
+                                 "at (mu*, c*)"))
+        if ev.r2_failed:
+            out.append(Violation("R2", "gain_check", f"R2 >= 0 fails at {ev.r2_failed} points "
+                                 "at (alpha*, mu*, c*)"))
+        if not (ev.r1_failed or ev.r2_failed):
+            out.append(Violation("R2", "gain_check", f"the eigenvalue check of R1/R2 fails at "
+                                 f"{ev.gain_check_failed} points"))
+    if ev.methods_agree is False:
+        out.append(Violation("R2", "sdp", "closed form and SDP disagree beyond 1e-6 relative: "
+                             "alpha* is not confirmed as the optimum"))
+    if ev.floor_consistent is False and ev.alpha_star is not None and ev.alpha_floor is not None:
+        out.append(Violation("gain_floor", "floor",
+                             f"alpha* = {ev.alpha_star:.6g} is below the gain floor "
+                             f"{ev.alpha_floor:.6g} at hover: it cannot hold on the whole domain"))
+    return out
+
+
+def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfig) -> list[Claim]:
+    checks: dict[str, list[str]] = {"Ccm": ["points"], "metric_bounds": ["points"]}
+    if ev.n_vertex_states:
+        checks["Ccm"].append("vertices")
+    if ev.metric_grid_ran:
+        checks["metric_bounds"].append("metric_grid")
+    if ev.robust:
+        gain_checks = ["gain_check"] + (["vertices"] if ev.n_vertex_states else [])
+        checks["R1"] = list(gain_checks)
+        checks["R2"] = gain_checks + (["sdp"] if ev.methods_agree is not None else [])
+        checks["gain_floor"] = ["floor"] if ev.floor_consistent is not None else []
+    refuted = {v.claim for v in violations}
+    no_gain = ev.robust and (ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices)
+    out = []
+    for name, stages in checks.items():
+        if name in refuted:
+            status = ClaimStatus.VIOLATED
+        elif not stages or (no_gain and name in ("R1", "R2", "gain_floor")):
+            status = ClaimStatus.NOT_CHECKED
+        else:
+            status = ClaimStatus.HELD
+        out.append(Claim(name, _STATEMENTS[name], tuple(stages), status))
+    return out
+
+
+def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float,
+                        metric_grid_needed: bool) -> list[str]:
+    """Each check a claim rests on that was skipped or ran below `CertifyConfig()`'s default.
+
+    `metric_grid_needed`: False when the weight-only global bound already proves the metric
+    upper bound (then the metric gridding is not needed). The C1 gridding, the tube, the
+    simulation and the metric correction carry no claim and are not listed.
+    """
+    ref = CertifyConfig()
+    out = []
+    if config.points < ref.points:
+        out.append(f"--points {config.points} is below the default {ref.points}")
+    if not config.vertices or config.vertex_states == 0:
+        out.append("the vertex-exact check of the (u*, w) box was skipped (--no-vertices)")
+    elif config.vertex_states < ref.vertex_states:
+        out.append(f"--vertex-states {config.vertex_states} is below the default "
+                   f"{ref.vertex_states}")
+    if robust and not config.sdp:
+        out.append("the SDP cross-check of the closed-form gain was skipped (--no-sdp)")
+    if metric_grid_needed:
+        if not config.grid:
+            out.append("the metric-bound gridding was skipped (--no-grid)")
+        elif config.metric_grid_time_s < ref.metric_grid_time_s:
+            out.append(f"--metric-grid-time {config.metric_grid_time_s:g} s is below the "
+                       f"default {ref.metric_grid_time_s:g} s")
+    limit = getattr(config, "max_scenario_eps", 1e-3)
+    if not (math.isfinite(scenario_eps) and scenario_eps <= limit):
+        out.append(f"the scenario eps {scenario_eps:.3g} exceeds the threshold {limit:g} "
+                   "(--max-scenario-eps)")
+    return out
+
+
+def domain_warnings(domain: Any) -> list[str]:
+    """One warning per domain box of zero width in some entry, and one if every state box is a
+    single point (the domain is then one state pair: the certificate covers nothing else)."""
+    if not hasattr(domain, "to_dict"):
+        return []
+    out = []
+    state_boxes_flat = True
+    for name, box in domain.to_dict().items():
+        if not isinstance(box, dict) or "low" not in box:
+            continue
+        low, high = np.asarray(box["low"], float), np.asarray(box["high"], float)
+        flat = np.nonzero(high - low <= 0)[0].tolist()
+        if name not in ("u_star", "w") and len(flat) < low.size:
+            state_boxes_flat = False
+        if flat:
+            out.append(f"domain box {name} has zero width in entries {flat}: the certificate "
+                       "covers only that slice")
+    if state_boxes_flat:
+        out.insert(0, "every state box of the domain has zero width: the domain is a single "
+                      "state pair, and the certificate says nothing about any other state")
+    return out
+
+
+def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
+           metric_grid_needed: bool, domain: Any) -> VerdictReport:
+    """The verdict ladder over the stage evidence (see the module docstring)."""
+    violations = _violations(ev)
+    incomplete = strength_shortfalls(config, ev.robust, scenario_eps, metric_grid_needed)
+    if violations:
+        verdict = Verdict.VIOLATED
+    elif incomplete:
+        verdict = Verdict.INCOMPLETE
+    else:
+        verdict = Verdict.CERTIFIED_ON_SAMPLES
+    return VerdictReport(verdict, SCOPE_GAIN if ev.robust else SCOPE_CCM,
+                         tuple(_claims(ev, violations, config)), tuple(violations),
+                         tuple(incomplete), tuple(domain_warnings(domain)))

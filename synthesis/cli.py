@@ -10,6 +10,7 @@ and exits 2; Ctrl-C saves a resumable state and exits 130.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import sys
 from pathlib import Path
@@ -18,17 +19,60 @@ from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["build_parser", "main"]
 
+_DESCRIPTION = (
+    "Train a neural robust control contraction metric (RCCM) or plain CCM and its controller "
+    "for the quadrotor on SO(3), with exact-eigenvalue hinge losses, into a run folder that "
+    "holds the resolved config, the metrics of every epoch, the best and the last model, and a "
+    "resumable state."
+)
+_TRAIN_DESCRIPTION = (
+    "Train one model into --out. Settings come from the command line, then the --config file, "
+    "then the defaults; with --resume the run continues where it stopped, from the folder's "
+    "own config.json."
+)
+_EXITS = """exit codes:
+  0    done
+  2    bad input (unreadable config, unknown key, bad value, a run already in --out)
+  130  interrupted (Ctrl-C; a resumable state is saved)"""
+
+
+class _Formatter(argparse.HelpFormatter):
+    """Wraps a one-paragraph description; keeps multi-line text (the exit codes) as written."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("rccm-verify")
+    except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
+        return "unknown (not installed)"
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m synthesis",
-                                     description="Train neural RCCMs / CCMs and their controllers.")
+    """The `python -m synthesis` parser with its one subcommand, `train`."""
+    from synthesis.config import TrainConfig
+
+    d = TrainConfig()
+    parser = argparse.ArgumentParser(prog="python -m synthesis", description=_DESCRIPTION,
+                                     epilog=_EXITS, formatter_class=_Formatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
-    tr = sub.add_parser("train", help="train a model into a run folder")
-    tr.add_argument("--config", type=Path, help="TOML config (default: the run's config with --resume)")
-    tr.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/NAME")
-    tr.add_argument("--seed", type=int, help="override the config's seed")
-    tr.add_argument("--epochs", type=int, help="override optim.epochs (may grow on --resume)")
-    tr.add_argument("--device", choices=("cpu", "cuda"), help="override runtime.device")
+    tr = sub.add_parser("train", help="train a model into a run folder", epilog=_EXITS,
+                        description=_TRAIN_DESCRIPTION, formatter_class=_Formatter)
+    tr.add_argument("--config", type=Path, metavar="FILE",
+                    help="TOML config (default: the run's config.json with --resume)")
+    tr.add_argument("--out", type=Path, required=True, metavar="DIR",
+                    help="run folder, e.g. runs/NAME; the best model is saved as DIR/NAME.pt")
+    tr.add_argument("--seed", type=int, metavar="S",
+                    help=f"override the config's seed (default {d.seed})")
+    tr.add_argument("--epochs", type=int, metavar="E", help="override optim.epochs, which may "
+                    f"grow on --resume (default {d.optim.epochs})")
+    tr.add_argument("--device", choices=("cpu", "cuda"),
+                    help=f"override runtime.device (default {d.runtime.device})")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar or epoch lines")
     return parser
@@ -54,6 +98,10 @@ def _load_config(args: argparse.Namespace):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Train one model (`argv` default: `sys.argv[1:]`) and return the exit code.
+
+    0 when done; a `UserError` prints one `error: ...` line and returns 2; Ctrl-C returns 130
+    (a resumable state is saved by the training loop)."""
     args = build_parser().parse_args(argv)
     try:
         cfg = _load_config(args)

@@ -2,7 +2,9 @@
 
     config.json    resolved TrainConfig (every value filled in)
     metrics.jsonl  one JSON object per finished epoch
-    ckpt.pt        best-on-validation model (rccm_verify.checkpoint format)
+    NAME.pt        best-on-validation model (rccm_verify.checkpoint format), named after the
+                   run folder NAME so that its certificate is titled after the run; a folder
+                   that already holds a `ckpt.pt` keeps that name, so `--resume` continues it
     last.pt        latest model, same format
     state.pt       resumable training state: model, optimizer and scheduler state dicts,
                    epoch, next step, running epoch sums, best score, history (plain data and
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,11 +28,13 @@ from rccm_verify.errors import CheckpointError
 from synthesis.config import TrainConfig
 from synthesis.model import RCCMModel
 
-__all__ = ["RunPaths", "STATE_FORMAT", "save_model", "save_state", "load_state",
+__all__ = ["RunPaths", "STATE_FORMAT", "LEGACY_BEST", "save_model", "save_state", "load_state",
            "write_metrics", "write_config"]
 
 STATE_FORMAT = "rccm-verify-train-state"
 _STATE_VERSION = 1
+LEGACY_BEST = "ckpt.pt"  # best-model name of run folders from earlier versions, kept there
+_TAKEN = ("last", "state")  # stems of the other .pt files of a run folder
 
 
 @dataclass(frozen=True)
@@ -40,26 +45,40 @@ class RunPaths:
 
     @property
     def config(self) -> Path:
+        """`config.json`: the resolved `TrainConfig` of the run."""
         return self.root / "config.json"
 
     @property
     def metrics(self) -> Path:
+        """`metrics.jsonl`: one JSON record per finished epoch."""
         return self.root / "metrics.jsonl"
 
     @property
+    def name(self) -> str:
+        """The run's name: the folder's (`runs/rccm` -> `rccm`), `NAME_best` if that is taken."""
+        name = Path(os.path.abspath(self.root)).name or "model"
+        return f"{name}_best" if name in _TAKEN else name
+
+    @property
     def best(self) -> Path:
-        return self.root / "ckpt.pt"
+        """`NAME.pt`: the checkpoint of the epoch selected by `runtime.select_on` (`ckpt.pt`
+        where the folder already holds one, so that a resumed run keeps its file)."""
+        legacy = self.root / LEGACY_BEST
+        return legacy if legacy.is_file() else self.root / f"{self.name}.pt"
 
     @property
     def last(self) -> Path:
+        """`last.pt`: the checkpoint of the last finished (or interrupted) epoch."""
         return self.root / "last.pt"
 
     @property
     def state(self) -> Path:
+        """`state.pt`: the training state that `--resume` continues from."""
         return self.root / "state.pt"
 
 
 def write_config(path: Path, cfg: TrainConfig) -> None:
+    """Write `cfg` as indented JSON (`TrainConfig.to_dict`), atomically."""
     write_text_atomic(path, json.dumps(cfg.to_dict(), indent=2) + "\n")
 
 

@@ -6,7 +6,7 @@ never share points), the per-epoch shuffle and the random `L_PD` directions per 
 training set is drawn once and reshuffled every epoch; the last partial batch is dropped. Adam,
 StepLR (x `lr_gamma` every `lr_step_epochs` epochs). After every epoch the validation set is
 evaluated with exact eigenvalues (loss terms and the fraction of points meeting each condition),
-and `metrics.jsonl`, `last.pt`, `ckpt.pt` (best on validation) and `state.pt` are written (see
+and `metrics.jsonl`, `last.pt`, `NAME.pt` (best on validation) and `state.pt` are written (see
 `synthesis.run_files`). Ctrl-C stops after the current step and saves a resumable state.
 Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the training rows get
 `(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points

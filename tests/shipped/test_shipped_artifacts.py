@@ -94,7 +94,7 @@ def test_shipped_gains_respect_the_hover_floor(name):
 def test_shipped_checkpoints_were_trained_with_the_shipped_configs(name, config):
     """The config stored in each shipped checkpoint is its TOML under synthesis/configs. A model
     trained before `select_on = "last"` existed may have selected on val_loss with its final
-    epoch (last.pt) shipped, which is what a TOML's "last" writes as ckpt.pt; that case is
+    epoch (last.pt) shipped, which is what a TOML's "last" selects as the best model; that case is
     accepted when the checkpoint is the final epoch."""
     import dataclasses
 

@@ -123,7 +123,7 @@ def test_run_files_and_best_on_validation(tmp_path: Path) -> None:
     assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())) == _tiny(epochs=3)
     best = min(lines, key=lambda rec: rec["val"]["total"])["epoch"]
     assert result.best_epoch == best
-    ckpt = load_checkpoint(run / "ckpt.pt", dtype=torch.float32)
+    ckpt = load_checkpoint(run / "run.pt", dtype=torch.float32)
     assert ckpt.provenance["epoch"] == best and len(ckpt.metrics_history) == best
     assert ckpt.alpha == pytest.approx(lines[best - 1]["alpha"], rel=1e-6)
     last = load_checkpoint(run / "last.pt", dtype=torch.float32)
@@ -140,7 +140,7 @@ def test_ccm_variant_trains_and_logs_its_terms(tmp_path: Path) -> None:
     rec = result.history[0]
     assert set(rec["train"]) == {"Ccm", "C1", "C2", "W_upper", "total"}
     assert "R1" not in rec["val_fraction"] and "Ccm" in rec["val_fraction"]
-    assert load_checkpoint(tmp_path / "ccm" / "ckpt.pt").robust is False
+    assert load_checkpoint(tmp_path / "ccm" / "ccm.pt").robust is False
 
 
 def test_existing_run_is_not_overwritten(tmp_path: Path) -> None:
@@ -168,7 +168,7 @@ def test_cli_train_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     toml = _write_tiny_toml(tmp_path / "tiny.toml")
     out = tmp_path / "runs" / "tiny"
     assert main(["train", "--config", str(toml), "--out", str(out), "--no-progress"]) == 0
-    assert {p.name for p in out.iterdir()} >= {"ckpt.pt", "last.pt", "metrics.jsonl", "config.json",
+    assert {p.name for p in out.iterdir()} >= {"tiny.pt", "last.pt", "metrics.jsonl", "config.json",
                                               "state.pt"}
     assert main(["train", "--out", str(out), "--resume", "--epochs", "2", "--no-progress"]) == 0
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
@@ -227,11 +227,11 @@ def test_ctrl_c_saves_a_resumable_state_and_exits_130(tmp_path: Path) -> None:
 
 
 def test_select_on_last_ships_the_final_epoch(tmp_path: Path) -> None:
-    """`select_on = "last"`: ckpt.pt is the final epoch's model (same weights as last.pt)."""
+    """`select_on = "last"`: the best model is the final epoch's (same weights as last.pt)."""
     cfg = tiny_config(epochs=3, runtime={"select_on": "last"})
     result = train(cfg, tmp_path / "run", progress=False)
     assert result.best_epoch == 3
-    ckpt = load_checkpoint(tmp_path / "run" / "ckpt.pt", dtype=torch.float64)
+    ckpt = load_checkpoint(tmp_path / "run" / "run.pt", dtype=torch.float64)
     last = load_checkpoint(tmp_path / "run" / "last.pt", dtype=torch.float64)
     assert ckpt.provenance["epoch"] == 3 and ckpt.provenance["selected_on"] == "last"
     x = make_datasets(cfg)[1].x[:8].double()

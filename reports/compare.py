@@ -1,4 +1,4 @@
-"""Print the README's comparison table from the shipped certificates (formatting only).
+"""Print the comparison table of docs/findings.md from the shipped certificates (formatting only).
 
 Usage: `python reports/compare.py` from the repository root. Reads
 `reports/<name>/certificate.json` for each model below and prints one Markdown table.

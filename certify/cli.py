@@ -1,6 +1,7 @@
 """Command-line front end of `certify`: parses arguments and dispatches to one module per command.
 
-Each command module `certify.cli_<name>` defines `add_arguments(parser)` and `main(args) -> int`.
+Each command module `certify.cli_<name>` defines `add_arguments(parser)` and `main(args) -> int`,
+and may define `DESCRIPTION` (the paragraph its `--help` shows; default: its one-line help).
 User errors (`rccm_verify.errors.UserError`) print one line and exit 2; Ctrl-C exits 130.
 """
 
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.metadata
 import sys
 
 from rccm_verify.errors import UserError
@@ -21,21 +23,73 @@ _COMMANDS = {
     "simulate": ("cli_simulate", "closed-loop simulation of the case study"),
     "import-reference": ("cli_import", "convert a checkpoint of the public reference code"),
     "report": ("cli_report", "re-render the Markdown/HTML report from DIR/certificate.json"),
+    "verify": ("cli_verify", "check a certificate against its checkpoint, recomputing points"),
 }
 
 
+_DESCRIPTION = (
+    "Certify a trained neural robust control contraction metric (RCCM) or plain CCM checkpoint "
+    "of the quadrotor on SO(3): sample its domain, check every condition in float64, compute "
+    "the certified L-infinity gain, grid the conditions over the state box and write an HTML, "
+    "Markdown and JSON report. The other commands evaluate given points, compute one tracking "
+    "tube, simulate the closed loop, convert checkpoints of the published reference code and "
+    "re-render a report."
+)
+# Commands that judge a certificate exit with its verdict.
+_JUDGING = ("run", "verify")
+_VERDICT_EXITS = """exit codes:
+  0    CERTIFIED_ON_SAMPLES
+  1    VIOLATED (a counterexample to a claim was found)
+  2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
+  3    INCOMPLETE (no counterexample, but a check was skipped or ran below default strength)
+  130  interrupted (Ctrl-C)"""
+_PLAIN_EXITS = """exit codes:
+  0    done
+  2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
+  130  interrupted (Ctrl-C)"""
+
+
+class _Formatter(argparse.HelpFormatter):
+    """Wraps a one-paragraph description; keeps multi-line text (the exit codes) as written."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("rccm-verify")
+    except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m certify", description=__doc__.splitlines()[0])
+    """The `python -m certify` parser: one subcommand per entry of the command table, each with
+    its module's arguments and exit-code epilog; the chosen module is stored as `args._module`."""
+    judging = ", ".join(name for name in _JUDGING if name in _COMMANDS)
+    epilog = (_VERDICT_EXITS.replace("exit codes:", f"exit codes of {judging}:")
+              + "\nthe other commands exit 0 when done, 2 on bad input, 130 when interrupted")
+    parser = argparse.ArgumentParser(prog="python -m certify", description=_DESCRIPTION,
+                                     epilog=epilog, formatter_class=_Formatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module_name, help_text) in _COMMANDS.items():
-        command = sub.add_parser(name, help=help_text, description=help_text)
         module = importlib.import_module(f"certify.{module_name}")
+        command = sub.add_parser(
+            name, help=help_text, description=getattr(module, "DESCRIPTION", help_text),
+            epilog=_VERDICT_EXITS if name in _JUDGING else _PLAIN_EXITS,
+            formatter_class=_Formatter)
         module.add_arguments(command)
         command.set_defaults(_module=module)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one `certify` command (`argv` default: `sys.argv[1:]`) and return its exit code.
+
+    A `UserError` or an `OSError` prints one `error: ...` line and returns 2; Ctrl-C returns 130."""
     try:
         args = build_parser().parse_args(argv)
         return int(args._module.main(args))

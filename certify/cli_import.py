@@ -10,6 +10,7 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `import-reference` arguments: `file`, `--out` and `--kind`."""
     parser.add_argument("file", help="checkpoint of the public reference implementation")
     parser.add_argument("--out", required=True, help="where to write our checkpoint (.pt)")
     parser.add_argument("--kind", choices=("rccm", "ccm"), default="rccm",
@@ -17,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Convert the reference checkpoint `args.file` into our format at `args.out`; return 0."""
     prov = import_reference(args.file, args.out, kind=args.kind)
     print(f"wrote {args.out} ({args.kind}, epoch {prov['epoch']}, "
           f"source sha256 {prov['source_sha256'][:12]}...)")

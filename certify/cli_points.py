@@ -13,6 +13,7 @@ __all__ = ["add_arguments", "main"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `points` arguments: checkpoint, `--input`, `--output` and the gain overrides."""
     parser.add_argument("checkpoint", help="checkpoint (.pt)")
     parser.add_argument("--input", required=True, help=".npz with x, xstar, ustar, w")
     parser.add_argument("--output", required=True, help="where to write the results (.npz)")
@@ -22,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Evaluate the checkpoint's conditions at the points of `args.input` and write them to
+    `args.output`; `lambda`, `alpha`, `mu` default to the checkpoint's. Returns 0."""
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
     pts = read_points(args.input)
     lam = ckpt.lam if args.lam is None else args.lam

@@ -18,6 +18,7 @@ __all__ = ["add_arguments", "main", "parse_x0", "alpha_from_certificate"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `simulate` arguments: checkpoints, output folder, initial state and run settings."""
     parser.add_argument("checkpoint", help="RCCM checkpoint (.pt); its domain gives the flags")
     parser.add_argument("--ccm", help="CCM checkpoint of the 4th case (default: shipped, if any)")
     parser.add_argument("--out", help="output folder (default reports/<checkpoint>/simulation)")
@@ -75,6 +76,10 @@ def alpha_from_certificate(path: str) -> float:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Run the case study and write `sim.npz`, `summary.json` and the figures; return 0.
+
+    The gain alpha* comes from `--alpha`, else from `--certificate`, else from the checkpoint
+    (trained alpha); the output folder defaults to `reports/<checkpoint>/simulation`."""
     alpha, source = None, None
     if args.alpha is not None:
         alpha, source = args.alpha, "command line"

@@ -29,6 +29,7 @@ __all__ = ["add_arguments", "main", "parse_state", "gain_from_certificate"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `tube` arguments: checkpoint, `--x0`, `--x0star`, gain source, solver options."""
     parser.add_argument("checkpoint", help="trained checkpoint (.pt)")
     parser.add_argument("--x0", required=True, help="initial state: 15 numbers a,b,... or .npy")
     parser.add_argument("--x0star", required=True, help="initial reference state, same format")
@@ -103,6 +104,9 @@ def gain_from_certificate(path: str, checkpoint_sha256: str | None) -> dict[str,
 
 
 def main(args: argparse.Namespace) -> int:
+    """Compute the geodesic energy, beta and the tube for `--x0`, `--x0star`; print one line and,
+    with `--json`, write the result there. The gain comes from `--certificate` or else from the
+    checkpoint. Returns 0."""
     ckpt = load_checkpoint(args.checkpoint)
     if args.certificate is not None:
         gain = gain_from_certificate(args.certificate, ckpt.sha256)

@@ -62,6 +62,7 @@ class PointData:
 
     @property
     def n(self) -> int:
+        """Number of points N."""
         return int(self.Ccm.shape[0])
 
 
@@ -126,6 +127,7 @@ class VertexData:
 
     @property
     def n_states(self) -> int:
+        """Number of sampled states V."""
         return int(self.Ccm0.shape[0])
 
 

@@ -62,6 +62,7 @@ class GainStatus(enum.Enum):
 
     @property
     def hint(self) -> str:
+        """One line: what the status means for the gain."""
         return {
             GainStatus.OPTIMAL: "Ccm < 0 at every point; alpha*, mu*, c* attained",
             GainStatus.ON_PASSING_SUBSET: "Ccm < 0 fails at some points; the gain holds only on "
@@ -92,6 +93,7 @@ class GainResult:
 
     @property
     def all_ccm_ok(self) -> bool:
+        """Whether Ccm is negative definite at every point."""
         return bool(self.ccm_ok.all())
 
 
@@ -110,18 +112,22 @@ class GainCheck:
 
     @property
     def all_ok(self) -> bool:
+        """Whether R1 and R2 pass at every point."""
         return bool(self.ok.all())
 
     @property
     def n_failed(self) -> int:
+        """Number of points where R1 or R2 fails."""
         return int((~self.ok).sum())
 
     @property
     def worst_r1(self) -> int:
+        """Index of the point with the largest `max_eig_r1 / tol_r1` (R1 closest to failing)."""
         return int(torch.argmax(self.max_eig_r1 / self.tol_r1))
 
     @property
     def worst_r2(self) -> int:
+        """Index of the point with the smallest `min_eig_r2 / tol_r2` (R2 closest to failing)."""
         return int(torch.argmin(self.min_eig_r2 / self.tol_r2))
 
 

@@ -51,6 +51,7 @@ class Pool:
 
     @property
     def n(self) -> int:
+        """Number of pool points P (random points, then worst vertices)."""
         return int(self.Ccm.shape[0])
 
 

@@ -44,6 +44,7 @@ class GeodesicStatus(enum.Enum):
 
     @property
     def hint(self) -> str:
+        """One line: what the status means for the energy bound."""
         return _HINTS[self]
 
 
@@ -162,6 +163,9 @@ class MetricSpec:
 
     @classmethod
     def from_metric(cls, metric: Any) -> "MetricSpec":
+        """Copy the weights of a tanh `DualMetric` (its `.theta.layers` and `.spec`) to float64.
+
+        Raises `InputError` for another network, activation, output size or non-finite weights."""
         theta = getattr(metric, "theta", None)
         spec = getattr(metric, "spec", None) or getattr(theta, "spec", None)
         linears = list(getattr(theta, "layers", []))

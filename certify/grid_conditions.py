@@ -99,6 +99,8 @@ class Condition:
                 float(torch.nextafter(t, torch.tensor(math.inf, dtype=_DT))))
 
     def matrix(self, xi: iv.Value) -> iv.Value:
+        """The matrix `(B, n, n)` at `xi (B, 6)`: float for a tensor, a rigorous enclosure for an
+        `Interval`."""
         raise NotImplementedError
 
     def values(self, xi: Tensor) -> tuple[Tensor, Tensor, Tensor]:

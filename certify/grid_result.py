@@ -24,6 +24,7 @@ class CellStatus(enum.IntEnum):
 
     @property
     def hint(self) -> str:
+        """One line: what the status says about the cell."""
         return {
             CellStatus.CERTIFIED: "the condition holds at every point of the cell (rigorous bound)",
             CellStatus.UNCERTIFIED: "bound too loose within the budget; neither proved nor refuted",
@@ -44,6 +45,7 @@ class StopReason(enum.Enum):
 
     @property
     def hint(self) -> str:
+        """One line: why the run stopped."""
         return {
             StopReason.COMPLETE: "every cell was certified, holds a counterexample, or holds no "
                                  "state of the domain",

@@ -70,6 +70,7 @@ class Interval:
 
     @property
     def shape(self) -> torch.Size:
+        """Shape of the enclosed values (of `mid`), without the generator axis."""
         return self.mid.shape
 
     def spread(self) -> Tensor:
@@ -104,6 +105,7 @@ class Interval:
         return Interval(self.mid[index], self.rad[index], gen)
 
     def reshape(self, *shape: int) -> "Interval":
+        """The same set with the values reshaped to `shape`; the generator axis stays first."""
         gen = None if self.gen is None else self.gen.reshape(self.gen.shape[0], *shape)
         return Interval(self.mid.reshape(*shape), self.rad.reshape(*shape), gen)
 

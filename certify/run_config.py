@@ -1,17 +1,19 @@
 """Settings of `certify run` as one frozen dataclass (defaults written once, here).
 
 Precedence: command-line flags > `--config FILE.toml` > these defaults; unknown keys raise
-`ConfigError`. `certify/configs/default.toml` documents every key.
+`ConfigError`. The comment beside each field documents its TOML key. `field_problem` checks one
+field alone, so the command line can name the flag that set a bad value.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 from rccm_verify.errors import ConfigError
 
-__all__ = ["CertifyConfig"]
+__all__ = ["CertifyConfig", "field_problem"]
 
 
 @dataclass(frozen=True)
@@ -29,11 +31,12 @@ class CertifyConfig:
     vertex_states: int = 5000  # how many of the sampled states get the vertex check
     chunk: int = 2048  # points assembled at once (memory ~ 20 kB per point)
     confidence: float = 1.0 - 1e-6  # confidence of the scenario statement
+    max_scenario_eps: float = 1e-3  # largest scenario eps a CERTIFIED_ON_SAMPLES verdict allows
     sdp: bool = True  # cross-check the closed form by the cutting-plane SDP (cvxpy + Clarabel)
     sdp_max_active: int = 300  # largest active set of the cutting-plane SDP
     metric_correction: bool = True  # also try the richer family M' = c M + N by SDP
     grid: bool = True  # C1 and the metric upper bound over the whole state box by gridding
-    grid_time_s: float = 900.0  # C1 gridding budget (s): the shipped 32-wide metric needs ~1e6 cells
+    grid_time_s: float = 900.0  # C1 gridding budget (s): the shipped metric needs ~1e6 cells
     metric_grid_time_s: float = 90.0  # time budget of the metric-bound gridding (seconds)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
@@ -41,28 +44,55 @@ class CertifyConfig:
     progress: bool = True  # tqdm progress bars
 
     def __post_init__(self) -> None:
-        positive_int = {"points": self.points, "chunk": self.chunk,
-                        "sdp_max_active": self.sdp_max_active}
-        for name, value in positive_int.items():
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
-        for name in ("vertex_states", "tube_random", "seed", "lambda_design_points",
-                     "lambda_design_vertex_states"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"{name}: expected a non-negative integer, got {value!r}")
-        if self.lambda_mode not in ("auto", "fixed"):
-            raise ConfigError(f"lambda_mode: expected 'auto' or 'fixed', got {self.lambda_mode!r}")
+        for f in fields(self):
+            problem = field_problem(f.name, getattr(self, f.name))
+            if problem is not None:
+                raise ConfigError(f"{f.name}: {problem}")
         if self.lambda_mode == "auto" and self.lambda_design_points < 1:
             raise ConfigError("lambda_design_points: lambda_mode = 'auto' needs at least 1")
-        if not (math.isfinite(self.lambda_value) and self.lambda_value >= 0):
-            raise ConfigError(f"lambda_value: expected a number >= 0, got {self.lambda_value!r}")
-        if not (0.0 <= self.lambda_design_margin < 1.0):
-            raise ConfigError("lambda_design_margin: expected a number in [0, 1), got "
-                              f"{self.lambda_design_margin!r}")
-        if not (0.0 < self.confidence < 1.0):
-            raise ConfigError(f"confidence: expected a number in (0, 1), got {self.confidence!r}")
-        for name in ("grid_time_s", "metric_grid_time_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{name}: expected a positive number of seconds, got {value!r}")
+
+
+_POSITIVE_INT = ("points", "chunk", "sdp_max_active")
+_NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
+                     "lambda_design_vertex_states")
+_SECONDS = ("grid_time_s", "metric_grid_time_s")
+_OPEN_UNIT = ("confidence", "max_scenario_eps")
+
+
+def _shown(value: Any) -> str:
+    """`-1` for -1.0, `0.001` for 1e-3, repr for anything that is not a number."""
+    if isinstance(value, float):
+        return format(value, "g")
+    return repr(value)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def field_problem(name: str, value: Any) -> str | None:
+    """What is wrong with `value` for the `CertifyConfig` field `name` alone (None: nothing).
+
+    The text does not name the field, so a caller can prefix the flag or key the user typed.
+    """
+    if name in _POSITIVE_INT or name in _NON_NEGATIVE_INT:
+        least = 1 if name in _POSITIVE_INT else 0
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            kind = "a positive" if least else "a non-negative"
+            return f"expected {kind} integer, got {_shown(value)}"
+    elif name in _SECONDS:
+        if not (_is_number(value) and math.isfinite(value) and value > 0):
+            return f"expected a positive number of seconds, got {_shown(value)}"
+    elif name in _OPEN_UNIT:
+        if not (_is_number(value) and 0.0 < value < 1.0):
+            return f"expected a number in (0, 1), got {_shown(value)}"
+    elif name == "lambda_mode":
+        if value not in ("auto", "fixed"):
+            return f"expected 'auto' or 'fixed', got {value!r}"
+    elif name == "lambda_value":
+        if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            return f"expected a number >= 0, got {_shown(value)}"
+    elif name == "lambda_design_margin":
+        if not (_is_number(value) and 0.0 <= value < 1.0):
+            return f"expected a number in [0, 1), got {_shown(value)}"
+    return None

@@ -64,6 +64,7 @@ class SdpStatus(enum.Enum):
 
     @property
     def hint(self) -> str:
+        """One line: what the solver status means for the result."""
         return {
             SdpStatus.OPTIMAL: "solver reports an optimum",
             SdpStatus.INACCURATE: "solver stopped at reduced accuracy; trust only the check",

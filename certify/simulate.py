@@ -81,6 +81,7 @@ class CaseSummary:
     time_outside_domain_s: float | None
 
     def to_dict(self) -> dict[str, float | None]:
+        """The fields by name, as in `summary.json`."""
         return asdict(self)
 
 

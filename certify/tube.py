@@ -61,6 +61,7 @@ class TubeBound:
     bound: np.ndarray
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; `lam` is stored as "lambda", `t` and `bound` as lists."""
         return {
             "alpha": self.alpha, "lambda": self.lam, "energy": self.energy, "beta": self.beta,
             "wbar": self.wbar, "radius_inf": self.radius_inf, "t": self.t.tolist(),

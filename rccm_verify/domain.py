@@ -57,6 +57,7 @@ class Box:
 
     @property
     def dim(self) -> int:
+        """Dimension d of the box."""
         return len(self.low)
 
     def tensors(self, dtype: torch.dtype, device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
@@ -81,10 +82,12 @@ class Box:
         return angles + _TWO_PI * shift <= high + tol
 
     def to_dict(self) -> dict[str, list[float]]:
+        """`{"low": [...], "high": [...]}` (the TOML/JSON form)."""
         return {"low": list(self.low), "high": list(self.high)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str = "") -> Box:
+        """From `{"low": [...], "high": [...]}`; `ConfigError` naming the key (`where`)."""
         from rccm_verify.config import dataclass_from_dict
 
         return dataclass_from_dict(cls, data, where=where)
@@ -190,6 +193,7 @@ class QuadrotorDomain:
         return inside
 
     def to_dict(self) -> dict[str, dict[str, list[float]]]:
+        """`{field: {"low": [...], "high": [...]}}`, the form `from_dict` reads."""
         return {name: box.to_dict() for name, box in self.boxes().items()}
 
     @classmethod

@@ -97,6 +97,7 @@ class MLPSpec:
 
     @property
     def out_features(self) -> int:
+        """Width of the last layer, `out_rows * out_cols`."""
         return self.out_rows * self.out_cols
 
     def to_dict(self) -> dict[str, Any]:
@@ -147,6 +148,7 @@ class MLP(nn.Module):
         self._act = ACTIVATIONS[spec.activation]
 
     def forward(self, z: Tensor) -> Tensor:
+        """`(B, out_rows, out_cols)` at `z (B, in_features)`; `InputError` for another shape."""
         if z.ndim != 2 or z.shape[1] != self.spec.in_features:
             raise InputError(
                 f"MLP expects input (B, {self.spec.in_features}), got {tuple(z.shape)}"
@@ -222,6 +224,7 @@ class DualMetric(nn.Module):
         self.theta = MLP(spec)
 
     def forward(self, x: Tensor) -> Tensor:
+        """`W (B, q, q)` at states `x (B, n)`, exactly symmetric."""
         theta = self.theta(select_inputs(self.spec, x))
         gram = theta.transpose(-1, -2) @ theta
         eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
@@ -288,6 +291,7 @@ class Controller(nn.Module):
             )
 
     def forward(self, x: Tensor, x_star: Tensor, u_star: Tensor) -> Tensor:
+        """`u = K1 tanh(K2 eps) + u* (B, m)` at `x, x_star (B, n)`, `u_star (B, m)`."""
         self._check_u_star(x, u_star)
         k1, k2 = self.gains(x, x_star)
         err = self.system.eps(x, x_star)
@@ -328,6 +332,8 @@ class Controller(nn.Module):
 
 
 class QuadrotorSpecs(NamedTuple):
+    """The three nets of a quadrotor model: the metric's `theta` and the controller's `k1`, `k2`."""
+
     metric: MLPSpec
     k1: MLPSpec
     k2: MLPSpec

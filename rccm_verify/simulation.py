@@ -64,11 +64,14 @@ class SampledEstimator(Protocol):
 
     mass: float
 
-    def initial_state(self, x: Tensor) -> Tensor: ...
+    def initial_state(self, x: Tensor) -> Tensor:
+        """Estimator state `(B, s)` for the initial states `x (B, 15)`."""
 
-    def estimate(self, state: Tensor) -> Tensor: ...
+    def estimate(self, state: Tensor) -> Tensor:
+        """Force estimate `f_hat (B, 3)` of `state (B, s)`, used at the current sample."""
 
-    def update(self, k: int, dt: float, x: Tensor, u: Tensor, state: Tensor) -> Tensor: ...
+    def update(self, k: int, dt: float, x: Tensor, u: Tensor, state: Tensor) -> Tensor:
+        """State `(B, s)` of sample k + 1 from sample k's `x (B, 15)`, `u (B, 4)`, step `dt`."""
 
 
 class _System(Protocol):

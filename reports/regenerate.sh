@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Regenerate every shipped certificate under reports/ (run from the repository root, with the
-# package installed as the README says). Each `certify run` uses default settings.
+# package installed as the README says). Each `certify run` uses default settings; --force
+# lets it replace the shipped report in place.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Exit code 1 means VIOLATED, which is still a report; 2 (bad input) or anything else stops.
-certify_run() { python -m certify run "$@" || [ $? -eq 1 ]; }
+# Exit codes 1 (VIOLATED) and 3 (INCOMPLETE) still write a report; 2 (bad input) or anything
+# else stops.
+certify_run() { python -m certify run --force "$@" || { rc=$?; [ $rc -eq 1 ] || [ $rc -eq 3 ]; }; }
 
 certify_run checkpoints/quadrotor_rccm.pt --out reports/quadrotor_rccm --simulate \
     --ccm checkpoints/quadrotor_ccm.pt
@@ -15,5 +17,5 @@ certify_run checkpoints/quadrotor_rccm_paper.pt --out reports/quadrotor_rccm_pap
 # The published reference model (needs ../shared/fixtures/reference_cdc2026).
 mkdir -p runs
 python -m certify import-reference ../shared/fixtures/reference_cdc2026/rccm_model_best.pth.tar \
-    --out runs/reference_cdc2026_rccm.pt
+    --kind rccm --out runs/reference_cdc2026_rccm.pt
 certify_run runs/reference_cdc2026_rccm.pt --out reports/reference_cdc2026_rccm

@@ -127,6 +127,7 @@ def spiral_ranges(dt: float = 1e-3) -> dict[str, dict[str, dict[str, list[float]
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Print `spiral_ranges` as JSON, on a time grid of step `--dt` seconds; return 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dt", type=float, default=1e-3, help="time grid step in seconds")
     args = parser.parse_args(argv)

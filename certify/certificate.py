@@ -20,6 +20,7 @@ from certify.gain_stage import quantiles
 from certify.scenario import eps as scenario_eps
 from certify.digest import DIGEST_KEY, content_digest, file_digest
 from certify.pipeline import CertifyResult
+from certify.schema import SCHEMA_VERSION
 from certify.tube import disturbance_bound
 from rccm_verify.atomic import atomic_path, write_text_atomic
 from rccm_verify.provenance import git_commit, package_versions
@@ -27,7 +28,6 @@ from rccm_verify.provenance import git_commit, package_versions
 __all__ = ["SCHEMA_VERSION", "build_certificate", "certificate_arrays", "write_certificate",
            "to_jsonable", "certified_gain", "seal_certificate"]
 
-SCHEMA_VERSION = 2
 N_WORST = 10
 
 
@@ -220,6 +220,13 @@ def certified_gain(res: CertifyResult) -> dict[str, Any] | None:
             "lambda": float(g.lam), "metric": "c M", "wbar": wbar, "radius": alpha * wbar}
 
 
+def _output(res: CertifyResult) -> dict[str, Any]:
+    """The performance output z behind alpha: `{description, l}`."""
+    system = res.ckpt.system
+    text = getattr(system, "output_description", None)
+    return {"description": text if text else f"z = g(x, u), {system.l} outputs", "l": system.l}
+
+
 def _verdict_section(res: CertifyResult) -> dict[str, Any]:
     rep = res.report
     from certify.verdict import NOT_CLAIMED
@@ -248,7 +255,9 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "c1_grid": _grid(res.c1_grid), "metric_grid": _metric_grid(res),
         "tube": res.tube,
         "simulation": None if res.simulation is None else res.simulation,
+        "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
+        "domain_units": res.domain.units() if hasattr(res.domain, "units") else None,
         "settings": dataclasses.asdict(res.config), "seed": res.config.seed,
         "timings": res.timings, "versions": package_versions(),
         "git_commit": res.git_commit if res.git_commit is not None else git_commit(),

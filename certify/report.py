@@ -22,6 +22,7 @@ import jinja2
 import numpy as np
 
 from certify.figures import ReportFigure, make_figures
+from certify.schema import SCHEMA_VERSION
 from certify.status import CheckKind, Verdict
 from certify.summary import percent
 from rccm_verify.atomic import write_with_atomic
@@ -74,6 +75,8 @@ def fmt(value: Any, kind: str = "num") -> str:
         return "yes" if value else "no"
     if isinstance(value, str):
         return value
+    if isinstance(value, int) and kind == "num":
+        return str(value)  # seeds, counts: every digit (6 significant digits would round them)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(fmt(v, kind) for v in value) + "]"
     number = _finite(value)
@@ -106,8 +109,9 @@ def load_certificate(out_dir: Path) -> tuple[dict[str, Any], dict[str, np.ndarra
         raise InputError(f"cannot read {path}: {exc}") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object")
-    if data.get("schema_version") != 1:
-        raise InputError(f"{path}: schema_version {data.get('schema_version')!r}, expected 1")
+    if data.get("schema_version") != SCHEMA_VERSION:
+        raise InputError(f"{path}: schema_version {data.get('schema_version')!r}, expected "
+                         f"{SCHEMA_VERSION} (re-run `certify run` to write the current schema)")
     try:
         Verdict(data.get("verdict"))
     except ValueError:
@@ -238,7 +242,8 @@ def build_context(data: Mapping[str, Any], figures: list[ReportFigure]) -> dict[
             for i, f in enumerate(figures)]
     return {
         "data": data, "verdict": verdict, "hint": data.get("verdict_hint") or verdict.hint,
-        "violated": verdict is Verdict.VIOLATED, "rows": rows, "kinds": kinds, "figures": figs,
+        "violated": verdict is Verdict.VIOLATED,
+        "incomplete": verdict is Verdict.INCOMPLETE, "rows": rows, "kinds": kinds, "figures": figs,
         "sections": SECTIONS, "settings": _flatten(data.get("settings") or {}),
         "provenance": _flatten(_get(data, "checkpoint", "provenance") or {}),
         "grid_boxes": _grid_boxes(data), "domain_boxes": list((data.get("domain") or {}).items()),

@@ -41,14 +41,17 @@ def format_summary(cert: dict[str, Any]) -> str:
     else:
         trained = (f"{_num(g['alpha_trained'])}, {_num(g['mu_trained'])} "
                    f"({'yes' if g['trained_values_certify'] else 'no'})")
+    cg = cert.get("certified_gain")
+    quote = "none" if not cg else (f"alpha = {_num(cg['alpha'], '.6g')} at lambda "
+                                   f"{_num(cg['lambda'])} (metric {cg['metric']}, c = "
+                                   f"{_num(cg['c'])}), radius alpha wbar = {_num(cg['radius'])}")
     rows = [
-        ("verdict", cert["verdict"]),
+        ("verdict", f"{cert['verdict']} ({cert.get('scope', 'n/a')})"),
+        ("certified gain (quote this)", quote),
         ("lambda (certificate / trained)", f"{_num(g['lambda'])} / {_num(g['lambda_trained'])}"),
         ("alpha* closed form / SDP", f"{_num(g['alpha_star'], '.6g')} / "
                                      f"{_num(g['alpha_sdp'], '.6g')}"),
         ("mu*, metric scale c*", f"{_num(g['mu_star'])}, {_num(g['scale_c'])}"),
-        ("best certified alpha (metric)", f"{_num(g.get('alpha_certified'), '.6g')} "
-                                          f"({g.get('alpha_certified_metric') or 'none'})"),
         ("trained alpha, mu (certify?)", trained),
         ("gain floor at hover: lambda*, best", _floor(g.get("floor"))),
         ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
@@ -71,9 +74,12 @@ def format_summary(cert: dict[str, Any]) -> str:
                                    f", {_pct(outside)} proved outside the domain's states")))
     if cert.get("tube"):
         t = cert["tube"]
-        rows.append(("tube: beta, radius alpha* wbar", f"{_num(t['default']['beta'])}, "
+        rows.append(("tube: beta, radius alpha wbar", f"{_num(t['default']['beta'])}, "
                                                       f"{_num(t['asymptotic_radius'])}"))
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
-    lines += [f"failure: {f}" for f in cert.get("failures", [])]
+    lines += [f"violation of {v['claim']} ({v['stage']}): {v['detail']}"
+              for v in cert.get("violations", [])]
+    lines += [f"incomplete: {r}" for r in cert.get("incomplete", [])]
+    lines += [f"warning: {w}" for w in cert.get("warnings", [])]
     return "\n".join(lines)

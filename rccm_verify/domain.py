@@ -192,6 +192,15 @@ class QuadrotorDomain:
         inside &= self.w.contains(w, tol)
         return inside
 
+    UNITS = {"ref_pos": "m", "ref_vel": "m/s", "ref_rpy": "rad (roll, pitch, yaw)",
+             "err_pos": "m", "err_vel": "m/s", "err_rpy": "rad (Euler angles of R*^T R)",
+             "u_star": "thrust/m in m/s^2, body rates in rad/s",
+             "w": "f_d/m in m/s^2 (3), omega_d in rad/s (3)"}
+
+    def units(self) -> dict[str, str]:
+        """`{field: unit}` of each box, for reports."""
+        return dict(self.UNITS)
+
     def to_dict(self) -> dict[str, dict[str, list[float]]]:
         """`{field: {"low": [...], "high": [...]}}`, the form `from_dict` reads."""
         return {name: box.to_dict() for name, box in self.boxes().items()}

@@ -189,6 +189,13 @@ class Quadrotor(ControlAffineSystem):
         return FieldTerms(fields, field_jac, S_fields)
 
     # -- output --------------------------------------------------------------------------
+    @property
+    def output_description(self) -> str:
+        """What the performance output `z` (the gain's output) is, with units."""
+        return (f"z = [diag(Q) p; diag(Rw) u] with Q = {list(self.params.Q)}, "
+                f"Rw = {list(self.params.Rw)}: position p in m, input u = [thrust/m in m/s^2, "
+                f"body rates in rad/s]")
+
     def g(self, x: Tensor, u: Tensor) -> Tensor:
         """`z = [diag(Q) p; diag(Rw) u]` `(B, 7)`."""
         Q, Rw = x.new_tensor(self.params.Q), u.new_tensor(self.params.Rw)

@@ -105,8 +105,6 @@ def _gain(arrays: dict[str, np.ndarray], violated: bool) -> dict[str, Any]:
     alpha_lam[-1] = np.nan  # Ccm fails at the largest rate
     return {
         "lambda": 1.5, "alpha_star": alpha_star, "mu_star": mu_star, "scale_c": c,
-        "alpha_certified": None if violated else 0.93 * alpha_star,
-        "alpha_certified_metric": None if violated else "c M + N",
         "status": "passing_subset" if violated else "ok",
         "status_hint": "synthetic closed-form status hint",
         "alpha_sdp": alpha_star * (1 + 3e-8), "mu_sdp": mu_star * (1 - 2e-8),
@@ -171,9 +169,25 @@ def make_certificate(verdict: str = "CERTIFIED_ON_SAMPLES", *, n: int = 400,
     ccm = arrays["ccm_max_eig"]
     order = np.argsort(-ccm)[:10]
     data = {
-        "schema_version": 1, "verdict": verdict,
+        "schema_version": 2, "verdict": verdict,
         "verdict_hint": "synthetic hint: " + ("a condition failed" if violated else "all held"),
+        "scope": "contraction and L-infinity gain",
+        "claims": [{"name": name, "statement": f"synthetic statement of {name}",
+                    "status": "violated" if violated and name == "Ccm" else "held",
+                    "checks": ["points", "vertices"]}
+                   for name in ("Ccm", "metric_bounds", "R1", "R2", "gain_floor")],
+        "not_claimed": [{"name": "C1", "why": "a training guide"}],
+        "violations": [{"claim": "Ccm", "stage": "points",
+                        "detail": "Ccm < 0 fails at 3 of the sampled points"}] if violated else [],
+        "incomplete": ["--points 400 is below the default 100000"]
+        if verdict == "INCOMPLETE" else [],
+        "warnings": [],
         "failures": ["Ccm < 0 fails at 3 of the sampled points"] if violated else [],
+        "certified_gain": None if violated else {
+            "alpha": alpha, "mu": gain["mu_star"], "c": gain["scale_c"], "lambda": lam,
+            "metric": "c M", "wbar": wbar, "radius": alpha * wbar},
+        "output": {"description": "z = [diag(Q) p; diag(Rw) u] (synthetic)", "l": 7},
+        "domain_units": {"ref_pos": "m", "err_rpy": "rad", "u_star": "m/s^2, rad/s"},
         "checkpoint_sha256": "ab12" * 16,
         "checkpoint": {"path": "checkpoints/quad_rccm.pt", "name": "quad_rccm",
                        "system": "quadrotor", "robust": True, "tangent_scale": "unit",

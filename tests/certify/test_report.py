@@ -205,11 +205,44 @@ def _verdict_hint(root: Path) -> str:
     return json.loads((root / "certificate.json").read_text("utf-8"))["verdict_hint"]
 
 
-def test_violated_lists_the_failed_checks(violated: Path) -> None:
+def test_violated_lists_each_counterexample_with_its_claim_and_stage(violated: Path) -> None:
     md, html = _texts(violated)
-    failure = json.loads((violated / "certificate.json").read_text("utf-8"))["failures"][0]
-    assert f"> **VIOLATED**: {_verdict_hint(violated)}\n>\n> Failed checks:\n> - {failure}\n" in md
-    assert f'<ul class="failures">\n<li>{html_lib.escape(failure)}</li>' in html
+    v = json.loads((violated / "certificate.json").read_text("utf-8"))["violations"][0]
+    assert md.startswith("# Certificate: quad_rccm\n\n## 1. Verdict\n\n**VIOLATED: "
+                         "contraction and L-infinity gain.**")
+    assert (f"> **VIOLATED**: {_verdict_hint(violated)}\n>\n> Counterexamples (claim, stage "
+            f"that found it):\n> - **{v['claim']}** ({v['stage']}): {v['detail']}\n") in md
+    assert (f'<ul class="failures">\n<li><strong>{v["claim"]}</strong> ({v["stage"]}): '
+            f'{html_lib.escape(v["detail"])}</li>') in html
+    assert "**No certified gain.**" in md and "The gain to quote" not in md
+    assert "| Ccm | synthetic statement of Ccm | **violated** | points, vertices |" in md
+
+
+def test_certified_quotes_one_gain_with_its_output_and_wbar(certified: Path) -> None:
+    md, html = _texts(certified)
+    cert = json.loads((certified / "certificate.json").read_text("utf-8"))
+    cg = cert["certified_gain"]
+    assert f"**The gain to quote:** α = {cg['alpha']:.4g}" in md
+    assert f"w̄ = max of ‖w‖₂ over the domain's w box = {cg['wbar']:.4g}" in md
+    assert cert["output"]["description"] in md and "The gain to quote" in html
+    assert "Best certified gain" not in md  # one gain per certificate
+
+
+def test_incomplete_renders_a_warning_banner_with_the_shortfalls(tmp_path: Path) -> None:
+    data, arrays = make_certificate("INCOMPLETE")
+    write_certificate(tmp_path, data, arrays)
+    render_report(tmp_path)
+    md, html = _texts(tmp_path)
+    assert "> [!WARNING]\n> **INCOMPLETE**" in md and "[!TIP]" not in md
+    assert "> - --points 400 is below the default 100000" in md
+    assert '<div class="banner incomplete"' in html
+    assert "only as strong as the INCOMPLETE checks above" in md
+
+
+def test_seed_is_printed_with_every_digit(certified: Path) -> None:
+    md, _ = _texts(certified)
+    assert "- **Seed:** 12345 (points: 12345)" in md
+    assert fmt(20261212) == "20261212" and fmt(20261212.0) == "2.02612e+07"
 
 
 def test_certified_renders_green_banner(certified: Path) -> None:
@@ -518,8 +551,8 @@ def test_cli_rerenders_from_the_directory(tmp_path: Path, capsys: pytest.Capture
 @pytest.mark.parametrize("content, message", [
     (None, "not found"),
     ("{not json", "cannot read"),
-    ('{"schema_version": 2, "verdict": "VIOLATED"}', "schema_version 2, expected 1"),
-    ('{"schema_version": 1, "verdict": "CERTIFIED"}', "unknown verdict 'CERTIFIED'"),
+    ('{"schema_version": 1, "verdict": "VIOLATED"}', "schema_version 1, expected 2"),
+    ('{"schema_version": 2, "verdict": "CERTIFIED"}', "unknown verdict 'CERTIFIED'"),
     ("[1, 2]", "expected a JSON object"),
 ])
 def test_cli_bad_input_is_a_one_line_input_error(tmp_path: Path, content: str | None,

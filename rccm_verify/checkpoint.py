@@ -19,11 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import math
 import os
-import pickle
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +36,7 @@ from rccm_verify.errors import CheckpointError, UserError
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
 from rccm_verify.provenance import git_commit as _git_commit
 from rccm_verify.provenance import package_versions
+from rccm_verify.safe_load import safe_torch_load
 
 __all__ = [
     "FORMAT",
@@ -326,19 +324,6 @@ def checkpoint_from_dict(
     return Checkpoint(**fields, sha256=sha256, path=path)
 
 
-def _load_failure(exc: Exception) -> str:
-    """One line saying why `torch.load(weights_only=True)` failed (torch's text is long)."""
-    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
-    found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
-    if found:
-        return (f"it holds objects that safe loading refuses ({found.group(1)}): a foreign file? "
-                "Reference checkpoints are converted with `python -m certify import-reference`")
-    if isinstance(exc, pickle.UnpicklingError):
-        return "not a torch checkpoint (foreign or corrupted data)"
-    first = (text.strip().splitlines() or [type(exc).__name__])[0]
-    return f"the file is truncated or corrupted ({first[:120]})"
-
-
 def load_checkpoint(
     path: str | os.PathLike[str], dtype: torch.dtype = torch.float64, *, trainable: bool = False
 ) -> Checkpoint:
@@ -355,10 +340,7 @@ def load_checkpoint(
         raw = path.read_bytes()
     except OSError as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc.strerror or exc}") from None
-    try:
-        data = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types here (pickle, zip, EOF, runtime)
-        raise CheckpointError(f"cannot load checkpoint {path}: {_load_failure(exc)}") from None
+    data = safe_torch_load(raw, f"checkpoint {path}")
     return checkpoint_from_dict(
         data, dtype=dtype, source=str(path), sha256=hashlib.sha256(raw).hexdigest(), path=path,
         trainable=trainable,

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import torch
 from rccm_verify.atomic import atomic_path, write_text_atomic
 from rccm_verify.checkpoint import save_checkpoint
 from rccm_verify.errors import CheckpointError
+from rccm_verify.safe_load import safe_torch_load
 from synthesis.config import TrainConfig
 from synthesis.model import RCCMModel
 
@@ -124,10 +124,10 @@ def load_state(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"no resumable state in {path.parent} ({path.name} not found)")
     try:
-        data = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for damaged files
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
-        raise CheckpointError(f"cannot load training state {path}: {first}") from None
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read training state {path}: {exc.strerror or exc}") from None
+    data = safe_torch_load(raw, f"training state {path}")
     if not isinstance(data, dict) or data.get("format") != STATE_FORMAT:
         raise CheckpointError(f"{path} is not a training state of this package")
     if data.get("version") != _STATE_VERSION:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import copy
 import hashlib
 import os
+import pickle
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -172,13 +174,70 @@ def test_pickled_code_is_never_executed(tmp_path: Path) -> None:
     data = checkpoint_to_dict(**_fields())
     data["provenance"] = {"payload": evil}
     path = _write(tmp_path, data)
-    _expect_error(path, "safe loading refuses")
+    _expect_error(path, "refused for safety")
     assert not (tmp_path / "pwned").exists()
+
+
+class _System:
+    """Unpickling this would run `os.system`, which creates a marker file."""
+
+    command = ""
+
+    def __reduce__(self):
+        return (os.system, (self.command,))
+
+
+@pytest.mark.parametrize("writer", ["torch.save", "pickle-2", "pickle-4"])
+def test_malicious_pickle_is_refused_for_safety_not_called_foreign(tmp_path: Path,
+                                                                   writer: str) -> None:
+    marker = tmp_path / "pwned"
+    evil = _System()
+    evil.command = f"touch {marker}"
+    path = tmp_path / "evil.pt"
+    if writer == "torch.save":
+        torch.save({"metric": evil}, path)
+    else:
+        path.write_bytes(pickle.dumps({"metric": evil}, protocol=int(writer[-1])))
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(path)
+    _assert_one_line(info)
+    message = str(info.value)
+    assert "refused for safety" in message and "(os.system)" in message
+    assert "weights_only=True" in message and "not a torch checkpoint" not in message
+    assert not marker.exists()
+
+
+def test_random_bytes_print_no_torch_warning(tmp_path: Path, recwarn, capsys) -> None:
+    gen = torch.Generator().manual_seed(3)
+    for i in range(5):
+        path = tmp_path / f"random{i}.pt"
+        path.write_bytes(bytes(torch.randint(0, 256, (4096,), generator=gen, dtype=torch.uint8)))
+        _expect_error(path, "not a torch checkpoint|truncated or corrupted")
+    path.write_bytes(b"\x80\x04" + bytes(range(256)) * 4)  # a protocol-4 header, then junk
+    _expect_error(path, "not a torch checkpoint|truncated or corrupted")
+    assert [str(w.message) for w in recwarn] == []
+    assert capsys.readouterr().err == ""
+
+
+def test_truncated_file_message_is_not_cut_mid_word(tmp_path: Path) -> None:
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, **_fields())
+    raw = good.read_bytes()
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(raw[: len(raw) - 50])  # the zip's central directory is gone
+    with pytest.raises(Exception) as torch_info:
+        torch.load(cut, weights_only=True)
+    torch_words = set(re.findall(r"[\w-]+", str(torch_info.value)))
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(cut)
+    _assert_one_line(info)
+    cause = re.fullmatch(r".*truncated or corrupted \((.+)\)", str(info.value)).group(1)
+    assert set(re.findall(r"[\w-]+", cause)) <= torch_words  # every word quoted whole
 
 
 def test_reference_checkpoints_are_refused_with_a_hint(reference_fixtures: Path) -> None:
     for name in ("rccm_model_best.pth.tar", "ccm_model_best.pth.tar"):
-        _expect_error(reference_fixtures / name, "safe loading refuses .*import-reference")
+        _expect_error(reference_fixtures / name, "refused for safety.*import-reference")
 
 
 def _mutated(edit) -> dict:

@@ -1,14 +1,17 @@
-"""Names of the files in a training run folder: the best model is named after the run, so that its
-certificate is titled after it, and a folder holding `ckpt.pt` keeps that file on `--resume`."""
+"""The files of a training run folder: the best model is named after the run, so that its
+certificate is titled after it, and a folder holding `ckpt.pt` keeps that file on `--resume`;
+a damaged `state.pt` is reported in one line."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from rccm_verify.checkpoint import load_checkpoint
-from synthesis.run_files import LEGACY_BEST, RunPaths
+from rccm_verify.errors import CheckpointError
+from synthesis.run_files import LEGACY_BEST, RunPaths, load_state
 from synthesis.train import train
 from tests.synthesis.tiny import tiny_config
 
@@ -36,3 +39,12 @@ def test_resume_continues_a_run_folder_that_holds_ckpt_pt(tmp_path: Path) -> Non
     assert result.paths.best == run / LEGACY_BEST and not (run / "old.pt").exists()
     assert [rec["epoch"] for rec in result.history] == [1, 2]
     assert load_checkpoint(run / LEGACY_BEST, dtype=torch.float32).provenance["epoch"] == 2
+
+
+def test_damaged_training_state_reads_in_one_line_without_a_torch_warning(tmp_path: Path,
+                                                                          recwarn) -> None:
+    state = tmp_path / "state.pt"
+    state.write_bytes(b"\x80\x04" + bytes(range(256)) * 4)  # a protocol-4 header, then junk
+    with pytest.raises(CheckpointError, match="not a torch checkpoint") as info:
+        load_state(state)
+    assert "\n" not in str(info.value) and [str(w.message) for w in recwarn] == []

@@ -86,6 +86,13 @@ def test_flipped_controller_is_violated_never_certified(reference_ckpt):
     cert = build_certificate(res, "test")
     assert cert["verdict"] == "VIOLATED"
     assert cert["certified_gain"] is None
+    # No positive rate contracts on the design sample: "no rate certifies", and no alpha* at
+    # all (not a passing-subset number that could be read as a gain).
+    assert res.gain.search.feasible is False
+    assert cert["violations"][0]["stage"] == "lambda_search"
+    assert "no rate certifies" in cert["violations"][0]["detail"]
+    assert cert["gain"]["alpha_star"] is None and cert["gain"]["mu_star"] is None
+    assert cert["tube"] is None
     assert any(v["claim"] == "Ccm" and v["stage"] == "points" for v in cert["violations"])
     assert next(c for c in cert["claims"] if c["name"] == "Ccm")["status"] == "violated"
     assert cert["points"]["ccm_fraction_ok"] < 1.0

@@ -19,7 +19,7 @@ from rccm_verify.atomic import atomic_path
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.errors import InputError
 from rccm_verify.lmi import assemble
-from rccm_verify.so3 import is_rotation
+from rccm_verify.so3 import is_rotation, rotation_defect
 
 __all__ = ["ROTATION_TOL", "read_points", "evaluate_user_points", "write_points"]
 
@@ -55,8 +55,9 @@ def read_points(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
         bad = torch.nonzero(~is_rotation(rot, ROTATION_TOL)).flatten().tolist()
         if bad:
             shown = ", ".join(str(i) for i in bad[:20]) + (" ..." if len(bad) > 20 else "")
-            raise InputError(f"{key}: {len(bad)} rows are not on the manifold "
-                             f"(|R^T R - I| > {ROTATION_TOL}): rows {shown}")
+            raise InputError(f"{key}: {len(bad)} rows are not on the manifold, "
+                             f"{key}[:, 6:15] is not a rotation (row-major R): rows {shown}; "
+                             f"row {bad[0]}: {rotation_defect(rot[bad[0]], ROTATION_TOL)}")
     return out
 
 

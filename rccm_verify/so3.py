@@ -30,6 +30,7 @@ __all__ = [
     "project_to_rotation",
     "is_rotation",
     "check_rotation",
+    "rotation_defect",
     "from_euler",
     "to_euler",
     "attitude_error",
@@ -201,6 +202,30 @@ def check_rotation(R: Tensor, tol: float = 1e-6, name: str = "R") -> None:
         raise RotationError(
             f"{name} is not a rotation (tol={tol:g}) at batch index {shown}{more}"
         )
+
+
+def rotation_defect(R: Tensor, tol: float = 1e-6) -> str:
+    """Why the one matrix `R (3, 3)` is not a rotation and how to fix that, as one phrase
+    (`""` when `is_rotation(R, tol)`): a reflection (det R < 0), `|R^T R - I|` or `det R` off."""
+    if R.shape != (3, 3):
+        raise RotationError(f"expected a (3, 3) matrix, got shape {tuple(R.shape)}")
+    if bool(is_rotation(R, tol)):
+        return ""
+    if not bool(torch.isfinite(R).all()):
+        return "it has NaN or inf entries"
+    Rd = R.double()
+    ortho = float((Rd.T @ Rd - torch.eye(3, dtype=Rd.dtype)).abs().max())
+    det = float(torch.linalg.det(Rd))
+    parts = []
+    if det < 0:
+        parts.append(f"det R = {det:.3g} (a reflection)")
+    elif abs(det - 1.0) > tol:
+        parts.append(f"det R = {det:.6g}")
+    if ortho > tol:
+        parts.append(f"|R^T R - I| = {ortho:.3g} > {tol:g}")
+    return (", ".join(parts) + "; project it onto SO(3) first, e.g. with "
+            "rccm_verify.so3.project_to_rotation (the SVD M = U S V^T gives "
+            "U diag(1, 1, det(U V^T)) V^T)")
 
 
 def from_euler(rpy: Tensor) -> Tensor:

@@ -295,3 +295,33 @@ def test_arbitrary_batch_shape_and_dtype(gen: torch.Generator) -> None:
     assert so3.to_euler(R).shape == phi.shape
     flat = so3.exp(phi.reshape(-1, 3)).reshape(R.shape)
     torch.testing.assert_close(R, flat)
+
+
+def test_projection_is_the_closest_rotation_against_random_rotations(gen: torch.Generator) -> None:
+    """||M - P||_F <= ||M - Q||_F for P = project_to_rotation(M) and 2000 random rotations Q,
+    for matrices near SO(3), far from it and with det M < 0; a rotation is left unchanged."""
+    Q = torch.from_numpy(Rotation.random(2000, random_state=11).as_matrix())
+    R = torch.from_numpy(Rotation.random(20, random_state=12).as_matrix())
+    torch.testing.assert_close(so3.project_to_rotation(R), R, rtol=0, atol=TOL64)
+    M = torch.cat((R + 0.05 * torch.randn(20, 3, 3, generator=gen, dtype=R.dtype),
+                   3.0 * torch.randn(20, 3, 3, generator=gen, dtype=R.dtype),
+                   -R))  # det -1: the nearest rotation is not the polar factor
+    P = so3.project_to_rotation(M)
+    assert bool(so3.is_rotation(P, tol=1e-10).all())
+    dist_p = torch.linalg.matrix_norm(M - P)  # (60,)
+    dist_q = torch.linalg.matrix_norm(M[:, None] - Q[None])  # (60, 2000)
+    assert bool((dist_p[:, None] <= dist_q + TOL64).all())
+
+
+@pytest.mark.parametrize("matrix, words", [
+    (torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)), "det R = -1 (a reflection)"),
+    (torch.eye(3, dtype=torch.float64) + 0.3 * torch.triu(torch.ones(3, 3, dtype=torch.float64), 1),
+     "|R^T R - I| = 0.3"),
+    (torch.full((3, 3), float("nan"), dtype=torch.float64), "NaN or inf"),
+])
+def test_non_rotation_is_explained_with_a_fix(matrix: torch.Tensor, words: str) -> None:
+    text = so3.rotation_defect(matrix)
+    assert words in text and "\n" not in text
+    if "NaN" not in words:
+        assert "project_to_rotation" in text and "det(U V^T)" in text
+    assert so3.rotation_defect(so3.exp(torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64))) == ""

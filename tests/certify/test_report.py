@@ -236,7 +236,8 @@ def test_incomplete_renders_a_warning_banner_with_the_shortfalls(tmp_path: Path)
     assert "> [!WARNING]\n> **INCOMPLETE**" in md and "[!TIP]" not in md
     assert "> - --points 400 is below the default 100000" in md
     assert '<div class="banner incomplete"' in html
-    assert "only as strong as the INCOMPLETE checks above" in md
+    assert "**Gain at these settings (INCOMPLETE: not certified until the checks above run at " \
+        "default strength):** α" in md and "The gain to quote" not in md
 
 
 def test_seed_is_printed_with_every_digit(certified: Path) -> None:

@@ -165,3 +165,21 @@ def test_false_metric_bound_on_the_shipped_model_is_violated_by_the_metric_grid(
     assert grid_v and grid_v[0]["claim"] == "metric_bounds"
     assert cert["metric_grid"]["counterexamples_in_domain"] > 0
     assert cert["certified_gain"] is None and cert["tube"] is None
+
+
+@pytest.mark.slow
+def test_cli_run_with_one_point_and_checks_skipped_exits_3_and_says_why(tmp_path, capsys):
+    from certify.cli import main
+
+    out = tmp_path / "one"
+    code = main(["run", str(ROOT / "checkpoints" / "quadrotor_rccm.pt"), "--points", "1",
+                 "--no-vertices", "--no-sdp", "--no-grid", "--no-tube", "--no-progress",
+                 "--out", str(out)])
+    assert code == 3
+    text = capsys.readouterr().out
+    assert "INCOMPLETE" in text and "certified gain (quote this)" not in text
+    assert "incomplete: --points 1 is below the default 100000" in text
+    import json
+
+    cert = json.loads((out / "certificate.json").read_text())
+    assert cert["verdict"] == "INCOMPLETE" and cert["violations"] == []

@@ -251,9 +251,12 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
 def _run_simulation(result: CertifyResult, ccm_path: str | None) -> None:
     from certify.simulate import run_case_study
 
+    from certify.tube import disturbance_bound
+
     beta = None if result.tube is None else result.tube["default"]["beta"]
     study = run_case_study(result.ckpt, ccm_path, alpha_star=result.gain.closed.alpha_star,
-                           alpha_source="certificate (closed form)", beta=beta)
+                           alpha_source="certificate (closed form)", beta=beta,
+                           wbar=disturbance_bound(result.domain))
     result.simulation = study.summary_dict()
     arrays = {"sim_t": study.t, "sim_radius": np.float64(study.radius)}
     if study.bound is not None:

@@ -1,0 +1,42 @@
+"""`python -m certify verify CERT --checkpoint CKPT [--sample K] [--seed S]`: check that a
+certificate is what `certify run` wrote for this checkpoint and that its numbers follow from it.
+
+CERT is a certificate.json (with certificate_data.npz beside it) or its folder. Exit 0 when
+every step agrees (a short summary and the time taken), 1 with one line naming the first
+disagreement, 2 for unreadable or corrupt files. The work is `certify.verify.verify_certificate`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from certify.verify import PER_POINT_ATOL, PER_POINT_RTOL, verify_certificate
+
+__all__ = ["add_arguments", "main"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `verify` arguments: the certificate, `--checkpoint`, `--sample`, `--seed`."""
+    parser.add_argument("certificate", help="certificate.json or the folder that holds it")
+    parser.add_argument("--checkpoint", required=True, help="the checkpoint it certifies (.pt)")
+    parser.add_argument("--sample", type=int, default=2000,
+                        help="points re-evaluated, besides the worst points (default 2000)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed choosing which points are re-evaluated (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Verify the certificate against the checkpoint; print the summary and return 0, or print the
+    first disagreement and return 1."""
+    res = verify_certificate(args.certificate, args.checkpoint, sample=args.sample,
+                             seed=args.seed, progress=not args.no_progress)
+    if not res.ok:
+        print(f"verification failed ({res.step}): {res.problem}")
+        return 1
+    worst = max(res.max_abs_diff.values(), default=0.0)
+    print(f"verified: {res.verdict} certificate; schema, digests, checkpoint hash and "
+          f"consistency agree; {res.n_recomputed} of {res.n_points} points recomputed, largest "
+          f"difference {worst:.3g} (tolerance {PER_POINT_ATOL:g} + {PER_POINT_RTOL:g} "
+          f"relative); {res.seconds:.1f} s")
+    return 0

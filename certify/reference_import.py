@@ -1,8 +1,8 @@
 """Convert checkpoints of the public reference implementation (Lo, Qian, Liu; CDC 2026) into ours.
 
 The foreign file is a `torch.save`d dict with `precs` (test loss and fractions), `alpha`, `miu`,
-`lambda`, `epoch`, `optimizer` (ignored), `model_Wbot` (unused, ignored) and three float32 state
-dicts of `Sequential(Linear, Tanh, Linear)` modules:
+`lambda`, `epoch`, `optimizer` (read only by `infer_kind`), `model_Wbot` (unused) and three
+float32 state dicts of `Sequential(Linear, Tanh, Linear)` modules:
 - `model_W`: `0.weight (128, 12)`, `0.bias (128,)`, `2.weight (81, 128)` (no output bias);
   `Theta = reshape(W2 tanh(W0 x[3:15] + b0), (9, 9))` row-major, `W = Theta^T Theta + 0.1 I`.
 - `model_u_w1`, `model_u_w2`: spectrally normalised layers (`weight_orig`, `weight_u`,
@@ -10,8 +10,13 @@ dicts of `Sequential(Linear, Tanh, Linear)` modules:
   `A1 = reshape(w1(q), (45, 9))`, `A2 = reshape(w2(q), (4, 45))`, `q = [x[3:15], x*[3:15]]`,
   `u = A2 tanh(A1 x_e) + u*`: in our architecture `K1 = A2` (from w2) and `K2 = A1` (from w1).
 Its conventions match ours with `tangent_scale = "unit"`, so the converted networks need no
-change of coordinates. Loading keeps `weights_only=True` and allows exactly the numpy scalar and
-dtype reconstructors the file needs; anything else in the pickle is refused.
+change of coordinates. Robust and plain-CCM files share this layout; they differ in what was
+trained: a robust run updates `alpha` and `miu` (the optimizer state holds Adam moments for two
+0-d parameters), a CCM run never touches them (they keep their initial 0.8 and 0.4, with no
+optimizer state for them). `infer_kind` reads that, and `import_reference` refuses to turn a
+file whose alpha was never trained into a robust checkpoint. Loading keeps `weights_only=True`
+and allows exactly the numpy scalar and dtype reconstructors the file needs; anything else in
+the pickle is refused.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ __all__ = [
     "spectral_effective",
     "reference_domain",
     "convert_reference",
+    "infer_kind",
     "import_reference",
 ]
 
@@ -189,16 +195,47 @@ def _plain_precs(precs: Any) -> list[float]:
     return [float(v) for v in precs if isinstance(v, (int, float, np.floating))]
 
 
-def import_reference(source: str | os.PathLike[str], out: str | os.PathLike[str],
-                     kind: str = "rccm") -> dict[str, Any]:
-    """Convert `source` into our checkpoint format at `out` (atomic); returns its provenance.
+def infer_kind(data: Mapping[str, Any]) -> str | None:
+    """"rccm" if the optimizer state holds moments of 0-d parameters (alpha and mu were
+    trained), "ccm" if it holds moments of the networks only, None without such a state."""
+    opt = data.get("optimizer")
+    state = opt.get("state") if isinstance(opt, Mapping) else None
+    if not isinstance(state, Mapping) or not state:
+        return None
+    moments = [v.get("exp_avg") for v in state.values() if isinstance(v, Mapping)]
+    if not any(isinstance(m, Tensor) for m in moments):
+        return None
+    return "rccm" if any(isinstance(m, Tensor) and m.ndim == 0 for m in moments) else "ccm"
 
-    `kind`: "rccm" (robust conditions) or "ccm" (plain CCM: disturbances ignored).
-    """
+
+def _resolve_kind(kind: str | None, inferred: str | None, source: Any) -> str:
+    if kind is None:
+        if inferred is None:
+            raise CheckpointError(f"{source}: cannot tell a robust model from a plain CCM (no "
+                                  "optimizer state in the file): pass --kind rccm or --kind ccm")
+        return inferred
     if kind not in ("rccm", "ccm"):
         raise CheckpointError(f"--kind must be rccm or ccm, got {kind!r}")
+    if kind == "rccm" and inferred == "ccm":
+        raise CheckpointError(
+            f"--kind rccm, but {source} is a plain CCM: its alpha and mu were never trained (no "
+            "optimizer state for them), so a robust checkpoint would carry its untrained alpha "
+            "as a gain; pass --kind ccm")
+    return kind
+
+
+def import_reference(source: str | os.PathLike[str], out: str | os.PathLike[str],
+                     kind: str | None = None) -> dict[str, Any]:
+    """Convert `source` into our checkpoint format at `out` (atomic); returns its provenance.
+
+    `kind`: "rccm" (robust conditions) or "ccm" (plain CCM: disturbances ignored); None infers
+    it (`infer_kind`). "rccm" for a file whose alpha was never trained is refused; "ccm" for a
+    robust file is allowed (it claims less) and recorded in `provenance["kind_inferred"]`.
+    """
     data = load_reference_file(source)
     system, metric, controller, scalars = convert_reference(data)
+    inferred = infer_kind(data)
+    kind = _resolve_kind(kind, inferred, source)
     epoch = data.get("epoch")
     provenance = {
         "source": "public reference implementation (loyilok515/CDC2026)",
@@ -207,6 +244,7 @@ def import_reference(source: str | os.PathLike[str], out: str | os.PathLike[str]
         "precs": _plain_precs(data.get("precs")),
         "epoch": int(epoch) if isinstance(epoch, int) else None,
         "kind": kind,
+        "kind_inferred": inferred,
         "lambda_stored": scalars["lam"],
     }
     save_checkpoint(

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from certify.reference_import import import_reference, load_reference_file
+from certify.cli import main
+from certify.reference_import import import_reference, infer_kind, load_reference_file
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.errors import CheckpointError
 from rccm_verify.lmi import assemble
@@ -170,3 +171,50 @@ def test_unexpected_key_and_shape_are_named(reference_fixtures, tmp_path):
 def test_missing_file_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match="no such file"):
         import_reference(tmp_path / "absent.pth.tar", tmp_path / "out.pt")
+
+
+def _moments(*shapes) -> dict:
+    """An Adam optimizer state with one moment of each shape (0-d: alpha or mu)."""
+    state = {i: {"step": torch.tensor(1.0), "exp_avg": torch.zeros(s), "exp_avg_sq": torch.zeros(s)}
+             for i, s in enumerate(shapes)}
+    return {"state": state, "param_groups": [{"lr": 1e-3, "params": list(state)}]}
+
+
+def test_kind_is_read_from_which_parameters_were_trained():
+    assert infer_kind({"optimizer": _moments((), (), (128, 12))}) == "rccm"
+    assert infer_kind({"optimizer": _moments((128, 12), (128,))}) == "ccm"
+    assert infer_kind({"optimizer": {"state": {}, "param_groups": []}}) is None
+    assert infer_kind({}) is None
+
+
+def test_reference_files_import_as_their_kind_without_kind_flag(reference_fixtures, tmp_path):
+    for name, robust in ((RCCM, True), (CCM, False)):
+        data = load_reference_file(reference_fixtures / name)
+        assert infer_kind(data) == ("rccm" if robust else "ccm")
+        prov = import_reference(reference_fixtures / name, tmp_path / "out.pt")
+        assert prov["kind"] == ("rccm" if robust else "ccm")
+        assert load_checkpoint(tmp_path / "out.pt").robust is robust
+
+
+def test_ccm_file_is_not_turned_into_a_robust_checkpoint(reference_fixtures, tmp_path, capsys):
+    out = tmp_path / "out.pt"
+    with pytest.raises(CheckpointError, match="plain CCM.*never trained.*pass --kind ccm") as info:
+        import_reference(reference_fixtures / CCM, out, kind="rccm")
+    assert "\n" not in str(info.value) and not out.exists()
+    assert main(["import-reference", str(reference_fixtures / CCM), "--out", str(out),
+                 "--kind", "rccm"]) == 2
+    assert not out.exists()
+    # the other way round claims less: allowed, with a warning
+    assert main(["import-reference", str(reference_fixtures / RCCM), "--out", str(out),
+                 "--kind", "ccm"]) == 0
+    assert "warning:" in capsys.readouterr().err and load_checkpoint(out).robust is False
+
+
+def test_file_without_optimizer_state_needs_kind(reference_fixtures, tmp_path):
+    data = load_reference_file(reference_fixtures / RCCM)
+    data.pop("optimizer")
+    torch.save(data, tmp_path / "bare.pt")
+    with pytest.raises(CheckpointError, match="pass --kind rccm or --kind ccm"):
+        import_reference(tmp_path / "bare.pt", tmp_path / "out.pt")
+    kind = import_reference(tmp_path / "bare.pt", tmp_path / "out.pt", kind="rccm")["kind"]
+    assert kind == "rccm"

@@ -131,3 +131,16 @@ def test_precedence_cli_over_file_over_defaults(tmp_path) -> None:
     assert cfg.optim.betas == (0.9, 0.999)
     with pytest.raises(ConfigError, match="'train.epoch'"):
         load_dataclass(Train, path, {"epoch": 1}, section="train")
+
+
+def test_requires_python_allows_no_version_without_tomllib():
+    """TOML is read with the standard library's tomllib (Python >= 3.11), so pyproject.toml must
+    not admit 3.10 (which would fail on the first config file)."""
+    import re
+    import tomllib
+    from pathlib import Path
+
+    pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
+    spec = tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"]["requires-python"]
+    found = re.fullmatch(r">=\s*3\.(\d+)", spec.strip())
+    assert found is not None and int(found.group(1)) >= 11, spec

@@ -77,12 +77,14 @@ def _blocks(ckpt: Checkpoint, x: Tensor, x_star: Tensor, u_star: Tensor, w: Tens
 
 
 def evaluate_points(ckpt: Checkpoint, samples: Samples, lam: float, *, chunk: int = 2048,
-                    progress: bool = True) -> PointData:
-    """Assemble the blocks at every sample (float64, no grad) and keep what certification needs."""
+                    progress: bool = True, desc: str = "points: assembly") -> PointData:
+    """Assemble the blocks at every sample (float64, no grad) and keep what certification needs.
+
+    `desc` labels the progress bar (the stage: the points or the design sample)."""
     n = samples.x.shape[0]
     parts: dict[str, list[Tensor]] = {k: [] for k in (
         "Ccm", "M", "Acal", "E_w", "Ccal", "C1", "C1_W", "W_eig", "c2_fro", "c3_fro")}
-    with torch.no_grad(), tqdm(total=n, desc="points", unit="pt", disable=not progress) as bar:
+    with torch.no_grad(), tqdm(total=n, desc=desc, unit="pt", disable=not progress) as bar:
         for start in range(0, n, chunk):
             sl = slice(start, min(start + chunk, n))
             blk = _blocks(ckpt, samples.x[sl], samples.x_star[sl], samples.u_star[sl],
@@ -132,8 +134,10 @@ class VertexData:
 
 
 def evaluate_vertices(ckpt: Checkpoint, samples: Samples, index: Tensor, lam: float, *,
-                      chunk: int = 512, progress: bool = True) -> VertexData:
-    """Affine data of `Ccm` and `Acal` over the domain's `(u*, w)` box at `samples[index]`."""
+                      chunk: int = 512, progress: bool = True,
+                      desc: str = "points: vertex assembly") -> VertexData:
+    """Affine data of `Ccm` and `Acal` over the domain's `(u*, w)` box at `samples[index]`
+    (`desc` labels the progress bar)."""
     dom = ckpt.domain
     lo = torch.tensor(tuple(dom.u_star.low) + tuple(dom.w.low), dtype=samples.x.dtype)
     hi = torch.tensor(tuple(dom.u_star.high) + tuple(dom.w.high), dtype=samples.x.dtype)
@@ -143,7 +147,7 @@ def evaluate_vertices(ckpt: Checkpoint, samples: Samples, index: Tensor, lam: fl
     out: dict[str, list[Tensor]] = {k: [] for k in (
         "Ccm0", "dCcm", "Acal0", "dAcal", "M", "E_w", "Ccal")}
     V = index.shape[0]
-    with torch.no_grad(), tqdm(total=V, desc="vertices", unit="state",
+    with torch.no_grad(), tqdm(total=V, desc=desc, unit="state",
                                disable=not progress) as bar:
         for start in range(0, V, chunk):
             idx = index[start:start + chunk]
@@ -205,14 +209,15 @@ def _mu0_fast(C: Tensor, ME: Tensor) -> Tensor:
 
 
 def vertex_worst(Ccm0: Tensor, dCcm: Tensor, M: Tensor, E_w: Tensor, *, chunk: int = 32,
-                 progress: bool = False) -> VertexWorst:
-    """Worst `lambda_max(Ccm)` and `mu0` over all box vertices, for each of V states."""
+                 progress: bool = False, desc: str = "vertex eigenvalues") -> VertexWorst:
+    """Worst `lambda_max(Ccm)` and `mu0` over all box vertices, for each of V states (`desc`
+    labels the progress bar)."""
     V, n_in = dCcm.shape[0], dCcm.shape[1]
     signs = vertex_signs(n_in, Ccm0.dtype)
     nv = signs.shape[0]
     ME_all = M @ E_w
     res: dict[str, list[Tensor]] = {k: [] for k in ("max_eig", "argmax_eig", "mu0", "argmax_mu0")}
-    for start in tqdm(range(0, V, chunk), desc="vertex eigenvalues", disable=not progress):
+    for start in tqdm(range(0, V, chunk), desc=desc, disable=not progress):
         sl = slice(start, min(start + chunk, V))
         b = sl.stop - sl.start
         Cv = Ccm0[sl].unsqueeze(1) + torch.einsum("vk,bkij->bvij", signs, dCcm[sl])

@@ -55,22 +55,23 @@ class Pool:
         return int(self.Ccm.shape[0])
 
 
-def _vertex_points(vd: VertexData, lam: float, progress: bool) -> tuple[VertexWorst, Tensor,
-                                                                         Tensor]:
+def _vertex_points(vd: VertexData, lam: float, progress: bool,
+                   desc: str) -> tuple[VertexWorst, Tensor, Tensor]:
     """Worst vertex per state at `lam`: `(worst, Ccm_worst (V,q,q), Acal_worst (V,q,q))`."""
     Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
-    vw = vertex_worst(Ccm0, vd.dCcm, vd.M, vd.E_w, progress=progress)
+    vw = vertex_worst(Ccm0, vd.dCcm, vd.M, vd.E_w, progress=progress, desc=desc)
     return (vw, *blocks_at_worst_vertex(vw, vd, Ccm0))
 
 
 def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
-               progress: bool = False) -> Pool:
-    """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed)."""
+               progress: bool = False, desc: str = "gain: vertex eigenvalues") -> Pool:
+    """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed; `desc`
+    labels the progress bar of the vertex pass)."""
     Ccm = ccm_at_lambda(pd.Ccm, pd.M, pd.lam, lam)
     parts = [Ccm, pd.M, pd.Acal, pd.E_w, pd.Ccal]
     vw = None
     if vd is not None and vd.n_states > 0:
-        vw, Cv, Av = _vertex_points(vd, lam, progress)
+        vw, Cv, Av = _vertex_points(vd, lam, progress, desc)
         extra = [Cv, vd.M, Av, vd.E_w, vd.Ccal]
         parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
     return Pool(lam, pd.n, *parts, vertex=vw)
@@ -112,7 +113,8 @@ class GainStageResult:
 
 
 def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
-                  progress: bool = False) -> tuple[float, LambdaSearchResult]:
+                  progress: bool = False, desc: str = "design sample: vertex eigenvalues"
+                  ) -> tuple[float, LambdaSearchResult]:
     """Rate with the smallest closed-form alpha* on the pool of `(pd, vd)` at their rate.
 
     `certify run` calls this on a separate design sample, so that the certificate's own points
@@ -121,9 +123,10 @@ def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
     `lam_sup`: alpha*(lambda) blows up at `lam_sup`, and the optimum can sit close to it, where
     a fresh sample with a slightly worse point fails; `Ccm(lam) = Ccm(lam_sup) - 2 (lam_sup -
     lam) M` keeps every design point at least `2 margin lam_sup lambda_min(M)` inside. Falls
-    back to the data's rate when no positive rate makes Ccm < 0 at every point.
+    back to the data's rate when no positive rate makes Ccm < 0 at every point. `desc` labels
+    the progress bar.
     """
-    pool0 = build_pool(pd, vd, pd.lam, progress=progress)
+    pool0 = build_pool(pd, vd, pd.lam, progress=progress, desc=desc)
     lam_sup = max_feasible_lambda(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam)
     bracket = None
     if lam_sup > 0:
@@ -133,7 +136,7 @@ def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
 
 
 def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, lam_t: float,
-                   progress: bool) -> tuple[GainCheck, bool | None]:
+                   progress: bool, desc: str) -> tuple[GainCheck, bool | None]:
     """Do the checkpoint's own (alpha, mu, lam) pass R1 and R2 (metric as trained, c = 1)?"""
     Ccm_t = ccm_at_lambda(pool.Ccm[: pool.n_random], pool.M[: pool.n_random], pool.lam, lam_t)
     n = pool.n_random
@@ -143,7 +146,7 @@ def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, l
     if not chk.all_ok:
         return chk, None  # already refuted at the points; the vertex pass would add nothing
     vw = vertex_worst(ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam_t), vd.dCcm, vd.M, vd.E_w,
-                      progress=progress)
+                      progress=progress, desc=desc)
     ok = bool((vw.max_eig < 0).all()) and bool((vw.mu0 <= mu).all())
     return chk, ok
 
@@ -152,15 +155,17 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                    mu_trained: float, lam_trained: float, lambda_mode: str = "fixed",
                    search: LambdaSearchResult | None = None, sdp: bool = True,
                    metric_correction: bool = True, sdp_max_active: int = 300,
-                   robust: bool = True, progress: bool = True) -> GainStageResult:
+                   robust: bool = True, progress: bool = True,
+                   desc: str = "gain: vertex eigenvalues") -> GainStageResult:
     """Closed-form gain at rate `lam`, cross-checked by SDP, and the corrected family.
 
     `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`). With
     `robust=False` (plain CCM) the trained (alpha, mu) mean nothing and are not checked.
+    `desc` labels the progress bars (the trained rate's vertex pass adds "(trained rate)").
     """
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    pool = build_pool(pd, vd, lam, progress=progress)
+    pool = build_pool(pd, vd, lam, progress=progress, desc=desc)
     closed = closed_form_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam)
     check = None
     if math.isfinite(closed.alpha_star) and closed.alpha_star > 0 and closed.all_ccm_ok:
@@ -181,7 +186,7 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
     if robust:
         t0 = time.perf_counter()
         trained, trained_vertex = _trained_check(pool, vd, alpha_trained, mu_trained,
-                                                 lam_trained, progress)
+                                                 lam_trained, progress, f"{desc} (trained rate)")
         timings["trained_check"] = time.perf_counter() - t0
     return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, corrected,
                            trained, trained_vertex, timings)

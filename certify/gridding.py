@@ -115,7 +115,7 @@ def _batch(cond: Condition, c: Tensor, h: Tensor, known_out: Tensor, tally: _Tal
 
 def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
             batch_cells: int, progress: bool, domain: Any = None,
-            outside_test: bool = True) -> GridResult:
+            outside_test: bool = True, desc: str | None = None) -> GridResult:
     """Breadth-first adaptive refinement of the box within the budget (see module docstring)."""
     time_budget_s = finite_number(time_budget_s, "time_budget_s")
     for name, value, least in (("max_cells", max_cells, 1), ("batch_cells", batch_cells, 1),
@@ -133,7 +133,7 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     tally, gen = _Tally(h0, active), torch.Generator().manual_seed(seed)
     outside = OutsideTest.from_domain(domain) if domain is not None and outside_test else None
     start, stopped = time.perf_counter(), StopReason.COMPLETE
-    with _sigint_flag() as interrupted, tqdm(unit="cell", desc=f"grid {cond.name}",
+    with _sigint_flag() as interrupted, tqdm(unit="cell", desc=desc or f"grid: {cond.name}",
                                              disable=not progress, leave=False) as bar:
         while pending or pending_out:
             if interrupted():
@@ -207,7 +207,8 @@ def _as_box(box: Any) -> tuple[StateBox, Any]:
 
 def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: float = 600.0,
             max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
-            progress: bool = True, outside_test: bool = True) -> GridResult:
+            progress: bool = True, outside_test: bool = True,
+            desc: str = "grid: C1") -> GridResult:
     """Certify `C1 < 0` on the whole `box` (`StateBox` or `QuadrotorDomain`) for the quadrotor.
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
@@ -216,21 +217,23 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
     domain and `outside_test`, cells proved free of its states (`certify.grid_outside`) come
     last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN` leaf.
+    `desc` labels the progress bar.
     """
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = C1Condition(metric, system, lam, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test)
+                       domain, outside_test, desc)
 
 
 def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: float = 600.0,
                       max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
-                      progress: bool = True, outside_test: bool = True) -> GridResult:
+                      progress: bool = True, outside_test: bool = True,
+                      desc: str = "grid: metric bound") -> GridResult:
     """Certify `lambda_max(W) <= 1/m_low` on the whole `box` (the lower bound `W >= I/m_up`
     holds by construction). Options as in `grid_c1`."""
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = MetricCondition(metric, m_low, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test)
+                       domain, outside_test, desc)

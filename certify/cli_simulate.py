@@ -1,20 +1,28 @@
 """`python -m certify simulate CKPT [--ccm CKPT] [--out DIR] [--seed S | --x0 X0] [--alpha A |
---certificate FILE] ...`: run the case study, print the table, write sim.npz, summary.json and
+--certificate CERT] ...`: run the case study, print the table, write sim.npz, summary.json and
 figures. Only parses arguments; the work is `certify.simulate.run_case_study`.
+
+With `--certificate` (checked by `certify.verify.certificate_for_use`: digests, consistency, the
+checkpoint's SHA-256; VIOLATED refused, INCOMPLETE warned) the tube is drawn with the
+certificate's `certified_gain.alpha` and `certified_gain.wbar`; otherwise alpha is `--alpha` or
+the checkpoint's trained value, and the table says it is NOT certified.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from certify.simulate import format_table, run_case_study, write_outputs
+from certify.verify import CertificateRejected, certificate_for_use
+from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
 
-__all__ = ["add_arguments", "main", "parse_x0", "alpha_from_certificate"]
+__all__ = ["add_arguments", "main", "parse_x0", "gain_from_certificate"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     start.add_argument("--x0", help="initial state: 15 comma-separated numbers or a .npy file")
     gain = parser.add_mutually_exclusive_group()
     gain.add_argument("--alpha", type=float, help="alpha* of the tube (overrides the checkpoint's)")
-    gain.add_argument("--certificate", help="certificate.json whose gain.alpha_star is used")
+    gain.add_argument("--certificate",
+                      help="certificate.json whose certified_gain (alpha, wbar) draws the tube")
     parser.add_argument("--beta", type=float, help="energy offset beta of the time-varying bound")
     parser.add_argument("--t-final", type=float, default=15.0, help="simulated time in s (15)")
     parser.add_argument("--dt", type=float, default=0.01, help="control period in s (0.01)")
@@ -59,43 +68,46 @@ def parse_x0(text: str) -> np.ndarray:
     return values
 
 
-def alpha_from_certificate(path: str) -> float:
-    """`gain.alpha_star` of a certificate.json; `InputError` if missing or unreadable."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        value = data["gain"]["alpha_star"]
-    except FileNotFoundError:
-        raise InputError(f"certificate not found: {path}") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read certificate {path}: {exc}") from None
-    except (KeyError, TypeError):
-        raise InputError(f"certificate {path} has no gain.alpha_star") from None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"certificate {path}: gain.alpha_star is not a number ({value!r})")
-    return float(value)
+def gain_from_certificate(path: str, ckpt: Checkpoint) -> dict[str, Any]:
+    """`{"alpha", "wbar", "source"}` of the certificate's `certified_gain`; `CertificateRejected`
+    unless `certificate_for_use` accepts the certificate for `ckpt`."""
+    cert = certificate_for_use(path, ckpt)
+    cg = cert["certified_gain"]
+    return {"alpha": float(cg["alpha"]), "wbar": float(cg["wbar"]),
+            "source": f"certificate ({cert['verdict']})"}
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run the case study and write `sim.npz`, `summary.json` and the figures; return 0.
+    """Run the case study and write `sim.npz`, `summary.json` and the figures; return 0 (1 when
+    the certificate is refused).
 
     The gain alpha* comes from `--alpha`, else from `--certificate`, else from the checkpoint
     (trained alpha); the output folder defaults to `reports/<checkpoint>/simulation`."""
-    alpha, source = None, None
+    ckpt = load_checkpoint(args.checkpoint)
+    gain: dict[str, Any] = {"alpha": ckpt.alpha, "wbar": None,
+                            "source": "checkpoint (trained alpha, NOT certified)"}
     if args.alpha is not None:
-        alpha, source = args.alpha, "command line"
+        gain.update(alpha=args.alpha, source="command line (NOT certified)")
     elif args.certificate is not None:
-        alpha, source = alpha_from_certificate(args.certificate), "certificate"
+        try:
+            gain = gain_from_certificate(args.certificate, ckpt)
+        except CertificateRejected as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     x0 = parse_x0(args.x0) if args.x0 is not None else None
     result = run_case_study(
-        args.checkpoint, args.ccm, x0=x0, seed=args.seed, alpha_star=alpha, alpha_source=source,
-        beta=args.beta, t_final=args.t_final, dt=args.dt, substeps=args.substeps,
-        lambda_d=args.lambda_d, rate_disturbance=not args.no_rate_disturbance,
-        ude_variant=args.ude_variant,
+        ckpt, args.ccm, x0=x0, seed=args.seed, alpha_star=gain["alpha"],
+        alpha_source=gain["source"], beta=args.beta, wbar=gain["wbar"], t_final=args.t_final,
+        dt=args.dt, substeps=args.substeps, lambda_d=args.lambda_d,
+        rate_disturbance=not args.no_rate_disturbance, ude_variant=args.ude_variant,
     )
     default_out = Path("reports") / Path(args.checkpoint).stem / "simulation"
     out = Path(args.out) if args.out else default_out
     write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result))
+    if result.provenance["disturbance"]["inside_w_box"] is False:
+        print("warning: the injected disturbance leaves the domain's w box: the tube does not "
+              "apply to this run", file=sys.stderr)
     figures = "" if args.no_figures else f", {out / 'figures'}/"
     print(f"wrote {out / 'sim.npz'}, {out / 'summary.json'}{figures}")
     return 0

@@ -1,18 +1,21 @@
-"""`python -m certify tube CKPT --x0 X0 --x0star X0S [--wbar W] [--json OUT]`: geodesic energy
-between two initial states, the offset beta and the tracking tube.
+"""`python -m certify tube CKPT --x0 X0 --x0star X0S [--certificate CERT] [--wbar W] [--json OUT]`:
+geodesic energy between two initial states, the offset beta and the tracking tube.
 
 X0 and X0S: 15 comma-separated numbers `p, v, vec(R) row-major` or a `.npy` file of shape (15,).
-Gain and rate come from `--certificate certificate.json` (`gain.alpha_star`, `gain.lambda`,
-`gain.scale_c`; `gain.metric_correction` with `N` and its own `c` and `alpha` when it is marked
-verified)
-or else from the checkpoint (trained alpha, lambda, c = 1).
+With `--certificate` (a certificate.json with its npz beside it, checked by
+`certify.verify.certificate_for_use`: digests, consistency, the checkpoint's SHA-256, not
+VIOLATED; INCOMPLETE only with a warning) the gain, rate and metric are the certificate's
+`certified_gain`: alpha, lambda and the metric c M. Without it the checkpoint's trained alpha
+and lambda (c = 1) are used, and the output says that they are NOT certified. `wbar` is
+sup_t ||w(t)||_2, the L-infinity norm of the disturbance signal with the Euclidean norm at each
+time (`certified_gain.wbar`, or `certify.tube.disturbance_bound` of the checkpoint's domain).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +23,9 @@ import numpy as np
 
 from certify.geodesic import geodesic_energy
 from certify.tube import beta_offset, disturbance_bound, domain_predicate, tube_bound
+from certify.verify import CertificateRejected, certificate_for_use
 from rccm_verify.atomic import write_text_atomic
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
 from rccm_verify.provenance import package_versions
 
@@ -34,9 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--x0", required=True, help="initial state: 15 numbers a,b,... or .npy")
     parser.add_argument("--x0star", required=True, help="initial reference state, same format")
     parser.add_argument("--wbar", type=float, default=None,
-                        help="disturbance bound ||w - w*||_inf (default: the domain's w box)")
+                        help="disturbance bound sup_t ||w(t)||_2 (L-infinity norm of the signal, "
+                             "Euclidean norm at each time; default: the certificate's "
+                             "certified_gain.wbar, else the largest ||w||_2 over the domain's w box)")
     parser.add_argument("--certificate", default=None,
-                        help="certificate.json of `certify run` (gain, rate, metric correction)")
+                        help="certificate.json of `certify run`: its certified_gain (alpha, "
+                             "lambda, metric c M) is used")
     parser.add_argument("--json", default=None, help="write the result as JSON to this file")
     parser.add_argument("--degree", type=int, default=8, help="Chebyshev degree D (default 8)")
     parser.add_argument("--nodes", type=int, default=None, help="quadrature nodes (default 2D+1)")
@@ -48,9 +55,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--t-points", type=int, default=201, help="points of the time grid")
 
 
+def _is_file(text: str) -> bool:
+    try:
+        return Path(text).is_file()
+    except OSError:  # e.g. 15 long numbers are too long for a file name
+        return False
+
+
 def parse_state(text: str, name: str) -> np.ndarray:
     """`(15,)` float64 from `a,b,...` or a `.npy` file; `InputError` otherwise."""
-    if text.endswith(".npy") or Path(text).is_file():
+    if text.endswith(".npy") or _is_file(text):
         try:
             arr = np.load(text, allow_pickle=False)
         except (OSError, ValueError) as exc:
@@ -70,58 +84,48 @@ def parse_state(text: str, name: str) -> np.ndarray:
     return arr
 
 
-def _number(data: dict, key: str, where: str) -> float:
-    value = data.get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"certificate: {where}.{key} missing or not a finite number")
-    return float(value)
+NOT_CERTIFIED = ("NOT certified: alpha and lambda are the checkpoint's trained values "
+                 "(c = 1); pass --certificate for a certified tube")
 
 
-def gain_from_certificate(path: str, checkpoint_sha256: str | None) -> dict[str, Any]:
-    """`{"alpha", "lambda", "scale_c", "N_corr"}` from a certificate.json (checked against the
-    checkpoint's SHA-256 when the certificate records one). The metric correction (`N`, its `c`
-    and `alpha`) is used only when the certificate marks it verified (eigenvalue re-check)."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read certificate {path}: {exc}") from None
-    gain = data.get("gain") if isinstance(data, dict) else None
-    if not isinstance(gain, dict):
-        raise InputError(f"certificate {path} has no `gain` section")
-    recorded = data.get("checkpoint_sha256")
-    if recorded and checkpoint_sha256 and recorded != checkpoint_sha256:
-        raise InputError(f"certificate {path} belongs to another checkpoint (SHA-256 differs)")
-    out = {"alpha": _number(gain, "alpha_star", "gain"), "lambda": _number(gain, "lambda", "gain"),
-           "scale_c": _number(gain, "scale_c", "gain"), "N_corr": None}
-    corr = gain.get("metric_correction")
-    verified = isinstance(corr, dict) and corr.get("verified", True) is True
-    if verified and corr.get("vertex_verified") is not False and corr.get("N") is not None:
-        out["N_corr"] = np.asarray(corr["N"], dtype=np.float64)
-        for key, target in (("c", "scale_c"), ("alpha", "alpha")):
-            if key in corr:
-                out[target] = _number(corr, key, "gain.metric_correction")
-    return out
+def gain_from_certificate(path: str, ckpt: Checkpoint) -> dict[str, Any]:
+    """`{"alpha", "lambda", "scale_c", "wbar", "verdict"}` of the certificate's `certified_gain`
+    (metric c M); `CertificateRejected` unless `certificate_for_use` accepts it for `ckpt`."""
+    cert = certificate_for_use(path, ckpt)
+    cg = cert["certified_gain"]
+    return {"alpha": float(cg["alpha"]), "lambda": float(cg["lambda"]),
+            "scale_c": float(cg["c"]), "wbar": float(cg["wbar"]), "verdict": cert["verdict"]}
+
+
+def _trained_gain(ckpt: Checkpoint) -> dict[str, Any]:
+    wbar = None if ckpt.domain is None else disturbance_bound(ckpt.domain)
+    return {"alpha": ckpt.alpha, "lambda": ckpt.lam, "scale_c": 1.0, "wbar": wbar,
+            "verdict": None}
 
 
 def main(args: argparse.Namespace) -> int:
     """Compute the geodesic energy, beta and the tube for `--x0`, `--x0star`; print one line and,
     with `--json`, write the result there. The gain comes from `--certificate` or else from the
-    checkpoint. Returns 0."""
+    checkpoint. Returns 0, or 1 when the certificate is rejected."""
     ckpt = load_checkpoint(args.checkpoint)
-    if args.certificate is not None:
-        gain = gain_from_certificate(args.certificate, ckpt.sha256)
-    else:
-        gain = {"alpha": ckpt.alpha, "lambda": ckpt.lam, "scale_c": 1.0, "N_corr": None}
+    try:
+        gain = (gain_from_certificate(args.certificate, ckpt) if args.certificate is not None
+                else _trained_gain(ckpt))
+    except CertificateRejected as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    from_cert = args.certificate is not None
     x0, x0star = parse_state(args.x0, "x0"), parse_state(args.x0star, "x0star")
     inside = None if ckpt.domain is None else domain_predicate(ckpt.domain, x0star)
     result = geodesic_energy(
-        ckpt, x0, x0star, scale_c=gain["scale_c"], N_corr=gain["N_corr"], degree=args.degree,
-        nodes=args.nodes, tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit,
-        in_domain=inside,
+        ckpt, x0, x0star, scale_c=gain["scale_c"], degree=args.degree, nodes=args.nodes,
+        tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit, in_domain=inside,
     )[0]
-    wbar = args.wbar
-    if wbar is None and ckpt.domain is not None:
-        wbar = disturbance_bound(ckpt.domain)
+    wbar = args.wbar if args.wbar is not None else gain["wbar"]
+    if from_cert and args.wbar is not None and args.wbar > gain["wbar"]:
+        print(f"warning: --wbar {args.wbar:g} exceeds certified_gain.wbar {gain['wbar']:.6g}: the "
+              "gain is certified only for disturbances inside the domain's w box",
+              file=sys.stderr)
     tube = None
     if wbar is not None:
         tube = tube_bound(gain["alpha"], gain["lambda"], result.energy_bound, wbar, args.t_final,
@@ -129,14 +133,19 @@ def main(args: argparse.Namespace) -> int:
     beta = beta_offset(gain["alpha"], gain["lambda"], result.energy_bound)
     out = {
         **result.to_dict(), "beta": beta, "alpha": gain["alpha"], "lambda": gain["lambda"],
-        "scale_c": gain["scale_c"], "metric_corrected": gain["N_corr"] is not None,
-        "gain_source": "certificate" if args.certificate else "checkpoint (trained)",
+        "scale_c": gain["scale_c"], "metric": "c M",
+        "certified": gain["verdict"] == "CERTIFIED_ON_SAMPLES",
+        "gain_source": (f"certificate ({gain['verdict']})" if from_cert else NOT_CERTIFIED),
+        "wbar_source": ("--wbar" if args.wbar is not None else
+                        "certified_gain.wbar" if from_cert else "the domain's w box"),
         "x0": x0.tolist(), "x0star": x0star.tolist(),
         "tube": None if tube is None else tube.to_dict(), "checkpoint_sha256": ckpt.sha256,
         "versions": package_versions(),
     }
     if args.json:
         write_text_atomic(args.json, json.dumps(out, indent=2) + "\n")
+    if not from_cert:
+        print(NOT_CERTIFIED)
     radius = "n/a" if tube is None else f"{tube.radius_inf:.6g}"
     print(f"energy {result.energy:.6g} (fine {result.energy_fine:.6g}, straight "
           f"{result.energy_straight:.6g}), status {result.status.value}, beta {beta:.6g}, "

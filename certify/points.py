@@ -3,7 +3,10 @@
 Input arrays: `x (N, 15)`, `xstar (N, 15)`, `ustar (N, 4)`, `w (N, 6)`. Output arrays:
 `W (N, q, q)`, `u (N, m)`, `K (N, m, n)`, `maxeig_ccm`, `maxeig_r1_dual`, `maxeig_c1`,
 `mineig_r2` (of R2's upper-left block `2 lambda M - Ccal^T Ccal / alpha`), `mu0` (NaN where Ccm
-is not negative definite) and `alpha0`, each `(N,)`.
+is not negative definite) and `alpha0`, each `(N,)`; `in_domain (N,)` bool (the domain's
+`contains`, when a domain is given); with a metric scale `c` (a certificate's gain, metric c M)
+also `r1_max_eig`, `r2_min_eig` and the pass masks `r1_ok`, `r2_ok` of `certify.gain.check_gain`
+at `(lambda, alpha, mu, c)`; and the scalars `lambda`, `alpha`, `mu`, `c` they were evaluated at.
 """
 
 from __future__ import annotations
@@ -14,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from certify.gain import alpha0, mu0
+from certify.gain import alpha0, check_gain, mu0
 from rccm_verify.atomic import atomic_path
 from rccm_verify.checkpoint import Checkpoint
+from rccm_verify.domain import QuadrotorDomain
 from rccm_verify.errors import InputError
 from rccm_verify.lmi import assemble
 from rccm_verify.so3 import is_rotation, rotation_defect
@@ -62,10 +66,14 @@ def read_points(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
 
 
 def evaluate_user_points(ckpt: Checkpoint, pts: dict[str, torch.Tensor], lam: float,
-                         alpha: float, mu: float, chunk: int = 2048) -> dict[str, np.ndarray]:
-    """Per-point quantities at the given `(lam, alpha, mu)` (float64)."""
+                         alpha: float, mu: float, chunk: int = 2048, *, c: float | None = None,
+                         domain: QuadrotorDomain | None = None) -> dict[str, np.ndarray]:
+    """Per-point quantities at the given `(lam, alpha, mu)` (float64); R1/R2 of the metric
+    `c M` when `c` is given (robust checkpoints); `in_domain` when `domain` is given."""
     if not all(np.isfinite(v) and v > 0 for v in (lam, alpha, mu)):
         raise InputError(f"lambda, alpha, mu must be positive, got {lam}, {alpha}, {mu}")
+    if c is not None and not (np.isfinite(c) and c > 0):
+        raise InputError(f"the metric scale c must be positive, got {c}")
     parts: dict[str, list[torch.Tensor]] = {}
     n = pts["x"].shape[0]
     with torch.no_grad():
@@ -84,9 +92,19 @@ def evaluate_user_points(ckpt: Checkpoint, pts: dict[str, torch.Tensor], lam: fl
                 "mu0": mu0(b.Ccm, b.M, b.E_w),
                 "alpha0": alpha0(b.Ccal, b.M, lam),
             }
+            if c is not None and ckpt.robust:
+                chk = check_gain(b.Ccm, b.M, b.E_w, b.Ccal, lam, c, mu, alpha)
+                vals.update(r1_max_eig=chk.max_eig_r1, r2_min_eig=chk.min_eig_r2,
+                            r1_ok=chk.r1_ok, r2_ok=chk.r2_ok)
+            if domain is not None:
+                vals["in_domain"] = domain.contains(pts["x"][sl], pts["xstar"][sl],
+                                                    pts["ustar"][sl], pts["w"][sl])
             for k, v in vals.items():
                 parts.setdefault(k, []).append(v)
-    return {k: torch.cat(v).numpy() for k, v in parts.items()}
+    out = {k: torch.cat(v).numpy() for k, v in parts.items()}
+    scalars = {"lambda": lam, "alpha": alpha, "mu": mu, "c": 1.0 if c is None else c}
+    out.update({k: np.float64(v) for k, v in scalars.items()})
+    return out
 
 
 def write_points(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> None:

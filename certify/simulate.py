@@ -4,8 +4,10 @@ Cases (names used in `summary.json` and `sim.npz`): `rccm` (neural RCCM), `rccm_
 with the UDE re-planning the reference, `w* = [f_hat/m, 0]`), `geometric` (Lee et al.) and `ccm`
 (neural CCM, when a CCM checkpoint is given or shipped). All share the initial state, the injected
 disturbance of the case study and the zero-order hold at `dt`. The tube: asymptotic radius
-`alpha* wbar`, `wbar = max_k ||w(t_k)||` (the injected signal is piecewise constant, so this is
-its L-infinity norm), and with an energy offset `beta` the bound
+`alpha* wbar`, `wbar` the certificate's disturbance bound (sup_t ||w(t)||_2 over the domain's w
+box, `certify.tube.disturbance_bound`; the injected signal's own `max_k ||w(t_k)||` and whether
+it stays in the w box are recorded under `provenance.disturbance`), and with an energy offset
+`beta` the bound
 `sqrt(alpha*^2 wbar^2 + beta exp(-2 lambda t))`. Domain flags are those of the RCCM checkpoint's
 domain at `(x, x*, u*, w - w*)`. Times "after 3 s" include `t = 3`. `ude_variant="reference"`
 replaces the UDE case's estimator and re-planned rates by the public reference implementation's
@@ -25,6 +27,7 @@ import numpy as np
 import torch
 
 from certify.sim_reference import ReferenceSpiral, ReferenceUDE
+from certify.tube import disturbance_bound
 from rccm_verify.atomic import write_text_atomic, write_with_atomic
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
@@ -183,6 +186,7 @@ def run_case_study(
     alpha_star: float | None = None,
     alpha_source: str | None = None,
     beta: float | None = None,
+    wbar: float | None = None,
     t_final: float = 15.0,
     dt: float = 0.01,
     substeps: int = 1,
@@ -197,6 +201,8 @@ def run_case_study(
     defaults to `SHIPPED_CCM` when that file exists, else the CCM case is skipped.
     `rate_disturbance=False` injects only the force part (the public reference implementation's
     plant ignores omega_d). The default `x0` is `REFERENCE_X0` on the default spiral, else `x*(0)`.
+    `wbar` (the tube's disturbance bound) defaults to `disturbance_bound` of the RCCM checkpoint's
+    domain (the injected signal's maximum norm when it stores no domain).
     `ude_variant="reference"` emulates the reference's UDE case (needs a spiral; see the module
     docstring of `certify.sim_reference`).
     """
@@ -213,6 +219,8 @@ def run_case_study(
         raise InputError(f"alpha* must be a positive number, got {alpha_star!r}")
     if beta is not None and not (math.isfinite(beta) and beta >= 0):
         raise InputError(f"beta must be a non-negative number, got {beta!r}")
+    if wbar is not None and not (math.isfinite(wbar) and wbar >= 0):
+        raise InputError(f"wbar must be a non-negative number, got {wbar!r}")
     system = rccm.system
     params = system.params_dict()
     mass, gravity = float(params["mass"]), float(params["gravity"])
@@ -243,8 +251,10 @@ def run_case_study(
             disturbance=disturbance, estimator=estimator, domain=rccm.domain,
         )
         seconds[name] = time.perf_counter() - start
-    w = runs["rccm"].w[0]
-    wbar = float(torch.linalg.vector_norm(w, dim=-1).max())
+    signal = _signal_check(runs["rccm"].w[0], rccm.domain)
+    if wbar is None:
+        wbar = signal["signal_max_norm"] if rccm.domain is None else \
+            disturbance_bound(rccm.domain)
     radius = alpha_star * wbar
     settings = {"t_final": t_final, "dt": dt, "substeps": substeps, "lambda_d": lambda_d,
                 "rate_disturbance": rate_disturbance, "ude_variant": ude_variant, "seed": seed,
@@ -254,6 +264,7 @@ def run_case_study(
         "checkpoint_sha256": rccm.sha256,
         "ccm_checkpoint_sha256": None if ccm is None else ccm.sha256,
         "x0": [float(v) for v in x_init], "settings": settings, "seconds": seconds,
+        "disturbance": signal,
         "versions": package_versions(), "git_commit": git_commit(),
     }
     return CaseStudyResult(
@@ -264,10 +275,23 @@ def run_case_study(
     )
 
 
+def _signal_check(w: torch.Tensor, domain: Any) -> dict[str, Any]:
+    """The injected signal `w (T, 6)`: its largest Euclidean norm and whether every sample lies
+    in the domain's w box (None without a domain)."""
+    inside = None if domain is None else bool(domain.w.contains(w).all())
+    return {"signal_max_norm": float(torch.linalg.vector_norm(w, dim=-1).max()),
+            "inside_w_box": inside}
+
+
 def format_table(result: CaseStudyResult) -> str:
     """Plain-text table of the summaries (one line per case)."""
     head = (f"alpha* = {result.alpha_star:.4g} ({result.alpha_source}), wbar = {result.wbar:.4f}, "
             f"tube radius alpha* wbar = {result.radius:.4f}")
+    signal = result.provenance.get("disturbance")
+    if signal:
+        head += f"; injected max ||w(t_k)|| = {signal['signal_max_norm']:.4f}"
+        if signal["inside_w_box"] is False:
+            head += " (OUTSIDE the domain's w box: the tube does not apply)"
     cols = (f"{'case':<10} {'max':>8} {'max t>=3':>9} {'max t>=7':>9} {'in tube s':>10} "
             f"{'out dom s':>10}")
     lines = [head, cols, "-" * len(cols)]

@@ -26,16 +26,14 @@ SUMMARY_KEYS = {"max_dev", "max_dev_after_3s", "max_dev_after_7s", "time_in_tube
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> tuple[Path, Path, str]:
-    """One CLI run of all four cases on small random checkpoints, alpha* from a certificate."""
+    """One CLI run of all four cases on small random checkpoints, alpha* from the command line."""
     base = tmp_path_factory.mktemp("simulate")
     torch.manual_seed(0)
     rccm = small_checkpoint(base / "rccm.pt", seed=1, weight_scale=0.1)
     ccm = small_checkpoint(base / "ccm.pt", seed=2, weight_scale=0.1)
-    cert = base / "certificate.json"
-    cert.write_text(json.dumps({"gain": {"alpha_star": 0.75}}))
     out = base / "out"
     argv = ["simulate", str(rccm), "--ccm", str(ccm), "--out", str(out), "--t-final", str(T_FINAL),
-            "--certificate", str(cert), "--beta", "0.3"]
+            "--alpha", "0.75", "--beta", "0.3"]
     import contextlib
     import io
 
@@ -50,7 +48,8 @@ def test_summary_json_has_exactly_the_issue_schema(run_dir) -> None:
     out, _, _ = run_dir
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"alpha_star", "alpha_source", "wbar", "cases", "provenance"}
-    assert summary["alpha_star"] == 0.75 and summary["alpha_source"] == "certificate"
+    assert summary["alpha_star"] == 0.75
+    assert summary["alpha_source"] == "command line (NOT certified)"
     assert set(summary["cases"]) == set(CASES)
     for case in summary["cases"].values():
         assert set(case) == SUMMARY_KEYS
@@ -86,8 +85,13 @@ def test_summary_recomputed_from_the_records(run_dir) -> None:
     rw = np.array([0.1, 0.5, 0.5, 0.5])
     with np.load(out / "sim.npz") as d:
         t = d["t"]
-        wbar = np.linalg.norm(d["rccm_w"] - d["rccm_w_star"], axis=1).max()
+        # the tube's wbar is the domain's bound; the injected signal's maximum is recorded
+        signal = np.linalg.norm(d["rccm_w"] - d["rccm_w_star"], axis=1).max()
+        disturbance = summary["provenance"]["disturbance"]
+        assert np.isclose(disturbance["signal_max_norm"], signal, rtol=1e-15)
+        wbar = float(np.linalg.norm([0.5, 0.5, 0.5, 0.1, 0.1, 0.1]))  # default domain's w box
         assert np.isclose(summary["wbar"], wbar, rtol=1e-15)
+        assert disturbance["inside_w_box"] is False  # the case study's |w| exceeds that box
         radius = 0.75 * wbar
         assert np.allclose(d["bound"], np.sqrt(radius**2 + 0.3 * np.exp(-2 * 0.5 * t)), rtol=1e-14)
         for name in CASES:
@@ -118,7 +122,8 @@ def test_alpha_defaults_to_the_checkpoint_and_cli_override(tmp_path, capsys) -> 
                    "--alpha", "2.5", "--no-figures"])
     assert rc == 0
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert summary["alpha_star"] == 2.5 and summary["alpha_source"] == "command line"
+    assert summary["alpha_star"] == 2.5
+    assert summary["alpha_source"] == "command line (NOT certified)"
     assert not (tmp_path / "o" / "figures").exists()
 
 
@@ -145,7 +150,7 @@ def test_reference_x0_is_a_rotation() -> None:
         (["--x0", "1,2,3"], "--x0"),
         (["--x0", ",".join(["1"] * 15)], "rotation"),
         (["--certificate", "MISSING.json"], "certificate not found"),
-        (["--certificate", "EMPTY.json"], "gain.alpha_star"),
+        (["--certificate", "EMPTY.json"], "certificate_data.npz not found"),
         (["--alpha", "-1"], "alpha"),
         (["--t-final", "0.105"], "whole number"),
     ],

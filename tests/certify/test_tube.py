@@ -143,36 +143,20 @@ def test_tube_command_writes_consistent_json(checkpoint, tmp_path):
     assert data["energy_fine"] == pytest.approx(direct.energy_fine, rel=1e-10)
 
 
-def test_tube_command_uses_certificate_gain_and_correction(checkpoint, tmp_path):
+def test_tube_command_refuses_a_hand_made_certificate(checkpoint, tmp_path, capsys):
+    """A certificate not written by `certify run` (no schema 2, no digests) is refused with one
+    line and exit 1; tests with real certificates are in test_cli_certificate.py."""
     ckpt = load_checkpoint(checkpoint)
-    N = 0.05 * np.eye(9)
     cert = {"checkpoint_sha256": ckpt.sha256,
             "gain": {"alpha_star": 0.9, "lambda": 0.7, "scale_c": 2.0,
-                     "metric_correction": {"N": N.tolist(), "verified": True}}}
+                     "metric_correction": {"N": (0.05 * np.eye(9)).tolist(), "verified": True}}}
     (tmp_path / "certificate.json").write_text(json.dumps(cert))
-    out = tmp_path / "tube.json"
-    rc = _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR), "--json", str(out),
+    np.savez(tmp_path / "certificate_data.npz", ccm_max_eig=np.zeros(3))
+    rc = _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR),
                "--certificate", str(tmp_path / "certificate.json")])
-    assert rc == 0
-    data = json.loads(out.read_text())
-    assert (data["alpha"], data["lambda"], data["scale_c"]) == (0.9, 0.7, 2.0)
-    direct = geodesic_energy(ckpt, _x0(), X0STAR, scale_c=2.0, N_corr=N)[0]
-    assert data["energy_fine"] == pytest.approx(direct.energy_fine, rel=1e-10)
-    assert data["tube"]["wbar"] == pytest.approx(disturbance_bound(ckpt.domain))
-    # an unverified correction is ignored: scaling-only gain and metric c M
-    cert["gain"]["metric_correction"] = {"N": N.tolist(), "c": 3.0, "alpha": 0.5, "verified": False}
-    (tmp_path / "unverified.json").write_text(json.dumps(cert))
-    rc = _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR), "--json", str(out),
-               "--certificate", str(tmp_path / "unverified.json")])
-    data = json.loads(out.read_text())
-    assert rc == 0 and (data["alpha"], data["scale_c"], data["metric_corrected"]) == (0.9, 2.0, False)
-    plain = geodesic_energy(ckpt, _x0(), X0STAR, scale_c=2.0)[0]
-    assert data["energy_fine"] == pytest.approx(plain.energy_fine, rel=1e-10)
-    cert["checkpoint_sha256"] = "0" * 64
-    (tmp_path / "other.json").write_text(json.dumps(cert))
-    with pytest.raises(InputError, match="another checkpoint"):
-        _run([str(checkpoint), "--x0", _csv(_x0()), "--x0star", _csv(X0STAR),
-              "--certificate", str(tmp_path / "other.json")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.startswith("error: ") and "schema_version" in err
+    assert len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("x0, message", [

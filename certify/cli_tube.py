@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wbar", type=float, default=None,
                         help="disturbance bound sup_t ||w(t)||_2 (L-infinity norm of the signal, "
                              "Euclidean norm at each time; default: the certificate's "
-                             "certified_gain.wbar, else the largest ||w||_2 over the domain's w box)")
+                             "certified_gain.wbar, else the largest ||w||_2 over the domain's "
+                             "w box)")
     parser.add_argument("--certificate", default=None,
                         help="certificate.json of `certify run`: its certified_gain (alpha, "
                              "lambda, metric c M) is used")

@@ -12,7 +12,17 @@ import argparse
 
 from certify.verify import PER_POINT_ATOL, PER_POINT_RTOL, verify_certificate
 
-__all__ = ["add_arguments", "main"]
+__all__ = ["DESCRIPTION", "add_arguments", "main"]
+
+DESCRIPTION = (
+    "Check a certificate against its checkpoint, in order: schema, the digests of "
+    "certificate.json and certificate_data.npz, the checkpoint's SHA-256, internal consistency "
+    "(verdict ladder, claims, closed form against SDP and the gain floor, fractions, scenario "
+    "eps, certified gain), then re-draw the recorded sample and re-evaluate --sample of its "
+    "points and every worst point against the npz. Exit 0 when everything agrees (whatever the "
+    "certificate's verdict, which is printed), 1 with one line naming the first disagreement, "
+    "2 for unreadable or corrupt files."
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

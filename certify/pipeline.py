@@ -157,12 +157,15 @@ def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
     n = min(config.lambda_design_points, config.points)
     gen = torch.Generator().manual_seed(config.seed + DESIGN_SEED_OFFSET)
     design = domain.sample(n, gen, torch.float64)
-    pd = evaluate_points(ckpt, design, ckpt.lam, chunk=config.chunk, progress=config.progress)
+    pd = evaluate_points(ckpt, design, ckpt.lam, chunk=config.chunk, progress=config.progress,
+                         desc="[2/5] design sample: assembly")
     vd = None
     k = min(config.lambda_design_vertex_states, n) if config.vertices else 0
     if k > 0:
-        vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress)
-    return choose_lambda(pd, vd, margin=config.lambda_design_margin, progress=config.progress)
+        vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress,
+                               desc="[2/5] design sample: vertex assembly")
+    return choose_lambda(pd, vd, margin=config.lambda_design_margin, progress=config.progress,
+                         desc="[2/5] design sample: vertex eigenvalues")
 
 
 def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
@@ -203,13 +206,15 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     timings["sampling"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    pd = evaluate_points(ckpt, samples, ckpt.lam, chunk=config.chunk, progress=config.progress)
+    pd = evaluate_points(ckpt, samples, ckpt.lam, chunk=config.chunk, progress=config.progress,
+                         desc="[1/5] points: assembly")
     timings["assembly"] = time.perf_counter() - t0
     vd = None
     if config.vertices and config.vertex_states > 0:
         t0 = time.perf_counter()
         index = torch.arange(min(config.vertex_states, config.points))
-        vd = evaluate_vertices(ckpt, samples, index, ckpt.lam, progress=config.progress)
+        vd = evaluate_vertices(ckpt, samples, index, ckpt.lam, progress=config.progress,
+                               desc="[1/5] points: vertex assembly")
         timings["vertex_assembly"] = time.perf_counter() - t0
 
     search = None
@@ -223,7 +228,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                           search=search, sdp=config.sdp,
                           metric_correction=config.metric_correction,
                           sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
-                          progress=config.progress)
+                          progress=config.progress,
+                          desc="[3/5] gain: vertex eigenvalues")
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
     checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up,
                            gain.closed.ccm_max_eig[: pd.n])
@@ -278,7 +284,7 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
 
     t0 = time.perf_counter()
     c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, time_budget_s=config.grid_time_s,
-                 seed=config.seed, progress=config.progress)
+                 seed=config.seed, progress=config.progress, desc="[4/5] grid: C1")
     timings["c1_grid"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bound = metric_saturation_bound(ckpt.metric)
@@ -286,7 +292,8 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
     if not bound <= 1.0 / ckpt.m_low:
         metric = grid_metric_upper(ckpt.metric, ckpt.m_low, domain,
                                    time_budget_s=config.metric_grid_time_s, seed=config.seed,
-                                   progress=config.progress)
+                                   progress=config.progress,
+                                   desc="[5/5] grid: metric bound")
     timings["metric_grid"] = time.perf_counter() - t0
     return c1, metric, bound
 

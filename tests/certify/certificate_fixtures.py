@@ -42,7 +42,7 @@ def _certify(ckpt_path: Path, out: Path) -> tuple[Path, Path]:
 
 
 def gain_certificate(out: Path) -> tuple[Path, Path]:
-    """INCOMPLETE certificate of the shipped RCCM (skips the test when it is not shipped)."""
+    """INCOMPLETE certificate of the shipped RCCM (skips the test when the file is absent)."""
     if not SHIPPED_RCCM.is_file():
         pytest.skip(f"needs the shipped checkpoint {SHIPPED_RCCM}")
     return _certify(SHIPPED_RCCM, out)

@@ -47,8 +47,8 @@ def format_summary(cert: dict[str, Any]) -> str:
                                    f"{_num(cg['c'])}), radius alpha wbar = {_num(cg['radius'])}")
     rows = [
         ("verdict", f"{cert['verdict']} ({cert.get('scope', 'n/a')})"),
-        ("certified gain (quote this)" if cert["verdict"] == "CERTIFIED_ON_SAMPLES" else
-         "gain at these settings (not certified)", quote),
+        ("gain at these settings (not certified)" if cg and cert["verdict"] == "INCOMPLETE"
+         else "certified gain (quote this)" if cg else "certified gain", quote),
         ("lambda (certificate / trained)", f"{_num(g['lambda'])} / {_num(g['lambda_trained'])}"),
         ("alpha* closed form / SDP", f"{_num(g['alpha_star'], '.6g')} / "
                                      f"{_num(g['alpha_sdp'], '.6g')}"),

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -24,6 +25,7 @@ from tqdm.auto import tqdm
 
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import Samples
+from rccm_verify.errors import InputError
 from rccm_verify.lmi import assemble
 
 __all__ = [
@@ -135,10 +137,14 @@ class VertexData:
 
 def evaluate_vertices(ckpt: Checkpoint, samples: Samples, index: Tensor, lam: float, *,
                       chunk: int = 512, progress: bool = True,
-                      desc: str = "points: vertex assembly") -> VertexData:
-    """Affine data of `Ccm` and `Acal` over the domain's `(u*, w)` box at `samples[index]`
-    (`desc` labels the progress bar)."""
-    dom = ckpt.domain
+                      desc: str = "points: vertex assembly",
+                      domain: Any = None) -> VertexData:
+    """Affine data of `Ccm` and `Acal` over the `(u*, w)` box of `domain` (default: the
+    checkpoint's) at `samples[index]` (`desc` labels the progress bar). The box must be the one
+    the samples were drawn from: `certify run --domain FILE` passes the file's."""
+    dom = domain if domain is not None else ckpt.domain
+    if dom is None:
+        raise InputError("the checkpoint stores no domain: pass --domain FILE.toml")
     lo = torch.tensor(tuple(dom.u_star.low) + tuple(dom.w.low), dtype=samples.x.dtype)
     hi = torch.tensor(tuple(dom.u_star.high) + tuple(dom.w.high), dtype=samples.x.dtype)
     centre, half = (hi + lo) / 2, (hi - lo) / 2

@@ -163,7 +163,7 @@ def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
     k = min(config.lambda_design_vertex_states, n) if config.vertices else 0
     if k > 0:
         vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress,
-                               desc="[2/5] design sample: vertex assembly")
+                               desc="[2/5] design sample: vertex assembly", domain=domain)
     return choose_lambda(pd, vd, margin=config.lambda_design_margin, progress=config.progress,
                          desc="[2/5] design sample: vertex eigenvalues")
 
@@ -214,7 +214,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         t0 = time.perf_counter()
         index = torch.arange(min(config.vertex_states, config.points))
         vd = evaluate_vertices(ckpt, samples, index, ckpt.lam, progress=config.progress,
-                               desc="[1/5] points: vertex assembly")
+                               desc="[1/5] points: vertex assembly", domain=domain)
         timings["vertex_assembly"] = time.perf_counter() - t0
 
     search = None

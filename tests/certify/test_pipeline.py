@@ -257,3 +257,47 @@ def test_certificate_records_the_commit_the_run_started_from(reference_ckpt, mon
                                                            lambda_mode="fixed", lambda_value=0.05))
     monkeypatch.setattr(certify.certificate, "git_commit", lambda: "commit-at-end")
     assert build_certificate(res, "test")["git_commit"] == "commit-at-start"
+
+
+def test_domain_file_sets_the_vertex_box_not_the_checkpoints(tmp_path):
+    """`certify run --domain FILE` checks the (u*, w) vertices of the file's box: the vertex data
+    must be centred on the given domain's box, and its U0 must follow that box."""
+    import dataclasses
+
+    from rccm_verify.domain import Box
+    from tests.certify.small_checkpoint import small_checkpoint
+
+    ckpt = load_checkpoint(small_checkpoint(tmp_path / "small.pt"), dtype=torch.float64)
+    stored = ckpt.domain
+    narrow = dataclasses.replace(stored, w=Box(tuple(0.1 * v for v in stored.w.low),
+                                               tuple(0.1 * v for v in stored.w.high)))
+    cfg = CertifyConfig(points=50, vertex_states=5, lambda_mode="fixed", lambda_value=0.05,
+                        sdp=False, metric_correction=False, grid=False, tube=False,
+                        progress=False)
+    res = certify_checkpoint(ckpt, cfg, domain=narrow)
+    half = res.vertices.half
+    w_half = torch.tensor([(h - lo) / 2 for lo, h in zip(narrow.w.low, narrow.w.high)],
+                          dtype=half.dtype)
+    assert torch.allclose(half[ckpt.system.m:], w_half, rtol=0, atol=1e-15)
+    assert build_certificate(res, "t")["domain"] == narrow.to_dict()
+
+
+def test_checkpoint_without_a_domain_needs_one_passed():
+    import dataclasses
+
+    from rccm_verify.errors import InputError
+    from tests.certify.small_checkpoint import small_checkpoint
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = load_checkpoint(small_checkpoint(f"{tmp}/s.pt"), dtype=torch.float64)
+    bare = dataclasses.replace(ckpt, domain=None)
+    cfg = CertifyConfig(points=10, vertex_states=2, lambda_mode="fixed", sdp=False,
+                        metric_correction=False, grid=False, tube=False, progress=False)
+    with pytest.raises(InputError, match="--domain"):
+        certify_checkpoint(bare, cfg)
+    s = ckpt.domain.sample(4, torch.Generator().manual_seed(0), torch.float64)
+    from certify.evaluate import evaluate_vertices
+
+    with pytest.raises(InputError, match="--domain"):
+        evaluate_vertices(bare, s, torch.arange(2), 0.5, progress=False)

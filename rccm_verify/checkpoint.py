@@ -258,11 +258,16 @@ def _networks(data: Mapping[str, Any], system: Any, m_up: float, dtype: torch.dt
         controller = Controller(spec_1, spec_2, system)
     except UserError as exc:
         raise CheckpointError(f"networks do not fit the system: {exc}") from None
+    # Cast before copying the weights in: a module built in the default dtype (float32) would
+    # round float64-stored weights on `load_state_dict`, and the certificate would describe a
+    # network other than the stored one.
+    metric.to(dtype)
+    controller.to(dtype)
     metric.theta.load_state_dict(state_w)
     controller.k1.load_state_dict(state_1)
     controller.k2.load_state_dict(state_2)
     for module in (metric, controller):
-        module.to(dtype).eval().requires_grad_(trainable)
+        module.eval().requires_grad_(trainable)
     return metric, controller
 
 

@@ -84,6 +84,22 @@ def test_round_trip_is_bit_exact(tmp_path: Path, dtype: torch.dtype) -> None:
     assert not ck.metric.training and not any(p.requires_grad for p in ck.controller.parameters())
 
 
+def test_float64_weights_load_exactly_whatever_the_default_dtype(tmp_path: Path) -> None:
+    """Weights stored in float64 are copied into float64 modules, never through the default
+    dtype: built in float32 first, they lost ~4e-9 and the certificate described other weights."""
+    fields = _fields(torch.float64)
+    save_checkpoint(tmp_path / "c.pt", **fields)
+    before = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)
+    try:
+        ck = load_checkpoint(tmp_path / "c.pt", dtype=torch.float64)
+    finally:
+        torch.set_default_dtype(before)
+    for ours, saved in ((ck.metric, fields["metric"]), (ck.controller, fields["controller"])):
+        for key, value in ours.state_dict().items():
+            assert value.dtype == torch.float64 and torch.equal(value, saved.state_dict()[key])
+
+
 def test_float32_weights_load_as_float64(tmp_path: Path) -> None:
     fields = _fields(torch.float32)
     save_checkpoint(tmp_path / "c.pt", **fields)

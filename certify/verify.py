@@ -41,7 +41,7 @@ from rccm_verify.errors import InputError
 
 __all__ = ["PER_POINT_ATOL", "PER_POINT_RTOL", "STATE_TOL", "CertificateFiles",
            "CertificateRejected", "VerifyResult", "read_certificate", "integrity_problem",
-           "certificate_for_use", "load_exact", "recomputation_problems", "verify_certificate"]
+           "certificate_for_use", "recomputation_problems", "verify_certificate"]
 
 PER_POINT_ATOL = 1e-9
 PER_POINT_RTOL = 1e-9
@@ -137,18 +137,6 @@ def certificate_for_use(path: str | Path, ckpt: Checkpoint,
         (warn or _stderr)(f"warning: certificate {files.json_path} is INCOMPLETE, nothing is "
                           f"certified until it is rerun: {'; '.join(cert['incomplete'][:2])}")
     return cert
-
-
-def load_exact(path: str | Path) -> Checkpoint:
-    """`load_checkpoint` in float64 with the default dtype float64 while it runs: the networks
-    are built in the default dtype before the stored weights are copied in, so a float64 file
-    read under the float32 default would lose its last 29 bits (the default is restored)."""
-    previous = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)
-    try:
-        return load_checkpoint(path, dtype=torch.float64)
-    finally:
-        torch.set_default_dtype(previous)
 
 
 def _stderr(line: str) -> None:
@@ -276,7 +264,7 @@ def verify_certificate(path: str | Path, checkpoint: str | Path, *, sample: int 
     say = log or (_stderr if progress else (lambda line: None))
     t0 = time.perf_counter()
     files = read_certificate(path)
-    ckpt = load_exact(checkpoint)
+    ckpt = load_checkpoint(checkpoint, dtype=torch.float64)
     verdict = files.cert.get("verdict") if isinstance(files.cert, dict) else None
 
     def fail(step: str, problem: str) -> VerifyResult:

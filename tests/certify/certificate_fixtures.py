@@ -17,12 +17,13 @@ from typing import Any, Callable
 
 import numpy as np
 import pytest
+import torch
 
 from certify.certificate import write_certificate
 from certify.digest import content_digest, file_digest
 from certify.pipeline import certify_checkpoint
 from certify.run_config import CertifyConfig
-from certify.verify import load_exact
+from rccm_verify.checkpoint import load_checkpoint
 from tests.certify.small_checkpoint import small_checkpoint
 
 __all__ = ["FAST", "SHIPPED_RCCM", "gain_certificate", "violated_certificate", "read", "reseal"]
@@ -34,9 +35,8 @@ FAST = dict(points=600, vertex_states=20, lambda_design_points=600,
 
 
 def _certify(ckpt_path: Path, out: Path) -> tuple[Path, Path]:
-    # load_exact: the certificate must be of the network the file holds, whatever the default
-    # dtype of the test process (see certify.verify.load_exact).
-    res = certify_checkpoint(load_exact(ckpt_path), CertifyConfig(**FAST))
+    res = certify_checkpoint(load_checkpoint(ckpt_path, dtype=torch.float64),
+                             CertifyConfig(**FAST))
     write_certificate(res, out, "test")
     return out, ckpt_path
 

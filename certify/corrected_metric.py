@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,12 +19,10 @@ from torch import Tensor
 
 from certify.evaluate import VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainResult, check_gain
+from certify.gain_pool import Pool
 from certify.metric_segment import SegmentGain, segment_gain
 from certify.sdp import SdpResult, rich_sdp
 from rccm_verify.errors import InputError
-
-if TYPE_CHECKING:
-    from certify.gain_stage import Pool
 
 __all__ = ["CorrectedGain", "blocks_at_worst_vertex", "vertex_failures", "sdp_with_vertices",
            "corrected_gain"]

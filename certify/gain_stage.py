@@ -26,6 +26,7 @@ from torch import Tensor
 from certify.corrected_metric import CorrectedGain, blocks_at_worst_vertex, corrected_gain
 from certify.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
+from certify.gain_pool import Pool
 from certify.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
 from certify.sdp import SdpResult, scaling_sdp
 
@@ -33,26 +34,6 @@ __all__ = ["Pool", "GainStageResult", "build_pool", "choose_lambda",
            "run_gain_stage", "quantiles", "METHODS_RTOL"]
 
 METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference
-
-
-@dataclass
-class Pool:
-    """Points on which the gain is computed: `n_random` random points, then one worst vertex
-    per vertex state. `Ccm, M, Acal (P, q, q)`, `E_w (P, q, p)`, `Ccal (P, l, q)` at `lam`."""
-
-    lam: float
-    n_random: int
-    Ccm: Tensor
-    M: Tensor
-    Acal: Tensor
-    E_w: Tensor
-    Ccal: Tensor
-    vertex: VertexWorst | None
-
-    @property
-    def n(self) -> int:
-        """Number of pool points P (random points, then worst vertices)."""
-        return int(self.Ccm.shape[0])
 
 
 def _vertex_points(vd: VertexData, lam: float, progress: bool,

@@ -35,14 +35,27 @@ _DESCRIPTION = (
     "tube, simulate the closed loop, convert checkpoints of the published reference code and "
     "re-render a report."
 )
-# Commands that judge a certificate exit with its verdict.
-_JUDGING = ("run", "verify")
+# `run` exits with the verdict; `verify` with agreement; the verbs that read a certificate
+# refuse (1) one that fails its checks or is VIOLATED.
+_JUDGING = ("run",)
 _VERDICT_EXITS = """exit codes:
   0    CERTIFIED_ON_SAMPLES
   1    VIOLATED (a counterexample to a claim was found)
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
   3    INCOMPLETE (no counterexample, but a check was skipped or ran below default strength)
   130  interrupted (Ctrl-C)"""
+_VERIFY_EXITS = """exit codes:
+  0    the certificate agrees with itself and its checkpoint (whatever its verdict)
+  1    it does not: the first disagreement is printed
+  2    bad input (unreadable or corrupt file, bad flags)
+  130  interrupted (Ctrl-C)"""
+_READER_EXITS = """exit codes:
+  0    done
+  1    refused: the certificate fails its digests or consistency, names another checkpoint,
+       or is VIOLATED
+  2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
+  130  interrupted (Ctrl-C)"""
+_READERS = ("report", "tube", "points", "simulate")
 _PLAIN_EXITS = """exit codes:
   0    done
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
@@ -65,12 +78,23 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def _epilog(name: str) -> str:
+    """The exit codes of command `name`."""
+    if name in _JUDGING:
+        return _VERDICT_EXITS
+    if name == "verify":
+        return _VERIFY_EXITS
+    return _READER_EXITS if name in _READERS else _PLAIN_EXITS
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `python -m certify` parser: one subcommand per entry of the command table, each with
     its module's arguments and exit-code epilog; the chosen module is stored as `args._module`."""
     judging = ", ".join(name for name in _JUDGING if name in _COMMANDS)
     epilog = (_VERDICT_EXITS.replace("exit codes:", f"exit codes of {judging}:")
-              + "\nthe other commands exit 0 when done, 2 on bad input, 130 when interrupted")
+              + "\nverify exits 0 when the certificate agrees with its checkpoint, 1 when not; "
+              "the other commands exit 0 when done, 1 when they refuse a certificate, 2 on bad "
+              "input, 130 when interrupted")
     parser = argparse.ArgumentParser(prog="python -m certify", description=_DESCRIPTION,
                                      epilog=epilog, formatter_class=_Formatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
@@ -79,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"certify.{module_name}")
         command = sub.add_parser(
             name, help=help_text, description=getattr(module, "DESCRIPTION", help_text),
-            epilog=_VERDICT_EXITS if name in _JUDGING else _PLAIN_EXITS,
+            epilog=_epilog(name),
             formatter_class=_Formatter)
         module.add_arguments(command)
         command.set_defaults(_module=module)

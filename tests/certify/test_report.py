@@ -541,12 +541,23 @@ def _run_cli(argv: list[str]) -> int:
 
 
 def test_cli_rerenders_from_the_directory(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    data, arrays = make_certificate(VIOLATED)
-    write_certificate(tmp_path, data, arrays)
-    assert _run_cli([str(tmp_path)]) == 0
-    assert (tmp_path / "certificate.html").is_file() and (tmp_path / "certificate.md").is_file()
+    from tests.certify.certificate_fixtures import violated_certificate
+
+    folder, _ = violated_certificate(tmp_path / "run")  # a real, sealed certificate
+    assert _run_cli([str(folder)]) == 0
+    assert (folder / "certificate.html").is_file() and (folder / "certificate.md").is_file()
     out = capsys.readouterr().out
     assert "certificate.html" in out and "VIOLATED" in out and "simulation" in out
+
+
+def test_cli_refuses_an_unsealed_or_edited_certificate(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    data, arrays = make_certificate(VIOLATED)  # synthetic: no digests
+    write_certificate(tmp_path, data, arrays)
+    assert _run_cli([str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "refused" in err
+    assert not (tmp_path / "certificate.html").exists()
 
 
 @pytest.mark.parametrize("content, message", [

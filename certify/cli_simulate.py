@@ -11,6 +11,7 @@ the checkpoint's trained value, and the table says it is NOT certified.
 from __future__ import annotations
 
 import argparse
+import datetime
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the `simulate` arguments: checkpoints, output folder, initial state and run settings."""
     parser.add_argument("checkpoint", help="RCCM checkpoint (.pt); its domain gives the flags")
     parser.add_argument("--ccm", help="CCM checkpoint of the 4th case (default: shipped, if any)")
-    parser.add_argument("--out", help="output folder (default reports/<checkpoint>/simulation)")
+    parser.add_argument("--out", help="output folder (default certify-out/<checkpoint>-simulation-"
+                        "<UTC time>, outside the tracked reports)")
     start = parser.add_mutually_exclusive_group()
     start.add_argument("--seed", type=int, help="seed of a random initial error in the box")
     start.add_argument("--x0", help="initial state: 15 comma-separated numbers or a .npy file")
@@ -82,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
     the certificate is refused).
 
     The gain alpha* comes from `--alpha`, else from `--certificate`, else from the checkpoint
-    (trained alpha); the output folder defaults to `reports/<checkpoint>/simulation`."""
+    (trained alpha); the output folder defaults to a new `certify-out/<checkpoint>-simulation-<UTC time>`."""
     ckpt = load_checkpoint(args.checkpoint)
     gain: dict[str, Any] = {"alpha": ckpt.alpha, "wbar": None,
                             "source": "checkpoint (trained alpha, NOT certified)"}
@@ -101,7 +103,8 @@ def main(args: argparse.Namespace) -> int:
         dt=args.dt, substeps=args.substeps, lambda_d=args.lambda_d,
         rate_disturbance=not args.no_rate_disturbance, ude_variant=args.ude_variant,
     )
-    default_out = Path("reports") / Path(args.checkpoint).stem / "simulation"
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    default_out = Path("certify-out") / f"{Path(args.checkpoint).stem}-simulation-{stamp}"
     out = Path(args.out) if args.out else default_out
     write_outputs(result, out, figures=not args.no_figures)
     print(format_table(result))

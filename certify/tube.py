@@ -1,10 +1,13 @@
 """The certified tracking tube: offset beta, the bound as a function of time, its asymptote.
 
-For an RCCM with gain alpha and rate lambda (metric `M' = c M (+ N)` that certified them),
-`||z(t) - z*(t)||^2 <= alpha^2 ||w - w*||_inf^2 + beta e^(-2 lambda t)`,
+For an RCCM with gain alpha and rate lambda (the metric `c M` that certified them),
+`||z(t) - z*(t)||^2 <= alpha^2 wbar^2 + beta e^(-2 lambda t)`,
 `beta = 2 alpha lambda E(x(0), x*(0))`, E the Riemannian energy of any path between the initial
-states (the minimum is tightest; an upper bound on it keeps the bound sound). As `t -> inf` the
-bound tends to the radius `alpha * wbar`, `wbar = ||w - w*||_inf`. Plain numpy, no solver here.
+states (the minimum is tightest; an upper bound on it keeps the bound sound). `wbar` bounds
+`sup_t ||w(t)||_2`, the L-infinity norm of the disturbance signal with the Euclidean norm at
+each time; the certificate's wbar is the largest `||w||_2` over the domain's w box
+(`disturbance_bound`). As `t -> inf` the bound tends to the radius `alpha * wbar`. Plain numpy,
+no solver here.
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import tomllib as _toml  # Python >= 3.11 (pyproject's requires-python)
 import types
 import typing
 from collections.abc import Mapping
@@ -18,14 +19,6 @@ from pathlib import Path
 from typing import Any, TypeVar, Union
 
 from rccm_verify.errors import ConfigError
-
-try:  # Python >= 3.11
-    import tomllib as _toml
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10 without tomllib
-    try:
-        import tomli as _toml  # type: ignore[no-redef]
-    except ModuleNotFoundError:
-        _toml = None  # type: ignore[assignment]
 
 __all__ = [
     "dataclass_from_dict",
@@ -169,8 +162,6 @@ def dataclass_to_dict(obj: Any) -> Any:
 def load_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a TOML file into a dict; `ConfigError` if it is missing or does not parse."""
     path = Path(path)
-    if _toml is None:  # pragma: no cover
-        raise ConfigError("reading TOML needs Python >= 3.11 or the 'tomli' package")
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import is_rotation
+from rccm_verify.so3 import is_rotation, rotation_defect
 
 __all__ = [
     "GeodesicStatus",
@@ -246,8 +246,10 @@ def validate_pairs(x0: Any, x0star: Any) -> tuple[np.ndarray, np.ndarray]:
         ok = is_rotation(torch.from_numpy(arr[:, 6:].reshape(-1, 3, 3)), _ROTATION_TOL).numpy()
         if not ok.all():
             rows = np.flatnonzero(~ok)[:10].tolist()
-            raise InputError(f"{name}: vec(R) (entries 6..14) is not a rotation (tol "
-                             f"{_ROTATION_TOL:g}) in row(s) {rows}")
+            why = rotation_defect(torch.from_numpy(arr[rows[0], 6:].reshape(3, 3)),
+                                  _ROTATION_TOL)
+            raise InputError(f"{name}: vec(R) (entries 6..14) is not a rotation in row(s) "
+                             f"{rows}: row {rows[0]}: {why}")
         out.append(arr)
     if out[0].shape != out[1].shape:
         raise InputError(f"x0 and x0star differ in shape: {out[0].shape} vs {out[1].shape}")

@@ -33,6 +33,7 @@ from rccm_verify.so3 import (
     from_euler,
     is_rotation,
     project_to_rotation,
+    rotation_defect,
     right_jacobian_inv,
     vee,
 )
@@ -182,8 +183,11 @@ def _check_x0(x0: Tensor) -> Tensor:
     if x0.ndim != 2 or x0.shape[1] != 15 or not bool(torch.isfinite(x0).all()):
         raise InputError(f"initial state must be finite with shape (B, 15), got {tuple(x0.shape)}")
     R = x0[:, 6:15].reshape(-1, 3, 3)
-    if not bool(is_rotation(R, tol=1e-6).all()):
-        raise InputError("initial state: x0[6:15] is not a rotation matrix (row-major, tol 1e-6)")
+    ok = is_rotation(R, tol=1e-6)
+    if not bool(ok.all()):
+        row = int(torch.nonzero(~ok)[0])
+        raise InputError(f"initial state: x0[{row}, 6:15] is not a rotation matrix (row-major): "
+                         f"{rotation_defect(R[row], 1e-6)}")
     return torch.cat((x0[:, :6], project_to_rotation(R).reshape(-1, 9)), -1)
 
 

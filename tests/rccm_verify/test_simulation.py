@@ -244,3 +244,12 @@ def test_bad_input_raises_input_error(x0, kwargs) -> None:
         x0 = reference(torch.zeros(1)).x_star
     with pytest.raises(InputError):
         simulate(Quadrotor(), GeometricController(), reference, x0, **kwargs)
+
+
+def test_a_reflected_initial_attitude_says_what_is_wrong_and_how_to_fix_it() -> None:
+    reference = PlannedReference(Hover())
+    x0 = reference(torch.zeros(1)).x_star.clone()
+    x0[0, 6:15] = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=x0.dtype)).reshape(9)
+    with pytest.raises(InputError, match=r"x0\[0, 6:15\] .*det R = -1 \(a reflection\); "
+                                         r"project it onto SO\(3\)"):
+        simulate(Quadrotor(), GeometricController(), reference, x0)

@@ -386,7 +386,8 @@ def test_bad_inputs_raise_input_error():
     nan[2] = np.nan
     cases = [
         ((np.eye(9), not_rot, b), {}, "not a rotation"),
-        ((np.eye(9), reflection, b), {}, "det R = -1 (a reflection); project it onto SO(3)"),
+        ((np.eye(9), reflection, b), {},
+         r"det R = -1 \(a reflection\); project it onto SO\(3\)"),
         ((np.eye(9), nan, b), {}, "NaN"),
         ((np.eye(9), a[:14], b), {}, "shape"),
         ((np.eye(9), np.stack([a, a]), b), {}, "differ in shape"),

@@ -54,7 +54,17 @@ def test_reference_report_records_the_fixture_it_came_from():
     fixture = REFERENCE_FIXTURES / "rccm_model_best.pth.tar"
     if fixture.is_file():
         assert prov["source_sha256"] == sha256_file(fixture)
-    assert cert["verdict"] in ("CERTIFIED_ON_SAMPLES", "VIOLATED")
+    # The published model fails Ccm < 0 at sampled points and box vertices of its own domain.
+    assert cert["verdict"] == "VIOLATED" and cert["certified_gain"] is None
+    assert {v["claim"] for v in cert["violations"]} >= {"Ccm"}
+
+
+@pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_paper"])
+def test_shipped_models_are_certified_on_samples_at_default_strength(name):
+    cert = _certificate(name)
+    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES", cert["violations"] or cert["incomplete"]
+    assert cert["violations"] == [] and cert["incomplete"] == []
+    assert all(c["status"] == "held" for c in cert["claims"])
 
 
 @pytest.mark.slow
@@ -84,8 +94,9 @@ def test_shipped_gains_respect_the_hover_floor(name):
     floor = floor_summary(Quadrotor(), QuadrotorDomain.from_dict(cert["domain"]), gain["lambda"],
                           gain["alpha_star"])
     assert floor["applicable"] and floor["consistent"] is True
-    best = gain.get("alpha_certified")  # absent in reports written before that key existed
-    assert best is None or best >= floor["alpha_floor"]
+    certified = cert["certified_gain"]
+    assert certified is not None and certified["alpha"] == gain["alpha_star"]
+    assert certified["alpha"] >= floor["alpha_floor"]
 
 
 @pytest.mark.parametrize("name, config", [
@@ -122,3 +133,18 @@ def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
         assert res.summaries[case].time_outside_domain_s == 0.0, case
         recorded = _certificate("quadrotor_rccm")["simulation"]["cases"][case]
         assert recorded["time_outside_domain_s"] == 0.0, case
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, ckpt", [
+    ("quadrotor_rccm", "checkpoints/quadrotor_rccm.pt"),
+    ("quadrotor_ccm", "checkpoints/quadrotor_ccm.pt"),
+    ("quadrotor_rccm_paper", "checkpoints/quadrotor_rccm_paper.pt"),
+])
+def test_shipped_certificates_verify_against_their_checkpoints(name, ckpt):
+    """Digests, checkpoint hash, consistency, and a recomputation of 500 re-drawn points (plus
+    every worst point) from the checkpoint, as `certify verify` does."""
+    from certify.verify import verify_certificate
+
+    res = verify_certificate(REPORTS / name, REPO_ROOT / ckpt, sample=500, progress=False)
+    assert res.ok, (res.step, res.problem)

@@ -30,7 +30,7 @@ from rccm_verify.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
 from rccm_verify.provenance import git_commit
 
-__all__ = ["SCENARIO_D", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
+__all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
            "stage_evidence"]
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda

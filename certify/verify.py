@@ -34,6 +34,7 @@ import torch
 from certify.consistency import consistency_problems, data_problems, schema_problems
 from certify.digest import content_digest, file_digest
 from certify.evaluate import evaluate_points
+from certify.fresh_check import fresh_point_problem
 from certify.gain import check_gain, closed_form_gain
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.domain import QuadrotorDomain, Samples
@@ -147,7 +148,7 @@ def _stderr(line: str) -> None:
 class VerifyResult:
     """Outcome of `verify_certificate`: `ok`, the failing `step` and `problem` (None when ok),
     the certificate's verdict, how many points were recomputed, the largest per-point
-    differences by array and the time taken."""
+    differences by array, the time taken and how many fresh points held every claim."""
 
     ok: bool
     step: str | None
@@ -157,6 +158,7 @@ class VerifyResult:
     n_recomputed: int = 0
     max_abs_diff: dict[str, float] = field(default_factory=dict)
     seconds: float = 0.0
+    n_fresh: int = 0
 
 
 def _subset(n: int, k: int, seed: int, forced: list[int]) -> torch.Tensor:
@@ -253,14 +255,17 @@ def _versions_note(cert: dict[str, Any]) -> str:
 
 
 def verify_certificate(path: str | Path, checkpoint: str | Path, *, sample: int = 2000,
-                       seed: int = 0, progress: bool = True,
+                       seed: int = 0, fresh: int = 1000, progress: bool = True,
                        log: Callable[[str], None] | None = None) -> VerifyResult:
-    """Run steps (a) to (e) on the certificate at `path` against the checkpoint file.
+    """Run steps (a) to (f) on the certificate at `path` against the checkpoint file; (f)
+    checks the claims at `fresh` new points (`certify.fresh_check`).
 
     Unreadable or corrupt files raise `InputError` (exit 2); a disagreement is a result with
     `ok=False` (exit 1). `log` receives one progress line per step (default: stderr)."""
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
         raise InputError(f"--sample must be a non-negative integer, got {sample!r}")
+    if isinstance(fresh, bool) or not isinstance(fresh, int) or fresh < 0:
+        raise InputError(f"--fresh must be a non-negative integer, got {fresh!r}")
     say = log or (_stderr if progress else (lambda line: None))
     t0 = time.perf_counter()
     files = read_certificate(path)
@@ -287,4 +292,10 @@ def verify_certificate(path: str | Path, checkpoint: str | Path, *, sample: int 
                                                seed=seed, progress=progress)
     if problem is not None:
         return fail("recomputation", problem)
-    return VerifyResult(True, None, None, verdict, n, k, diffs, time.perf_counter() - t0)
+    if fresh > 0 and verdict != "VIOLATED":
+        say(f"verify: the claims at {fresh} fresh points")
+        problem = fresh_point_problem(files.cert, ckpt, fresh, seed, progress=progress)
+        if problem is not None:
+            return fail("fresh points", problem)
+    return VerifyResult(True, None, None, verdict, n, k, diffs, time.perf_counter() - t0,
+                        n_fresh=fresh if verdict != "VIOLATED" else 0)

@@ -32,7 +32,11 @@ def gain_copy(gain_run, tmp_path) -> tuple[Path, Path]:
 
 
 def _verify(capsys, folder: Path, ckpt: Path, *extra: str) -> tuple[int, str, str]:
-    rc = main(["verify", str(folder), "--checkpoint", str(ckpt), "--no-progress", *extra])
+    # The 600-point certificate's gain is refuted at fresh points (see the fresh-point test):
+    # the other tests check steps (a) to (e) and skip (f) unless they ask for it.
+    fresh = [] if "--fresh" in extra else ["--fresh", "0"]
+    rc = main(["verify", str(folder), "--checkpoint", str(ckpt), "--no-progress", *fresh,
+               *extra])
     out, err = capsys.readouterr()
     return rc, out.strip(), err.strip()
 
@@ -56,7 +60,7 @@ def test_untouched_certificate_verifies(request, capsys, which) -> None:
 def test_recomputation_covers_the_subset_and_the_worst_points(gain_run) -> None:
     folder, ckpt = gain_run
     cert, _ = read(folder)
-    res = verify_certificate(folder, ckpt, sample=50, seed=3, progress=False)
+    res = verify_certificate(folder, ckpt, sample=50, seed=3, fresh=0, progress=False)
     assert res.ok and res.verdict == "INCOMPLETE" and res.n_points == cert["points"]["n"]
     # 50 drawn points plus the 10 worst ones (some may coincide)
     assert 50 <= res.n_recomputed <= 50 + len(cert["worst_points"])
@@ -180,3 +184,25 @@ def test_schema_1_certificate_is_refused_by_version(capsys, gain_copy) -> None:
     folder, ckpt = gain_copy
     reseal(folder, lambda cert, arrays: cert.update(schema_version=1))
     assert "schema_version is 1" in _failed(capsys, folder, ckpt, "schema")
+
+
+def test_a_gain_from_few_samples_is_refuted_at_fresh_points(capsys, gain_run) -> None:
+    """600 points give alpha* ~1.70 where 1e5 points give 2.11: fewer samples look better. The
+    fresh points of step (f) find points where R1 or R2 fail at that gain: exit 1, naming the
+    claim, the count and the seed."""
+    rc, out, _ = _verify(capsys, *gain_run, "--fresh", "1000")
+    assert rc == 1 and out.startswith("verification failed (fresh points): claim R1 fails at")
+    assert "of 1000 fresh points (seed " in out and "at the certified gain alpha = " in out
+
+
+def test_fresh_points_are_not_checked_for_a_violated_certificate(capsys, violated_run) -> None:
+    rc, out, _ = _verify(capsys, *violated_run, "--fresh", "500")
+    assert rc == 0 and "the claims held at 0 fresh points" in out
+
+
+def test_fresh_seed_differs_from_every_seed_of_the_run() -> None:
+    from certify.fresh_check import fresh_seed
+
+    cert = {"seed": 20261212}
+    assert fresh_seed(cert, 0) not in {20261212, 20261213, 20261214}
+    assert fresh_seed(cert, 1) != fresh_seed(cert, 0)

@@ -142,8 +142,9 @@ def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
     ("quadrotor_rccm_paper", "checkpoints/quadrotor_rccm_paper.pt"),
 ])
 def test_shipped_certificates_verify_against_their_checkpoints(name, ckpt):
-    """Digests, checkpoint hash, consistency, and a recomputation of 500 re-drawn points (plus
-    every worst point) from the checkpoint, as `certify verify` does."""
+    """Digests, checkpoint hash, consistency, a recomputation of 500 re-drawn points (plus
+    every worst point) from the checkpoint, and every claim at 1000 fresh points, as
+    `certify verify` does."""
     from certify.verify import verify_certificate
 
     res = verify_certificate(REPORTS / name, REPO_ROOT / ckpt, sample=500, progress=False)

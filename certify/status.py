@@ -44,7 +44,7 @@ _VERDICT_HINTS = {
         "every claim held at every check, each run at default strength or stronger: at every "
         "sampled point and input/disturbance vertex, with no counterexample from the metric "
         "gridding; by the scenario bound the claims fail on at most a fraction eps of the "
-        "domain. Not a worst case over every state"
+        "domain. Not a worst case over every state."
     ),
     Verdict.INCOMPLETE: (
         "no counterexample was found, but a check the claims rest on was skipped or ran below "

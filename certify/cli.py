@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.metadata
 import sys
 
+from rccm_verify.cli_help import HelpFormatter, package_version
 from rccm_verify.errors import UserError
 
 __all__ = ["main"]
@@ -62,22 +62,6 @@ _PLAIN_EXITS = """exit codes:
   130  interrupted (Ctrl-C)"""
 
 
-class _Formatter(argparse.HelpFormatter):
-    """Wraps a one-paragraph description; keeps multi-line text (the exit codes) as written."""
-
-    def _fill_text(self, text: str, width: int, indent: str) -> str:
-        if "\n" in text:
-            return "".join(indent + line for line in text.splitlines(keepends=True))
-        return super()._fill_text(text, width, indent)
-
-
-def _version() -> str:
-    try:
-        return importlib.metadata.version("rccm-verify")
-    except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
-        return "unknown (not installed)"
-
-
 def _epilog(name: str) -> str:
     """The exit codes of command `name`."""
     if name in _JUDGING:
@@ -96,15 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
               "the other commands exit 0 when done, 1 when they refuse a certificate, 2 on bad "
               "input, 130 when interrupted")
     parser = argparse.ArgumentParser(prog="python -m certify", description=_DESCRIPTION,
-                                     epilog=epilog, formatter_class=_Formatter)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+                                     epilog=epilog, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module_name, help_text) in _COMMANDS.items():
         module = importlib.import_module(f"certify.{module_name}")
         command = sub.add_parser(
             name, help=help_text, description=getattr(module, "DESCRIPTION", help_text),
             epilog=_epilog(name),
-            formatter_class=_Formatter)
+            formatter_class=HelpFormatter)
         module.add_arguments(command)
         command.set_defaults(_module=module)
     return parser

@@ -10,11 +10,11 @@ and exits 2; Ctrl-C saves a resumable state and exits 130.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import sys
 from pathlib import Path
 
+from rccm_verify.cli_help import HelpFormatter, package_version
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["build_parser", "main"]
@@ -36,33 +36,17 @@ _EXITS = """exit codes:
   130  interrupted (Ctrl-C; a resumable state is saved)"""
 
 
-class _Formatter(argparse.HelpFormatter):
-    """Wraps a one-paragraph description; keeps multi-line text (the exit codes) as written."""
-
-    def _fill_text(self, text: str, width: int, indent: str) -> str:
-        if "\n" in text:
-            return "".join(indent + line for line in text.splitlines(keepends=True))
-        return super()._fill_text(text, width, indent)
-
-
-def _version() -> str:
-    try:
-        return importlib.metadata.version("rccm-verify")
-    except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
-        return "unknown (not installed)"
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The `python -m synthesis` parser with its one subcommand, `train`."""
     from synthesis.config import TrainConfig
 
     d = TrainConfig()
     parser = argparse.ArgumentParser(prog="python -m synthesis", description=_DESCRIPTION,
-                                     epilog=_EXITS, formatter_class=_Formatter)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+                                     epilog=_EXITS, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     tr = sub.add_parser("train", help="train a model into a run folder", epilog=_EXITS,
-                        description=_TRAIN_DESCRIPTION, formatter_class=_Formatter)
+                        description=_TRAIN_DESCRIPTION, formatter_class=HelpFormatter)
     tr.add_argument("--config", type=Path, metavar="FILE",
                     help="TOML config (default: the run's config.json with --resume)")
     tr.add_argument("--out", type=Path, required=True, metavar="DIR",

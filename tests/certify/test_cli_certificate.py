@@ -18,18 +18,7 @@ from certify.simulate import run_case_study
 from certify.tube import disturbance_bound
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.lmi import assemble
-from tests.certify.certificate_fixtures import (gain_certificate, read, reseal,
-                                                violated_certificate)
-
-
-@pytest.fixture(scope="module")
-def gain_run(tmp_path_factory) -> tuple[Path, Path]:
-    return gain_certificate(tmp_path_factory.mktemp("cli_cert") / "gain")
-
-
-@pytest.fixture(scope="module")
-def violated_run(tmp_path_factory) -> tuple[Path, Path]:
-    return violated_certificate(tmp_path_factory.mktemp("cli_cert") / "violated")
+from tests.certify.certificate_fixtures import read, reseal
 
 
 def _csv(values) -> str:

@@ -12,18 +12,7 @@ import pytest
 
 from certify.cli import main
 from certify.verify import PER_POINT_ATOL, verify_certificate
-from tests.certify.certificate_fixtures import (gain_certificate, read, reseal,
-                                                violated_certificate)
-
-
-@pytest.fixture(scope="module")
-def gain_run(tmp_path_factory) -> tuple[Path, Path]:
-    return gain_certificate(tmp_path_factory.mktemp("verify") / "gain")
-
-
-@pytest.fixture(scope="module")
-def violated_run(tmp_path_factory) -> tuple[Path, Path]:
-    return violated_certificate(tmp_path_factory.mktemp("verify") / "violated")
+from tests.certify.certificate_fixtures import read, reseal
 
 
 @pytest.fixture

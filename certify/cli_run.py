@@ -24,7 +24,7 @@ import torch
 from certify.run_config import CertifyConfig, field_problem
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, merge_overrides
-from rccm_verify.domain import QuadrotorDomain
+from rccm_verify.domain_protocol import check_domain_fits, domain_from_dict
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "main"]
@@ -131,6 +131,18 @@ def _config(args: argparse.Namespace) -> CertifyConfig:
         raise ConfigError(f"{args.config}: {_strip_class(exc)}") from None
 
 
+def _domain(path: str, system: Any) -> Any:
+    """The `--domain` TOML file as the domain type of `system` (the checkpoint's); a file with
+    `kind = "..."` for another system's domain type is refused naming both."""
+    data = load_toml(path)  # its errors name the file
+    try:
+        domain = domain_from_dict(data, system=system.name, where="")
+        check_domain_fits(domain, system)
+    except ConfigError as exc:
+        raise ConfigError(f"--domain {path}: {exc}") from None
+    return domain
+
+
 def default_out(checkpoint: str, now: datetime.datetime | None = None) -> Path:
     """`certify-out/<checkpoint stem>-<UTC time, e.g. 20260101T120000Z>`."""
     now = now or datetime.datetime.now(datetime.timezone.utc)
@@ -163,7 +175,7 @@ def main(args: argparse.Namespace) -> int:
 
     config = _config(args)
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
-    domain = load_dataclass(QuadrotorDomain, args.domain) if args.domain else None
+    domain = _domain(args.domain, ckpt.system) if args.domain else None
     out = Path(args.out) if args.out else default_out(args.checkpoint)
     created = _prepare_out(out, args.force)
     command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])

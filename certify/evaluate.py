@@ -145,8 +145,9 @@ def evaluate_vertices(ckpt: Checkpoint, samples: Samples, index: Tensor, lam: fl
     dom = domain if domain is not None else ckpt.domain
     if dom is None:
         raise InputError("the checkpoint stores no domain: pass --domain FILE.toml")
-    lo = torch.tensor(tuple(dom.u_star.low) + tuple(dom.w.low), dtype=samples.x.dtype)
-    hi = torch.tensor(tuple(dom.u_star.high) + tuple(dom.w.high), dtype=samples.x.dtype)
+    u_box, w_box = dom.input_boxes()
+    lo = torch.tensor(tuple(u_box.low) + tuple(w_box.low), dtype=samples.x.dtype)
+    hi = torch.tensor(tuple(u_box.high) + tuple(w_box.high), dtype=samples.x.dtype)
     centre, half = (hi + lo) / 2, (hi - lo) / 2
     m = ckpt.system.m
     n_in = centre.shape[0]

@@ -8,7 +8,8 @@ A checkpoint is one `torch.save`d dict of plain data and tensors, loadable with
     metric {spec, q, m_up, state_dict}
     controller {k1: {spec, state_dict}, k2: {spec, state_dict}}
     scalars {alpha, mu, lam, m_low, m_up}, robust,
-    domain (`QuadrotorDomain.to_dict()` or None), config (resolved, plain), seed,
+    domain (`{"kind", **domain.to_dict()}` or None; without kind: the system's registered
+    domain type, see `rccm_verify.domain_protocol`), config (resolved, plain), seed,
     versions, git_commit, metrics_history [dict], provenance {}, extra {} (plain data/tensors)
 
 `save_checkpoint` writes atomically; `load_checkpoint` validates every entry and raises
@@ -31,7 +32,8 @@ from torch import Tensor, nn
 
 from rccm_verify.atomic import atomic_path
 from rccm_verify.config import dataclass_to_dict
-from rccm_verify.domain import QuadrotorDomain
+from rccm_verify.domain_protocol import Domain, check_domain_fits, domain_from_dict
+from rccm_verify.domain_protocol import domain_to_dict
 from rccm_verify.errors import CheckpointError, UserError
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
 from rccm_verify.provenance import git_commit as _git_commit
@@ -69,7 +71,7 @@ class Checkpoint:
     m_low: float
     m_up: float
     robust: bool
-    domain: QuadrotorDomain | None
+    domain: Domain | None
     config: dict[str, Any]
     seed: int
     versions: dict[str, str]
@@ -113,7 +115,7 @@ def checkpoint_to_dict(
     metric: DualMetric,
     controller: Controller,
     scalars: Mapping[str, float],
-    domain: QuadrotorDomain | None,
+    domain: Domain | None,
     config: Mapping[str, Any],
     seed: int,
     robust: bool,
@@ -146,7 +148,7 @@ def checkpoint_to_dict(
                        for name, net in (("k1", controller.k1), ("k2", controller.k2))},
         "scalars": _plain(dict(scalars), "scalars"),
         "robust": robust,
-        "domain": None if domain is None else domain.to_dict(),
+        "domain": None if domain is None else _plain(domain_to_dict(domain), "domain"),
         "config": _plain(config, "config"),
         "seed": seed,
         "versions": _plain(package_versions() if versions is None else versions, "versions"),
@@ -241,6 +243,18 @@ def _system(data: Mapping[str, Any]) -> Any:
         raise CheckpointError(f"cannot build system {name!r}: {exc}") from None
 
 
+def _domain(entry: Any, system: Any) -> Domain | None:
+    """The stored domain, through the registry of `system`'s domain type (None if none)."""
+    if entry is None:
+        return None
+    try:
+        domain = domain_from_dict(entry, system=system.name, where="domain")
+        check_domain_fits(domain, system)
+    except UserError as exc:
+        raise CheckpointError(f"invalid domain: {exc}") from None
+    return domain
+
+
 def _networks(data: Mapping[str, Any], system: Any, m_up: float, dtype: torch.dtype,
               trainable: bool) -> tuple[DualMetric, Controller]:
     entry = _need(data, "metric", Mapping)
@@ -288,11 +302,7 @@ def _parse(data: Any, dtype: torch.dtype, trainable: bool) -> dict[str, Any]:
     system = _system(data)
     scalars = _scalars(data)
     metric, controller = _networks(data, system, scalars["m_up"], dtype, trainable)
-    try:
-        domain_data = data.get("domain")
-        domain = None if domain_data is None else QuadrotorDomain.from_dict(domain_data, where="domain")
-    except UserError as exc:
-        raise CheckpointError(f"invalid domain: {exc}") from None
+    domain = _domain(data.get("domain"), system)
     history = _need(data, "metrics_history", list)
     if not all(isinstance(h, Mapping) for h in history):
         raise CheckpointError("metrics_history must be a list of tables")

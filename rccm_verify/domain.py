@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Mapping, NamedTuple
+from typing import Any, ClassVar, Mapping
 
 import torch
 from torch import Tensor
 
+from rccm_verify.domain_protocol import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.so3 import from_euler, is_rotation, to_euler
 
@@ -93,15 +94,6 @@ class Box:
         return dataclass_from_dict(cls, data, where=where)
 
 
-class Samples(NamedTuple):
-    """Sampled points: `x (B, 15)`, `x_star (B, 15)`, `u_star (B, 4)`, `w (B, 6)`."""
-
-    x: Tensor
-    x_star: Tensor
-    u_star: Tensor
-    w: Tensor
-
-
 _DIMS = {"ref_pos": 3, "ref_vel": 3, "ref_rpy": 3, "err_pos": 3, "err_vel": 3, "err_rpy": 3,
          "u_star": 4, "w": 6}
 
@@ -110,8 +102,10 @@ _DIMS = {"ref_pos": 3, "ref_vel": 3, "ref_rpy": 3, "err_pos": 3, "err_vel": 3, "
 class QuadrotorDomain:
     """Boxes of reference position/velocity/Euler angles, tracking errors (position, velocity,
     Euler error of `R_e = R*^T R`), reference input `u* = [thrust/m, omega (3)]` and disturbance
-    `w = [f_d/m (3), omega_d (3)]`. Angles in radians."""
+    `w = [f_d/m (3), omega_d (3)]`. Angles in radians. Implements `Domain` (kind "quadrotor");
+    samples are `x, x_star (B, 15)`, `u_star (B, 4)`, `w (B, 6)`."""
 
+    kind: ClassVar[str] = "quadrotor"
     ref_pos: Box
     ref_vel: Box
     ref_rpy: Box
@@ -201,16 +195,22 @@ class QuadrotorDomain:
         """`{field: unit}` of each box, for reports."""
         return dict(self.UNITS)
 
+    def input_boxes(self) -> tuple[Box, Box]:
+        """`(u_star (4,), w (6,))`: the boxes of the vertex-exact check."""
+        return self.u_star, self.w
+
     def to_dict(self) -> dict[str, dict[str, list[float]]]:
         """`{field: {"low": [...], "high": [...]}}`, the form `from_dict` reads."""
         return {name: box.to_dict() for name, box in self.boxes().items()}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str = "") -> QuadrotorDomain:
-        """From `{field: {"low": [...], "high": [...]}}`; `ConfigError` naming the key."""
+        """From `{field: {"low": [...], "high": [...]}}`, optionally with `kind = "quadrotor"`;
+        `ConfigError` naming the key."""
         from rccm_verify.config import dataclass_from_dict
 
-        return dataclass_from_dict(cls, data, where=where)
+        return dataclass_from_dict(cls, strip_kind(data, cls.kind, where), where=where)
+
 
 
 def _euler_in_box(rpy: Tensor, box: Box, tol: float) -> Tensor:
@@ -234,3 +234,6 @@ def default_domain() -> QuadrotorDomain:
         u_star=Box((g - 3.0, -0.3, -0.3, -0.3), (g + 3.0, 0.3, 0.3, 0.3)),
         w=sym(0.5, 0.5, 0.5, 0.1, 0.1, 0.1),
     )
+
+
+register_domain("quadrotor", QuadrotorDomain)

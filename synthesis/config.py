@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
 
 from rccm_verify.config import dataclass_from_dict, dataclass_to_dict, load_toml, merge_overrides
-from rccm_verify.domain import QuadrotorDomain, default_domain
+from rccm_verify.domain import default_domain
+from rccm_verify.domain_protocol import domain_from_dict, domain_type
 from rccm_verify.errors import ConfigError
 from rccm_verify.system import make_system
 
@@ -210,7 +211,7 @@ class TrainConfig:
     mine: MineConfig = field(default_factory=MineConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
-    domain: QuadrotorDomain = field(default_factory=default_domain)
+    domain: Any = field(default_factory=default_domain)  # of `system.name`'s registered type
 
     def __post_init__(self) -> None:
         if self.seed < 0:
@@ -220,6 +221,11 @@ class TrainConfig:
                               f"(v, roll, pitch, yaw), got system {self.system.name!r}")
         if self.mine.pool and self.mine.keep > self.data.n_train:
             raise ConfigError(f"mine.keep ({self.mine.keep}) exceeds n_train ({self.data.n_train})")
+        expected = domain_type(self.system.name)
+        if not isinstance(self.domain, expected):
+            raise ConfigError(f"domain: system {self.system.name!r} needs a [domain] table of "
+                              f"kind {expected.kind!r}, got kind "
+                              f"{getattr(self.domain, 'kind', type(self.domain).__name__)!r}")
         if self.loss.margin is None:  # resolve the documented default once, here
             resolved = dataclasses.replace(self.loss, margin=0.1 * self.rccm.lam)
             object.__setattr__(self, "loss", resolved)
@@ -232,11 +238,17 @@ class TrainConfig:
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
         """From plain data; `ConfigError` naming the dotted key on any problem.
 
-        Domain boxes left out of `data["domain"]` keep their defaults (box by box).
+        `data["domain"]` is read as the domain type registered for the system (`kind` optional);
+        for the default system's type, boxes left out keep their defaults (box by box).
         """
         if isinstance(data, Mapping) and isinstance(data.get("domain"), Mapping):
-            domain = merge_overrides(default_domain().to_dict(), data["domain"])
-            data = {**data, "domain": domain}
+            system = data.get("system", {})
+            name = system.get("name", SystemConfig.name) if isinstance(system, Mapping) else None
+            if isinstance(name, str):
+                domain, base = data["domain"], default_domain()
+                if isinstance(base, domain_type(name)):
+                    domain = merge_overrides(base.to_dict(), domain)
+                data = {**data, "domain": domain_from_dict(domain, system=name)}
         return dataclass_from_dict(cls, data)
 
 

@@ -20,16 +20,16 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from rccm_verify.domain import QuadrotorDomain, Samples
+from rccm_verify.domain_protocol import Domain, Samples
 from rccm_verify.lmi import assemble
 
 __all__ = ["snap_to_vertices", "violation_score", "mine_hard"]
 
 
-def snap_to_vertices(samples: Samples, domain: QuadrotorDomain, fraction: float,
+def snap_to_vertices(samples: Samples, domain: Domain, fraction: float,
                      generator: torch.Generator) -> Samples:
     """A copy of `samples` with `round(fraction * B)` random rows' `u* (B, 4)` and `w (B, 6)` at
-    uniformly random vertices of `domain.u_star` / `domain.w`; states are unchanged."""
+    uniformly random vertices of the boxes `domain.input_boxes()`; states are unchanged."""
     if not 0.0 <= fraction <= 1.0:
         raise ValueError(f"vertex fraction must lie in [0, 1], got {fraction!r}")
     n = samples.x.shape[0]
@@ -39,7 +39,7 @@ def snap_to_vertices(samples: Samples, domain: QuadrotorDomain, fraction: float,
         return Samples(samples.x, samples.x_star, u_star, w)
     dev = generator.device
     rows = torch.randperm(n, generator=generator, device=dev)[:k].to(u_star.device)
-    for target, box in ((u_star, domain.u_star), (w, domain.w)):
+    for target, box in zip((u_star, w), domain.input_boxes()):
         low, high = box.tensors(target.dtype, target.device)
         bits = torch.rand(k, box.dim, generator=generator, dtype=torch.float64, device=dev) < 0.5
         target[rows] = torch.where(bits.to(target.device), high, low)
@@ -64,11 +64,11 @@ def _pool_scores(model, system, pool: Samples, lam: float, robust: bool, chunk: 
                                  robust) for i in range(0, pool.x.shape[0], chunk)])
 
 
-def _ascend(model, system, s: Samples, domain: QuadrotorDomain, lam: float, robust: bool,
+def _ascend(model, system, s: Samples, domain: Domain, lam: float, robust: bool,
             steps: int, step_size: float) -> tuple[Samples, Tensor]:
     """`steps` projected sign-gradient steps in `(u*, w)`, step `step_size` x box width;
     returns the improved rows and their scores (never below the starting scores)."""
-    boxes = [b.tensors(s.u_star.dtype, s.u_star.device) for b in (domain.u_star, domain.w)]
+    boxes = [b.tensors(s.u_star.dtype, s.u_star.device) for b in domain.input_boxes()]
     cur = [s.u_star.detach().clone(), s.w.detach().clone()]
     best = _pool_scores(model, system, s, lam, robust, s.x.shape[0])
     for _ in range(steps):
@@ -88,7 +88,7 @@ def _ascend(model, system, s: Samples, domain: QuadrotorDomain, lam: float, robu
     return Samples(s.x, s.x_star, cur[0], cur[1]), best
 
 
-def mine_hard(model, system, domain: QuadrotorDomain, *, pool: int, keep: int, lam: float,
+def mine_hard(model, system, domain: Domain, *, pool: int, keep: int, lam: float,
               robust: bool, generator: torch.Generator, dtype: torch.dtype,
               vertex_fraction: float = 0.0, steps: int = 3, step_size: float = 0.5,
               chunk: int = 4096, device: str = "cpu") -> tuple[Samples, Tensor]:

@@ -21,7 +21,9 @@ from certify.pipeline import METRIC_BOUND_RTOL
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
 from certify.tube import disturbance_bound
+from certify.verdict import strength_shortfalls
 from rccm_verify.domain import QuadrotorDomain
+from rccm_verify.errors import ConfigError
 
 __all__ = ["REL_TOL", "EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
            "gain_problems", "fraction_problems", "scenario_problems", "strength_problems",
@@ -249,27 +251,27 @@ def scenario_problems(cert: dict[str, Any]) -> list[str]:
 
 
 def strength_problems(cert: dict[str, Any]) -> list[str]:
-    """A CERTIFIED_ON_SAMPLES certificate must have run every check at default strength."""
+    """A CERTIFIED_ON_SAMPLES certificate must have run every check at default strength: its
+    recorded settings are judged by the verdict's own rule (`certify.verdict.strength_shortfalls`)."""
     if cert["verdict"] != "CERTIFIED_ON_SAMPLES":
         return []
-    st, ref, robust = cert["settings"], CertifyConfig(), cert["checkpoint"]["robust"]
-    weak = []
-    if st.get("points", 0) < ref.points:
-        weak.append(f"points {st.get('points')} < {ref.points}")
-    if st.get("vertices") is not True or st.get("vertex_states", 0) < ref.vertex_states:
-        weak.append(f"vertex check off or vertex_states {st.get('vertex_states')} < "
-                    f"{ref.vertex_states}")
-    if robust and st.get("sdp") is not True:
-        weak.append("no SDP cross-check")
+    try:
+        config = CertifyConfig(**cert["settings"])
+    except (ConfigError, TypeError) as exc:
+        return [f"settings are not the settings of a run: {exc}"]
     mg = cert.get("metric_grid")
     by_weights = isinstance(mg, dict) and str(mg.get("method", "")).startswith("global bound")
-    if not by_weights and (st.get("grid") is not True or mg is None
-                           or st.get("metric_grid_time_s", 0) < ref.metric_grid_time_s):
-        weak.append("metric-bound gridding skipped or below its default time")
-    limit = st.get("max_scenario_eps", 1e-3)
-    if not (_num(cert["scenario"]["eps"]) and cert["scenario"]["eps"] <= limit):
-        weak.append(f"scenario eps {cert['scenario']['eps']!r} > {limit!r}")
-    return [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
+    out = []
+    if by_weights and not (_num(mg.get("global_bound")) and _num(mg.get("threshold"))
+                           and mg["global_bound"] <= mg["threshold"]):
+        out.append("metric_grid says the weights prove the metric bound, but its global_bound "
+                   "does not lie below its threshold")
+    if not by_weights and config.grid and mg is None:
+        out.append("settings.grid is on but the certificate has no metric_grid")
+    eps = cert["scenario"]["eps"]
+    weak = strength_shortfalls(config, bool(cert["checkpoint"]["robust"]),
+                               eps if _num(eps) else math.inf, metric_grid_needed=not by_weights)
+    return out + [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
 
 
 _CHECKS: tuple[Callable[[dict[str, Any]], list[str]], ...] = (

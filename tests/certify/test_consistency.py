@@ -85,10 +85,11 @@ def test_violated_certificate_may_not_quote_a_gain_or_hide_a_violation(gain, vio
 
 def test_certified_verdict_needs_default_strength(gain) -> None:
     probs = _problems(gain[0], lambda c: c.update(verdict="CERTIFIED_ON_SAMPLES", incomplete=[]))
-    assert _has(probs, "below default strength: points 600 < 100000")
-    assert _has(probs, "vertex_states 20 < 5000")
-    assert _has(probs, "metric-bound gridding skipped")
-    assert _has(probs, "scenario eps")
+    # the verdict's own rule (certify.verdict.strength_shortfalls) judges the recorded settings
+    assert _has(probs, "below default strength: --points 600 is below the default 100000")
+    assert _has(probs, "--vertex-states 20 is below the default 5000")
+    assert _has(probs, "the metric-bound gridding was skipped (--no-grid)")
+    assert _has(probs, "the scenario eps")
 
 
 def _scale_gain(c: dict, factor: float) -> None:

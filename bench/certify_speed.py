@@ -24,6 +24,7 @@ import torch
 
 from certify.evaluate import evaluate_points
 from certify.gain import closed_form_gain
+from certify.gain_problem import GainProblem
 from certify.grid_outside import OutsideTest
 from certify.gridding import box_from_domain, grid_c1
 from certify.metric_segment import segment_gain
@@ -47,22 +48,23 @@ def main() -> None:
 
     t0 = time.perf_counter()
     pd = evaluate_points(ckpt, samples, ckpt.lam, progress=False)
-    gain = closed_form_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, ckpt.lam)
+    problem = GainProblem(pd.Ccm, pd.M, pd.E_w, pd.Ccal, ckpt.lam, pd.Acal)
+    gain = closed_form_gain(problem)
     t_points = time.perf_counter() - t0
     print(f"assembly + closed form: {args.points} points in {t_points:.1f} s "
           f"({args.points / t_points:.0f} points/s), alpha* = {gain.alpha_star:.4g}")
 
     ok = gain.ccm_ok
     t0 = time.perf_counter()
-    sdp = scaling_sdp(pd.Ccm[ok], pd.M[ok], pd.E_w[ok], pd.Ccal[ok], ckpt.lam)
+    sdp = scaling_sdp(problem.subset(ok))
     t_sdp = time.perf_counter() - t0
     print(f"cutting-plane SDP on {int(ok.sum())} points: {t_sdp:.1f} s, alpha = {sdp.alpha:.6g} "
           f"({sdp.status.value}, {sdp.iterations} iterations, {len(sdp.active)} active)")
 
     q = pd.M.shape[-1]
     t0 = time.perf_counter()
-    seg = segment_gain(pd.Ccm[ok], pd.M[ok], pd.E_w[ok], pd.Ccal[ok], pd.Acal[ok], ckpt.lam,
-                       gain.c_star, gain.c_star, 0.1 * gain.c_star * torch.eye(q).numpy())
+    seg = segment_gain(problem.subset(ok), gain.c_star, gain.c_star,
+                       0.1 * gain.c_star * torch.eye(q, dtype=torch.float64).numpy())
     t_seg = time.perf_counter() - t0
     print(f"segment search on {int(ok.sum())} points: {t_seg:.1f} s, {seg.evaluations} gain "
           f"evaluations, theta = {seg.theta:.3f}, alpha = {seg.alpha:.6g}")

@@ -14,6 +14,7 @@ _PUBLIC = {
     "certify.run_config": ("CertifyConfig",),
     "certify.certificate": ("build_certificate", "write_certificate"),
     "certify.status": ("Verdict", "CheckKind"),
+    "certify.gain_problem": ("GainProblem",),
     "certify.gain": ("GainResult", "GainCheck", "GainStatus", "mu0", "alpha0",
                      "closed_form_gain", "check_gain", "corrected_blocks", "fixed_metric_gain"),
     "certify.sdp": ("SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"),

@@ -20,6 +20,7 @@ from torch import Tensor
 from certify.evaluate import VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainResult, check_gain
 from certify.gain_pool import Pool
+from certify.gain_problem import GainProblem
 from certify.metric_segment import SegmentGain, segment_gain
 from certify.sdp import SdpResult, rich_sdp
 from rccm_verify.errors import InputError
@@ -84,29 +85,35 @@ class CorrectedGain:
     alpha: float
 
 
+def _with_vertices(problem: GainProblem, vd: VertexData, failing: Tensor, Cv: Tensor,
+                   Av: Tensor) -> GainProblem:
+    """`problem` followed by the worst vertices `Cv, Av (V, q, q)` of the `failing` states."""
+    return problem.cat(GainProblem(Cv[failing], vd.M[failing], vd.E_w[failing],
+                                   vd.Ccal[failing], problem.lam, Av[failing]))
+
+
 def sdp_with_vertices(pool: Pool, vd: VertexData | None, lam: float, max_active: int,
-                       rounds: int = 2) -> tuple[SdpResult, list[Tensor]]:
+                       rounds: int = 2) -> tuple[SdpResult, GainProblem]:
     """The corrected-metric SDP, re-solved with failing box vertices added (at most `rounds`);
-    returns the last result and the pool parts `[Ccm, M, E_w, Ccal, Acal]` it grew."""
-    parts = [pool.Ccm, pool.M, pool.E_w, pool.Ccal, pool.Acal]
+    returns the last result and the pool's problem as it grew (`lam` is the pool's rate)."""
+    problem = pool.problem
     res = None
     for _ in range(rounds):
-        res = rich_sdp(*parts, lam, max_active=max_active)
+        res = rich_sdp(problem, max_active=max_active)
         if vd is None or vd.n_states == 0 or not res.verified or res.N_corr is None:
             break
         failing, Cv, Av, _ = vertex_failures(vd, res.c, res.N_corr, res.mu, lam)
         if not bool(failing.any()):
             break
-        extra = [Cv[failing], vd.M[failing], vd.E_w[failing], vd.Ccal[failing], Av[failing]]
-        parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
-    return res, parts
+        problem = _with_vertices(problem, vd, failing, Cv, Av)
+    return res, problem
 
 
 def corrected_gain(pool: Pool, vd: VertexData | None, lam: float, closed: GainResult,
                    max_active: int, rounds: int = 3) -> CorrectedGain:
     """SDP for `c M + N`, then the best metric on the segment from `c* M` to the SDP's metric,
     with failing box vertices added to the segment's pool (at most `rounds` searches)."""
-    res, parts = sdp_with_vertices(pool, vd, lam, max_active)
+    res, problem = sdp_with_vertices(pool, vd, lam, max_active)
     start_ok = closed.all_ccm_ok and math.isfinite(closed.alpha_star) and closed.c_star > 0
     if res.N_corr is None or not start_ok:
         ok = bool(res.verified)
@@ -114,7 +121,7 @@ def corrected_gain(pool: Pool, vd: VertexData | None, lam: float, closed: GainRe
     vertex_ok, mu_v = None, -math.inf
     for _ in range(rounds):
         try:
-            seg = segment_gain(*parts, lam, closed.c_star, res.c, res.N_corr)
+            seg = segment_gain(problem, closed.c_star, res.c, res.N_corr)
         except InputError:  # c* M without a finite gain on the grown pool: keep the SDP's metric
             return CorrectedGain(res, None, res.c, res.N_corr, bool(res.verified), None, res.mu,
                                  res.alpha)
@@ -124,8 +131,7 @@ def corrected_gain(pool: Pool, vd: VertexData | None, lam: float, closed: GainRe
         vertex_ok = math.isfinite(mu_v)
         if not bool(failing.any()):
             break
-        extra = [Cv[failing], vd.M[failing], vd.E_w[failing], vd.Ccal[failing], Av[failing]]
-        parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
+        problem = _with_vertices(problem, vd, failing, Cv, Av)
     mu = max(seg.mu, mu_v)
     alpha = max(seg.alpha, mu)
     if not math.isfinite(alpha):  # Ccm' < 0 fails at a vertex left over: the segment's start
@@ -134,6 +140,5 @@ def corrected_gain(pool: Pool, vd: VertexData | None, lam: float, closed: GainRe
                           closed.alpha_star, seg.evaluations)
         mu, alpha = closed.mu_star, closed.alpha_star
         vertex_ok = None if vd is None or vd.n_states == 0 else True
-    chk = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam, seg.c, mu, alpha, seg.N,
-                     Acal=pool.Acal)
+    chk = check_gain(pool.problem, seg.c, mu, alpha, seg.N)
     return CorrectedGain(res, seg.theta, seg.c, seg.N, bool(chk.all_ok), vertex_ok, mu, alpha)

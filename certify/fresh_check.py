@@ -17,6 +17,7 @@ import torch
 
 from certify.evaluate import evaluate_points
 from certify.gain import check_gain, closed_form_gain
+from certify.gain_problem import GainProblem
 from certify.pipeline import METRIC_BOUND_RTOL
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import QuadrotorDomain
@@ -44,7 +45,8 @@ def fresh_point_problem(cert: dict[str, Any], ckpt: Checkpoint, k: int, seed: in
     lam = cert["gain"]["lambda"]
     with torch.no_grad():
         pd = evaluate_points(ckpt, s, lam, progress=progress, desc="verify: fresh points")
-        closed = closed_form_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam)
+        problem = GainProblem(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam)
+        closed = closed_form_gain(problem)
         bounds = cert["points"]["metric_bounds"]
         lower, upper = bounds["lower"], bounds["upper"]
         w_min, w_max = pd.W_eig[:, 0], pd.W_eig[:, -1]
@@ -59,8 +61,7 @@ def fresh_point_problem(cert: dict[str, Any], ckpt: Checkpoint, k: int, seed: in
             return f"claim metric_bounds fails at {int((~metric_ok).sum())} {where}"
         gain = cert.get("certified_gain")
         if gain:
-            chk = check_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam, gain["c"], gain["mu"],
-                             gain["alpha"])
+            chk = check_gain(problem, gain["c"], gain["mu"], gain["alpha"])
             if not chk.all_ok:
                 return (f"claim R1 fails at {int((~chk.r1_ok).sum())} and R2 at "
                         f"{int((~chk.r2_ok).sum())} {where} at the certified gain "

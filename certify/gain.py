@@ -1,8 +1,8 @@
 """Tightest RCCM gain for a fixed metric family by closed form, and its eigenvalue check.
 
-Inputs are plain float64 arrays at `N` points (torch tensors or numpy arrays):
-`Ccm (N, q, q)` the contraction block at `lam`, `M (N, q, q)` the metric (symmetric positive
-definite), `E_w (N, q, p)`, `Ccal (N, l, q)`, and for the richer family `Acal (N, q, q)`.
+Inputs are a `certify.gain_problem.GainProblem` at `N` points: `Ccm (N, q, q)` the
+contraction block at `lam`, `M (N, q, q)` the metric (symmetric positive definite), `E_w (N, q,
+p)`, `Ccal (N, l, q)`, and for the richer family `Acal (N, q, q)`.
 
 With the scaled metric `c M` (c > 0) the conditions read, at every point,
   R1 = [[c Ccm, c M E_w], [c E_w^T M, -mu I_p]] <= 0  <=>  Ccm < 0 and mu >= c mu0,
@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from certify.gain_problem import GainProblem, as_f64 as _f64, positive_rate as _lam, sym as _sym
 from rccm_verify.errors import InputError
 
 __all__ = [
@@ -131,49 +132,13 @@ class GainCheck:
         return int(torch.argmin(self.min_eig_r2 / self.tol_r2))
 
 
-def _f64(name: str, x: Any, ndim: int) -> torch.Tensor:
-    """Convert to a float64 tensor, refusing lower float precisions, wrong ranks and non-finites."""
-    t = x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x))
-    if t.is_floating_point() and t.dtype != torch.float64:
-        raise InputError(f"{name} must be float64, got {t.dtype}")
-    t = t.detach().to(torch.float64)
-    if t.ndim != ndim:
-        raise InputError(f"{name} must have {ndim} dimensions, got shape {tuple(t.shape)}")
-    bad = ~torch.isfinite(t).flatten(1).all(dim=1) if t.numel() else torch.zeros(0, dtype=bool)
-    if bool(bad.any()):
-        rows = torch.nonzero(bad).flatten()[:10].tolist()
-        raise InputError(f"{name} has non-finite values at rows {rows}")
-    return t
-
-
-def _lam(lam: Any) -> float:
-    lam = float(lam)
-    if not math.isfinite(lam) or lam <= 0.0:
-        raise InputError(f"lambda must be a positive finite number, got {lam}")
-    return lam
-
-
 def validate_gain_inputs(
     Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: Any
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, float]:
-    """Check shapes `(N,q,q), (N,q,q), (N,q,p), (N,l,q)` and return float64 tensors and lam."""
-    Ccm, M = _f64("Ccm", Ccm, 3), _f64("M", M, 3)
-    E_w, Ccal = _f64("E_w", E_w, 3), _f64("Ccal", Ccal, 3)
-    n, q = Ccm.shape[0], Ccm.shape[1]
-    if n == 0:
-        raise InputError("no points given (N = 0)")
-    if Ccm.shape != (n, q, q) or M.shape != (n, q, q):
-        raise InputError(f"Ccm and M must be (N, q, q), got {tuple(Ccm.shape)}, {tuple(M.shape)}")
-    if E_w.shape[:2] != (n, q) or Ccal.shape[0] != n or Ccal.shape[2] != q:
-        raise InputError(
-            f"E_w must be (N, q, p) and Ccal (N, l, q) with N={n}, q={q}; "
-            f"got {tuple(E_w.shape)}, {tuple(Ccal.shape)}"
-        )
-    return _sym(Ccm), _sym(M), E_w, Ccal, _lam(lam)
-
-
-def _sym(A: torch.Tensor) -> torch.Tensor:
-    return 0.5 * (A + A.transpose(-1, -2))
+    """Check shapes `(N,q,q), (N,q,q), (N,q,p), (N,l,q)` and return float64 tensors and lam
+    (the checks of `GainProblem`, for blocks that are not one, such as a corrected metric's)."""
+    g = GainProblem(Ccm, M, E_w, Ccal, lam)
+    return g.Ccm, g.M, g.E_w, g.Ccal, g.lam
 
 
 def _top_sq_singular(Y: torch.Tensor) -> torch.Tensor:
@@ -236,9 +201,9 @@ def alpha0(Ccal: Any, M: Any, lam: Any) -> torch.Tensor:
     return _alpha0(Ccal, M, _lam(lam))
 
 
-def closed_form_gain(Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: Any) -> GainResult:
+def closed_form_gain(problem: GainProblem) -> GainResult:
     """Tightest (alpha, mu, c) for the scaled metric `c M` over all points where Ccm < 0."""
-    Ccm, M, E_w, Ccal, lam = validate_gain_inputs(Ccm, M, E_w, Ccal, lam)
+    Ccm, M, E_w, Ccal, lam = problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam
     m0, ok = _mu0(Ccm, M, E_w)
     a0 = _alpha0(Ccal, M, lam)
     eig = torch.linalg.eigvalsh(Ccm)[:, -1]
@@ -308,23 +273,23 @@ def fixed_metric_gain(Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: Any) -> tuple[
 
 
 def check_gain(
-    Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: Any, c: float, mu: float, alpha: float,
-    N_corr: Any = None, *, Acal: Any = None, rtol: float = FLOAT64_EIG_RTOL,
+    problem: GainProblem, c: float, mu: float, alpha: float, N_corr: Any = None, *,
+    rtol: float = FLOAT64_EIG_RTOL,
 ) -> GainCheck:
     """Eigenvalues of the full R1 and R2 for the metric `M' = c M + N_corr` at every point.
 
-    With `N_corr (q, q)` symmetric, `Acal (N, q, q)` is required and the contraction block is
-    `c Ccm + N Acal + Acal^T N + 2 lam N` (since d/dt M' = c Mdot). A point passes when
+    With `N_corr (q, q)` symmetric, `problem.Acal (N, q, q)` is required and the contraction
+    block is `c Ccm + N Acal + Acal^T N + 2 lam N` (since d/dt M' = c Mdot). A point passes when
     `lambda_max(R1) <= tol_r1` and `lambda_min(R2) >= -tol_r2`, `tol = rtol * (sum of the
     Frobenius norms of the terms forming the block)`.
     """
-    Ccm, M, E_w, Ccal, lam = validate_gain_inputs(Ccm, M, E_w, Ccal, lam)
+    Ccm, M, E_w, Ccal, lam = problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam
     c, mu, alpha = float(c), float(mu), float(alpha)
     if not all(math.isfinite(v) for v in (c, mu, alpha)) or c < 0.0 or alpha <= 0.0:
         raise InputError(f"need finite c >= 0, alpha > 0; got c={c}, mu={mu}, alpha={alpha}")
     if N_corr is None and c == 0.0:
         raise InputError("c must be positive when N_corr is not given")
-    Cp, Mp = corrected_blocks(Ccm, M, lam, c, N_corr, Acal)
+    Cp, Mp = corrected_blocks(Ccm, M, lam, c, N_corr, problem.Acal)
     parts = [_check_chunk(Cp[i:i + _CHUNK], Mp[i:i + _CHUNK], E_w[i:i + _CHUNK],
                           Ccal[i:i + _CHUNK], lam, mu, alpha, rtol)
              for i in range(0, M.shape[0], _CHUNK)]

@@ -8,28 +8,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torch import Tensor
-
 from certify.evaluate import VertexWorst
+from certify.gain_problem import GainProblem
 
 __all__ = ["Pool"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Pool:
     """Points on which the gain is computed: `n_random` random points, then one worst vertex
-    per vertex state. `Ccm, M, Acal (P, q, q)`, `E_w (P, q, p)`, `Ccal (P, l, q)` at `lam`."""
+    per vertex state, as one `GainProblem` (with `Acal`) at the pool's rate; `vertex` holds
+    the worst-vertex search of the vertex states (None without vertex data)."""
 
-    lam: float
+    problem: GainProblem
     n_random: int
-    Ccm: Tensor
-    M: Tensor
-    Acal: Tensor
-    E_w: Tensor
-    Ccal: Tensor
     vertex: VertexWorst | None
+
+    @property
+    def lam(self) -> float:
+        """The rate of the pool's blocks."""
+        return self.problem.lam
 
     @property
     def n(self) -> int:
         """Number of pool points P (random points, then worst vertices)."""
-        return int(self.Ccm.shape[0])
+        return self.problem.n
+
+    @property
+    def random_points(self) -> GainProblem:
+        """The first `n_random` points (the random sample, without vertices)."""
+        return self.problem.subset(slice(0, self.n_random))

@@ -27,6 +27,7 @@ from certify.corrected_metric import CorrectedGain, blocks_at_worst_vertex, corr
 from certify.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
 from certify.gain import GainCheck, GainResult, check_gain, closed_form_gain
 from certify.gain_pool import Pool
+from certify.gain_problem import GainProblem
 from certify.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
 from certify.sdp import SdpResult, scaling_sdp
 
@@ -49,13 +50,14 @@ def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
     """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed; `desc`
     labels the progress bar of the vertex pass)."""
     Ccm = ccm_at_lambda(pd.Ccm, pd.M, pd.lam, lam)
-    parts = [Ccm, pd.M, pd.Acal, pd.E_w, pd.Ccal]
+    parts = [Ccm, pd.M, pd.E_w, pd.Ccal, pd.Acal]
     vw = None
     if vd is not None and vd.n_states > 0:
         vw, Cv, Av = _vertex_points(vd, lam, progress, desc)
-        extra = [Cv, vd.M, Av, vd.E_w, vd.Ccal]
+        extra = [Cv, vd.M, vd.E_w, vd.Ccal, Av]
         parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
-    return Pool(lam, pd.n, *parts, vertex=vw)
+    Ccm, M, E_w, Ccal, Acal = parts
+    return Pool(GainProblem(Ccm, M, E_w, Ccal, lam, Acal), pd.n, vertex=vw)
 
 
 @dataclass
@@ -108,20 +110,18 @@ def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
     the progress bar.
     """
     pool0 = build_pool(pd, vd, pd.lam, progress=progress, desc=desc)
-    lam_sup = max_feasible_lambda(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam)
+    lam_sup = max_feasible_lambda(pool0.problem)
     bracket = None
     if lam_sup > 0:
         bracket = (1e-4 * lam_sup, (1.0 - margin) * lam_sup)
-    search = lambda_search(pool0.Ccm, pool0.M, pool0.E_w, pool0.Ccal, pd.lam, bracket=bracket)
+    search = lambda_search(pool0.problem, bracket=bracket)
     return (float(search.lam_star) if search.feasible else pd.lam), search
 
 
 def _trained_check(pool: Pool, vd: VertexData | None, alpha: float, mu: float, lam_t: float,
                    progress: bool, desc: str) -> tuple[GainCheck, bool | None]:
     """Do the checkpoint's own (alpha, mu, lam) pass R1 and R2 (metric as trained, c = 1)?"""
-    Ccm_t = ccm_at_lambda(pool.Ccm[: pool.n_random], pool.M[: pool.n_random], pool.lam, lam_t)
-    n = pool.n_random
-    chk = check_gain(Ccm_t, pool.M[:n], pool.E_w[:n], pool.Ccal[:n], lam_t, 1.0, mu, alpha)
+    chk = check_gain(pool.random_points.at_rate(lam_t), 1.0, mu, alpha)
     if vd is None or vd.n_states == 0:
         return chk, None
     if not chk.all_ok:
@@ -147,17 +147,15 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     pool = build_pool(pd, vd, lam, progress=progress, desc=desc)
-    closed = closed_form_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam)
+    closed = closed_form_gain(pool.problem)
     check = None
     if math.isfinite(closed.alpha_star) and closed.alpha_star > 0 and closed.all_ccm_ok:
-        check = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam, closed.c_star,
-                           closed.mu_star, closed.alpha_star)
+        check = check_gain(pool.problem, closed.c_star, closed.mu_star, closed.alpha_star)
     timings["closed_form"] = time.perf_counter() - t0
     sdp_res = corrected = None
     if sdp and closed.all_ccm_ok:
         t0 = time.perf_counter()
-        sdp_res = scaling_sdp(pool.Ccm, pool.M, pool.E_w, pool.Ccal, lam,
-                              max_active=sdp_max_active)
+        sdp_res = scaling_sdp(pool.problem, max_active=sdp_max_active)
         timings["sdp"] = time.perf_counter() - t0
     if sdp and metric_correction:
         t0 = time.perf_counter()

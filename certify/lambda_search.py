@@ -1,7 +1,7 @@
 """Search of the contraction rate lambda for the smallest closed-form gain alpha*(lambda).
 
-Per-point inputs as in `certify.gain`: `Ccm (N, q, q)` at the rate `lam`, `M (N, q, q)`,
-`E_w (N, q, p)`, `Ccal (N, l, q)`. Only the `2 lam M` term of Ccm depends on lambda and Ccal not
+Input: a `certify.gain_problem.GainProblem` (`Ccm (N, q, q)` at the rate `lam`, `M (N, q, q)`,
+`E_w (N, q, p)`, `Ccal (N, l, q)`). Only the `2 lam M` term of Ccm depends on lambda and Ccal not
 at all, so `Ccm(lam') = Ccm(lam) + 2 (lam' - lam) M` and `alpha0(lam') = alpha0(lam) lam / lam'`.
 
 With `M = L L^T` and `L^-1 (-Ccm) L^-T = V diag(g) V^T` (once per point),
@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from certify.gain import GainResult, closed_form_gain, validate_gain_inputs
+from certify.gain import GainResult, closed_form_gain
+from certify.gain_problem import GainProblem
 from rccm_verify.errors import InputError
 
 __all__ = ["LambdaSearchResult", "shift_lambda", "max_feasible_lambda", "lambda_search"]
@@ -59,8 +60,8 @@ def shift_lambda(Ccm: Any, M: Any, lam: float, lam_new: float) -> torch.Tensor:
 class _Spectral:
     """Per-point generalized spectra so that alpha*(lambda) costs O(N q p) per lambda."""
 
-    def __init__(self, Ccm: torch.Tensor, M: torch.Tensor, E_w: torch.Tensor,
-                 Ccal: torch.Tensor, lam: float) -> None:
+    def __init__(self, problem: GainProblem) -> None:
+        Ccm, M, E_w, Ccal, lam = problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam
         L, info = torch.linalg.cholesky_ex(M)
         if bool((info != 0).any()):
             rows = torch.nonzero(info != 0).flatten()[:10].tolist()
@@ -84,9 +85,9 @@ class _Spectral:
         return math.sqrt(U0 * self.a0_times_lam / lam_new)
 
 
-def max_feasible_lambda(Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: float) -> float:
+def max_feasible_lambda(problem: GainProblem) -> float:
     """Supremum of the lambdas with `Ccm(lambda) < 0` at every point (may be <= 0)."""
-    return _Spectral(*validate_gain_inputs(Ccm, M, E_w, Ccal, lam)).lam_sup
+    return _Spectral(problem).lam_sup
 
 
 def _golden(f, a: float, b: float, rtol: float, max_iter: int) -> tuple[float, float, int, bool]:
@@ -110,8 +111,7 @@ def _golden(f, a: float, b: float, rtol: float, max_iter: int) -> tuple[float, f
 
 
 def lambda_search(
-    Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: float, *,
-    bracket: tuple[float, float] | None = None, n_grid: int = 41, rtol: float = 1e-8,
+    problem: GainProblem, *, bracket: tuple[float, float] | None = None, n_grid: int = 41, rtol: float = 1e-8,
     max_iter: int = 200,
 ) -> LambdaSearchResult:
     """Smallest closed-form alpha* over lambda in `bracket` intersected with (0, lam_sup).
@@ -120,14 +120,13 @@ def lambda_search(
     `n_grid` log-spaced lambdas; golden section (relative width `rtol` in lambda) then refines
     between the neighbours of the best grid point.
     """
-    data = validate_gain_inputs(Ccm, M, E_w, Ccal, lam)
     if n_grid < 3:
         raise InputError(f"n_grid must be at least 3, got {n_grid}")
     if bracket is not None:
         lo, hi = float(bracket[0]), float(bracket[1])
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
             raise InputError(f"lambda bracket must satisfy 0 < low < high, got ({lo}, {hi})")
-    sp = _Spectral(*data)
+    sp = _Spectral(problem)
     lo_d, hi_d = 1e-4 * sp.lam_sup, (1.0 - 1e-6) * sp.lam_sup
     lo, hi = (lo_d, hi_d) if bracket is None else (lo, min(hi, hi_d))
     if sp.lam_sup <= 0.0 or lo >= hi:
@@ -141,6 +140,6 @@ def lambda_search(
     x, fx, evals, ok = _golden(sp.alpha_star, float(a), float(b), rtol, max_iter)
     if curve[k] < fx:  # the grid point itself can win when the minimum sits at an end
         x, fx = float(grid[k]), float(curve[k])
-    gain = closed_form_gain(shift_lambda(data[0], data[1], lam, x), data[1], data[2], data[3], x)
+    gain = closed_form_gain(problem.at_rate(x))
     return LambdaSearchResult(True, x, gain.alpha_star, gain, sp.lam_sup, (lo, hi), grid, curve,
                               n_grid + evals, ok)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from certify.gain import alpha0, corrected_blocks, mu0
+from certify.gain_problem import GainProblem
 from rccm_verify.errors import InputError
 
 __all__ = ["SegmentGain", "segment_metric", "segment_gain"]
@@ -95,11 +96,10 @@ def _worst(score: torch.Tensor, k: int, exclude: torch.Tensor | None = None) -> 
     return torch.topk(s, k).indices if k > 0 else torch.zeros(0, dtype=torch.long)
 
 
-def segment_gain(Ccm: torch.Tensor, M: torch.Tensor, E_w: torch.Tensor, Ccal: torch.Tensor,
-                 Acal: torch.Tensor, lam: float, c0: float, c1: float, N1: Any, *,
+def segment_gain(problem: GainProblem, c0: float, c1: float, N1: Any, *,
                  tol: float = 1e-3, k: int = 512, max_rounds: int = 10) -> SegmentGain:
-    """Least gain on the segment at points `Ccm, M, Acal (P, q, q)`, `E_w (P, q, p)`, `Ccal
-    (P, l, q)`. `c0 > 0` must give a finite gain (the scaled optimum).
+    """Least gain on the segment at the points of `problem` (`Acal (P, q, q)` required).
+    `c0 > 0` must give a finite gain (the scaled optimum).
 
     Cutting planes over the points: the golden-section search (bracket below `tol` in `theta`)
     runs on an active set, first the `k` worst points of each end, then every round adds the
@@ -107,14 +107,17 @@ def segment_gain(Ccm: torch.Tensor, M: torch.Tensor, E_w: torch.Tensor, Ccal: to
     none does (then that optimum is the full set's) or `max_rounds` pass. Every candidate is
     evaluated on all points; the result is the best of them and of `theta = 0`, so its alpha
     never exceeds that of `c0 M`."""
+    if problem.Acal is None:
+        raise InputError("the segment search needs Acal (P, q, q)")
+    lam = problem.lam
     N1 = np.asarray(N1, dtype=np.float64)
-    q = M.shape[-1]
+    q = problem.M.shape[-1]
     if N1.shape != (q, q) or not np.isfinite(N1).all():
         raise InputError(f"N1 must be a finite ({q}, {q}) matrix, got shape {N1.shape}")
     if not (math.isfinite(c0) and c0 > 0 and math.isfinite(c1) and 0 < tol < 1 and k >= 1):
         raise InputError(f"need c0 > 0, finite c1, tol in (0, 1) and k >= 1; got {c0}, {c1}, "
                          f"{tol}, {k}")
-    parts = (Ccm, M, E_w, Ccal, Acal)
+    parts = (problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.Acal)
     full: dict[float, tuple[float, float]] = {}  # theta -> (mu, alpha) on every point
     n_eval = 0
 

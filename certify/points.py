@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from certify.gain import alpha0, check_gain, mu0
+from certify.gain_problem import GainProblem
 from rccm_verify.atomic import atomic_path
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import QuadrotorDomain
@@ -93,7 +94,7 @@ def evaluate_user_points(ckpt: Checkpoint, pts: dict[str, torch.Tensor], lam: fl
                 "alpha0": alpha0(b.Ccal, b.M, lam),
             }
             if c is not None and ckpt.robust:
-                chk = check_gain(b.Ccm, b.M, b.E_w, b.Ccal, lam, c, mu, alpha)
+                chk = check_gain(GainProblem(b.Ccm, b.M, b.E_w, b.Ccal, lam), c, mu, alpha)
                 vals.update(r1_max_eig=chk.max_eig_r1, r2_min_eig=chk.min_eig_r2,
                             r1_ok=chk.r1_ok, r2_ok=chk.r2_ok)
             if domain is not None:

@@ -2,7 +2,8 @@
 
 One of the two modules that import cvxpy (the other, `certify/sdp_floor.py`, solves the gain
 floor's SDP); Clarabel is reached only through cvxpy. Inputs are the float64 per-point blocks
-of `certify.gain` (`Ccm, M (N, q, q)`, `E_w (N, q, p)`, `Ccal (N, l, q)`, `Acal (N, q, q)`).
+of a `certify.gain_problem.GainProblem` (`Ccm, M (N, q, q)`, `E_w (N, q, p)`, `Ccal (N, l, q)`,
+`Acal (N, q, q)`).
 
 Two metric families, both with variables `mu, alpha` and objective `min alpha`:
 - scaling: `M' = c M`, `c >= 0` (the closed form of `certify.gain` solves this one exactly);
@@ -40,8 +41,8 @@ from certify.gain import (
     closed_form_gain,
     corrected_blocks,
     fixed_metric_gain,
-    validate_gain_inputs,
 )
+from certify.gain_problem import GainProblem
 from rccm_verify.errors import InputError
 
 __all__ = ["BOUNDS_RTOL", "SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"]
@@ -116,6 +117,7 @@ class SdpResult:
 
 @dataclass(frozen=True)
 class _Data:
+    problem: GainProblem
     Ccm: torch.Tensor
     M: torch.Tensor
     E_w: torch.Tensor
@@ -238,8 +240,7 @@ def _bounds_violation(d: _Data, vals: dict) -> torch.Tensor:
 def _check_all(d: _Data, vals: dict, mu: float, alpha: float, rtol: float) -> GainCheck | None:
     if not (math.isfinite(mu) and math.isfinite(alpha) and alpha > 0.0):
         return None
-    return check_gain(d.Ccm, d.M, d.E_w, d.Ccal, d.lam, vals["c"], mu, alpha, vals["N"],
-                      Acal=d.Acal, rtol=rtol)
+    return check_gain(d.problem, vals["c"], mu, alpha, vals["N"], rtol=rtol)
 
 
 def _violators(d: _Data, vals: dict, idx: np.ndarray, rtol: float) -> np.ndarray:
@@ -326,27 +327,24 @@ def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
                      vals["alpha"], idx, it, n_failed, elapsed, msg, chk)
 
 
-def _prepare(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds) -> _Data:
-    Ccm, M, E_w, Ccal, lam = validate_gain_inputs(Ccm, M, E_w, Ccal, lam)
-    if Acal is not None:
-        Acal = torch.as_tensor(np.asarray(Acal)) if not isinstance(Acal, torch.Tensor) else Acal
-        if Acal.dtype != torch.float64 or Acal.shape != M.shape:
-            raise InputError(f"Acal must be float64 (N, q, q) = {tuple(M.shape)}, "
-                             f"got {Acal.dtype} {tuple(Acal.shape)}")
-        if not bool(torch.isfinite(Acal).all()):
-            raise InputError("Acal has non-finite values")
+def _prepare(problem: GainProblem, rich: bool, m_low: float | None, m_up: float | None,
+             scale_bounds: bool) -> _Data:
+    if not isinstance(problem, GainProblem):
+        raise InputError(f"the SDP needs a GainProblem, got {type(problem).__name__}")
+    Acal = problem.Acal if rich else None
     for name, v in (("m_low", m_low), ("m_up", m_up)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(f"{name} must be a positive finite number, got {v}")
     if m_low is not None and m_up is not None and m_low > m_up:
         raise InputError(f"m_low={m_low} exceeds m_up={m_up}")
-    cf = closed_form_gain(Ccm, M, E_w, Ccal, lam)
+    cf = closed_form_gain(problem)
     cs, as_ = _scales(cf)
-    return _Data(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds, cf, cs, as_)
+    return _Data(problem, problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam, Acal,
+                 m_low, m_up, scale_bounds, cf, cs, as_)
 
 
 def scaling_sdp(
-    Ccm: Any, M: Any, E_w: Any, Ccal: Any, lam: float, *, k_init: int = 8, k_add: int = 32,
+    problem: GainProblem, *, k_init: int = 8, k_add: int = 32,
     max_active: int = 300, max_iter: int = 20, rtol: float = FLOAT64_EIG_RTOL,
     solver_opts: dict | None = None, initial: Any = None,
 ) -> SdpResult:
@@ -355,18 +353,18 @@ def scaling_sdp(
     The first active set is the `k_init` worst points of the closed form by mu0, alpha0 and
     lambda_max(Ccm), or the indices `initial`; each round adds at most `k_add` violators.
     """
-    d = _prepare(Ccm, M, E_w, Ccal, lam, None, None, None, True)
+    d = _prepare(problem, False, None, None, True)
     return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}), initial)
 
 
 def rich_sdp(
-    Ccm: Any, M: Any, E_w: Any, Ccal: Any, Acal: Any, lam: float, *,
-    m_low: float | None = None, m_up: float | None = None, scale_bounds: bool = True,
-    k_init: int = 8, k_add: int = 32, max_active: int = 300, max_iter: int = 20,
+    problem: GainProblem, *, m_low: float | None = None, m_up: float | None = None,
+    scale_bounds: bool = True, k_init: int = 8, k_add: int = 32, max_active: int = 300, max_iter: int = 20,
     rtol: float = FLOAT64_EIG_RTOL, solver_opts: dict | None = None, initial: Any = None,
 ) -> SdpResult:
-    """SDP over `(c, N, mu, alpha[, t])` for `M' = c M + N`; the result records `(c, N)`."""
-    if Acal is None:
+    """SDP over `(c, N, mu, alpha[, t])` for `M' = c M + N`; the result records `(c, N)`.
+    `problem.Acal` is required."""
+    if problem.Acal is None:
         raise InputError("rich_sdp needs Acal (N, q, q)")
-    d = _prepare(Ccm, M, E_w, Ccal, lam, Acal, m_low, m_up, scale_bounds)
+    d = _prepare(problem, True, m_low, m_up, scale_bounds)
     return _run(d, k_init, k_add, max_active, max_iter, rtol, dict(solver_opts or {}), initial)

@@ -36,6 +36,7 @@ from certify.digest import content_digest, file_digest
 from certify.evaluate import evaluate_points
 from certify.fresh_check import fresh_point_problem
 from certify.gain import check_gain, closed_form_gain
+from certify.gain_problem import GainProblem
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
@@ -175,13 +176,13 @@ def _recomputed(cert: dict[str, Any], ckpt: Checkpoint, sub: Samples,
     lam = g["lambda"]
     pd = evaluate_points(ckpt, sub, lam, chunk=int(cert["settings"].get("chunk", 2048)),
                          progress=progress)
-    closed = closed_form_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam)
+    problem = GainProblem(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam)
+    closed = closed_form_gain(problem)
     out = {"ccm_max_eig": closed.ccm_max_eig, "mu0": closed.mu0, "alpha0": closed.alpha0,
            "c1_max_eig": torch.linalg.eigvalsh(pd.C1)[:, -1],
            "w_min_eig": pd.W_eig[:, 0], "w_max_eig": pd.W_eig[:, -1]}
     if g["alpha_star"] is not None and g["scale_c"] is not None and g["alpha_star"] > 0:
-        chk = check_gain(pd.Ccm, pd.M, pd.E_w, pd.Ccal, lam, g["scale_c"], g["mu_star"],
-                         g["alpha_star"])
+        chk = check_gain(problem, g["scale_c"], g["mu_star"], g["alpha_star"])
         out["r1_max_eig"], out["r2_min_eig"] = chk.max_eig_r1, chk.min_eig_r2
     return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in out.items()}
 

@@ -14,6 +14,7 @@ import torch
 
 from certify.cli import main
 from certify.gain import check_gain
+from certify.gain_problem import GainProblem
 from certify.simulate import run_case_study
 from certify.tube import disturbance_bound
 from rccm_verify.checkpoint import load_checkpoint
@@ -151,8 +152,8 @@ def test_points_at_the_certified_gain_match_the_certificate(capsys, gain_run, tm
         t = {k: torch.as_tensor(v) for k, v in pts.items()}
         b = assemble(ck.system, ck.metric, ck.controller, t["x"], t["xstar"], t["ustar"], t["w"],
                      cg["lambda"], 1.0, 1.0, robust=True)
-        chk = check_gain(b.Ccm.detach(), b.M.detach(), b.E_w.detach(), b.Ccal.detach(),
-                         cg["lambda"], cg["c"], cg["mu"], cg["alpha"])
+        chk = check_gain(GainProblem(b.Ccm.detach(), b.M.detach(), b.E_w.detach(),
+                                     b.Ccal.detach(), cg["lambda"]), cg["c"], cg["mu"], cg["alpha"])
         assert np.allclose(r["r1_max_eig"], chk.max_eig_r1.numpy(), rtol=1e-12, atol=1e-12)
         assert r["r1_ok"].all() and r["r2_ok"].all()
 

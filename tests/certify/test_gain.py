@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 import torch
 
+from certify.gain_problem import GainProblem
 from certify.gain import (
     GainStatus,
     alpha0,
@@ -22,8 +23,8 @@ from rccm_verify.errors import InputError
 from tests.certify.gain_problems import brute_force_gain, full_r1_r2_ok, random_problem
 
 
-def _args(pr):
-    return pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam
+def _gp(pr) -> GainProblem:
+    return GainProblem(pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam, pr.Acal)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -49,8 +50,8 @@ def test_scalar_problem_closed_form():
     # q = p = l = 1: mu0 = m^2 e^2 / a, alpha0 = k^2 / (2 lam m), by hand.
     a, m, e, k, lam = np.array([2.0, 3.0]), np.array([1.5, 0.5]), np.array([0.7, 2.0]), \
         np.array([1.0, 4.0]), 0.25
-    r = closed_form_gain(-a[:, None, None], m[:, None, None], e[:, None, None],
-                         k[:, None, None], lam)
+    r = closed_form_gain(GainProblem(-a[:, None, None], m[:, None, None], e[:, None, None],
+                                     k[:, None, None], lam))
     mu0_hand, a0_hand = m**2 * e**2 / a, k**2 / (2 * lam * m)
     np.testing.assert_allclose(r.mu0.numpy(), mu0_hand, rtol=1e-14)
     np.testing.assert_allclose(r.alpha0.numpy(), a0_hand, rtol=1e-14)
@@ -65,7 +66,7 @@ def test_scalar_problem_closed_form():
 @pytest.mark.parametrize("seed", [3, 4, 5])
 def test_closed_form_matches_brute_force_bisection(seed):
     pr = random_problem(seed, n=10, q=4, p=2, l=3)
-    r = closed_form_gain(*_args(pr))
+    r = closed_form_gain(_gp(pr))
     alpha_bf, c_bf = brute_force_gain(pr)
     # The bisection ends at float resolution; 1e-6 is the agreement the certificate requires.
     assert r.alpha_star == pytest.approx(alpha_bf, rel=1e-6)
@@ -74,51 +75,52 @@ def test_closed_form_matches_brute_force_bisection(seed):
 
 def test_closed_form_passes_and_is_tight():
     pr = random_problem(7, n=30, q=9, p=6, l=7)
-    r = closed_form_gain(*_args(pr))
-    chk = check_gain(*_args(pr), r.c_star, r.mu_star, r.alpha_star)
+    r = closed_form_gain(_gp(pr))
+    chk = check_gain(_gp(pr), r.c_star, r.mu_star, r.alpha_star)
     assert chk.all_ok and not torch.isnan(chk.max_eig_r1).any()
     # Tight: 1e-6 less of each, or moving c by 1e-6 either way, breaks a condition somewhere.
     d = 1e-6
     worse = [
-        check_gain(*_args(pr), r.c_star, r.mu_star * (1 - d), r.alpha_star * (1 - d)),
-        check_gain(*_args(pr), r.c_star * (1 + d), r.mu_star, r.alpha_star),
-        check_gain(*_args(pr), r.c_star * (1 - d), r.mu_star, r.alpha_star),
+        check_gain(_gp(pr), r.c_star, r.mu_star * (1 - d), r.alpha_star * (1 - d)),
+        check_gain(_gp(pr), r.c_star * (1 + d), r.mu_star, r.alpha_star),
+        check_gain(_gp(pr), r.c_star * (1 - d), r.mu_star, r.alpha_star),
     ]
     assert [w.all_ok for w in worse] == [False, False, False]
     assert not bool(worse[1].r1_ok[r.argmax_mu0]) and not bool(worse[2].r2_ok[r.argmax_alpha0])
     # mu above alpha violates the (alpha - mu) I block of R2 at every point.
-    assert not bool(check_gain(*_args(pr), r.c_star, r.mu_star * 1.01, r.alpha_star).r2_ok.any())
+    assert not bool(check_gain(_gp(pr), r.c_star, r.mu_star * 1.01, r.alpha_star).r2_ok.any())
 
 
 def test_check_gain_agrees_with_exact_signs_away_from_the_boundary():
     pr = random_problem(8, n=25)
-    r = closed_form_gain(*_args(pr))
+    r = closed_form_gain(_gp(pr))
     for s in (0.9, 1.1):
         args = (r.c_star, r.mu_star * s, r.alpha_star * s)
-        assert check_gain(*_args(pr), *args).all_ok == full_r1_r2_ok(pr, *args)
+        assert check_gain(_gp(pr), *args).all_ok == full_r1_r2_ok(pr, *args)
 
 
 def test_failing_points_masked_and_gain_on_passing_subset():
     pr = random_problem(9, n=12)
     Ccm = pr.Ccm.copy()
     Ccm[[2, 5]] += 50.0 * np.eye(pr.Ccm.shape[1])  # positive definite there
-    r = closed_form_gain(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam)
+    r = closed_form_gain(GainProblem(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam))
     assert r.status is GainStatus.ON_PASSING_SUBSET and not r.all_ccm_ok
     assert r.ccm_ok.tolist() == [i not in (2, 5) for i in range(12)]
     assert torch.isnan(r.mu0[[2, 5]]).all() and r.worst_ccm_eig > 0
     keep = [i for i in range(12) if i not in (2, 5)]
-    sub = closed_form_gain(Ccm[keep], pr.M[keep], pr.E_w[keep], pr.Ccal[keep], pr.lam)
+    sub = closed_form_gain(GainProblem(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam).subset(keep))
     assert r.alpha_star == sub.alpha_star and r.c_star == sub.c_star
     np.testing.assert_allclose(r.ccm_max_eig.numpy(), np.linalg.eigvalsh(Ccm)[:, -1], rtol=1e-12)
     bad = [2, 5]
-    everything_bad = closed_form_gain(Ccm[bad], pr.M[bad], pr.E_w[bad], pr.Ccal[bad], pr.lam)
+    everything_bad = closed_form_gain(
+        GainProblem(Ccm[bad], pr.M[bad], pr.E_w[bad], pr.Ccal[bad], pr.lam))
     assert everything_bad.status is GainStatus.INFEASIBLE
     assert everything_bad.alpha_star == math.inf
 
 
 def test_zero_disturbance_input_is_not_attained():
     pr = random_problem(10)
-    r = closed_form_gain(pr.Ccm, pr.M, 0.0 * pr.E_w, pr.Ccal, pr.lam)
+    r = closed_form_gain(GainProblem(pr.Ccm, pr.M, 0.0 * pr.E_w, pr.Ccal, pr.lam))
     assert r.status is GainStatus.NOT_ATTAINED and r.alpha_star == 0.0 and r.c_star == math.inf
 
 
@@ -143,9 +145,9 @@ def test_corrected_blocks_match_definition_on_linear_data():
 
 def test_fixed_metric_gain_is_closed_form_at_c_one():
     pr = random_problem(12, n=20)
-    r = closed_form_gain(*_args(pr))
+    r = closed_form_gain(_gp(pr))
     mu, alpha = fixed_metric_gain(r.c_star * pr.Ccm, r.c_star * pr.M, pr.E_w, pr.Ccal, pr.lam)
-    mu_direct, alpha_direct = fixed_metric_gain(*_args(pr))
+    mu_direct, alpha_direct = fixed_metric_gain(pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam)
     assert mu == pytest.approx(r.mu_star, rel=1e-12) and alpha == pytest.approx(r.alpha_star,
                                                                                  rel=1e-12)
     assert mu_direct == pytest.approx(r.U0, rel=1e-14)
@@ -164,23 +166,23 @@ def test_fixed_metric_gain_is_closed_form_at_c_one():
 ])
 def test_bad_input_raises_input_error(bad, match):
     with pytest.raises(InputError, match=match):
-        closed_form_gain(*bad(random_problem(13)))
+        closed_form_gain(GainProblem(*bad(random_problem(13))))
 
 
 def test_check_gain_rejects_bad_scalars_and_missing_acal():
     pr = random_problem(14)
     with pytest.raises(InputError, match="alpha > 0"):
-        check_gain(*_args(pr), 1.0, 1.0, 0.0)
+        check_gain(_gp(pr), 1.0, 1.0, 0.0)
     with pytest.raises(InputError, match="Acal"):
-        check_gain(*_args(pr), 1.0, 1.0, 1.0, np.eye(4))
+        check_gain(GainProblem(pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam), 1.0, 1.0, 1.0, np.eye(4))
 
 
 def test_check_gain_chunking_is_invisible(monkeypatch):
     import certify.gain as gain_module
 
     pr = random_problem(15, n=23)
-    r = closed_form_gain(*_args(pr))
-    args = (*_args(pr), r.c_star, r.mu_star * 0.999, r.alpha_star)
+    r = closed_form_gain(_gp(pr))
+    args = (_gp(pr), r.c_star, r.mu_star * 0.999, r.alpha_star)
     whole = check_gain(*args)
     monkeypatch.setattr(gain_module, "_CHUNK", 5)
     parts = check_gain(*args)

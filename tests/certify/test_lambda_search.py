@@ -9,20 +9,21 @@ import numpy as np
 import pytest
 
 import certify.lambda_search as ls
+from certify.gain_problem import GainProblem
 from certify.gain import closed_form_gain
 from certify.lambda_search import lambda_search, max_feasible_lambda, shift_lambda
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import random_problem
 
 
-def _args(pr):
-    return pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam
+def _gp(pr) -> GainProblem:
+    return GainProblem(pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam, pr.Acal)
 
 
 def _direct_alpha(pr, lam_new: float) -> float:
     """alpha*(lam_new) from the closed form on Ccm + 2 (lam_new - lam) M, built here."""
     Ccm = pr.Ccm + 2.0 * (lam_new - pr.lam) * pr.M
-    return closed_form_gain(Ccm, pr.M, pr.E_w, pr.Ccal, lam_new).alpha_star
+    return closed_form_gain(GainProblem(Ccm, pr.M, pr.E_w, pr.Ccal, lam_new)).alpha_star
 
 
 def test_shift_lambda_formula():
@@ -33,7 +34,7 @@ def test_shift_lambda_formula():
 
 def test_curve_matches_direct_closed_form():
     pr = random_problem(1, n=30, q=6, p=3, l=4)
-    r = lambda_search(*_args(pr), n_grid=15)
+    r = lambda_search(_gp(pr), n_grid=15)
     direct = np.array([_direct_alpha(pr, float(x)) for x in r.curve_lam])
     # Eigendecomposition route vs Cholesky route; near lam_sup -Ccm(lambda) becomes singular
     # (cond ~ 1e6 at the top grid point), so the last point gets cond * eps ~ 1e-9 slack.
@@ -45,11 +46,9 @@ def test_curve_matches_direct_closed_form():
 
 def test_lam_sup_is_the_edge_of_ccm_negative_definite():
     pr = random_problem(2, n=20)
-    sup = max_feasible_lambda(*_args(pr))
-    below = closed_form_gain(shift_lambda(pr.Ccm, pr.M, pr.lam, sup * (1 - 1e-6)), pr.M,
-                             pr.E_w, pr.Ccal, sup * (1 - 1e-6))
-    above = closed_form_gain(shift_lambda(pr.Ccm, pr.M, pr.lam, sup * (1 + 1e-6)), pr.M,
-                             pr.E_w, pr.Ccal, sup * (1 + 1e-6))
+    sup = max_feasible_lambda(_gp(pr))
+    below = closed_form_gain(_gp(pr).at_rate(sup * (1 - 1e-6)))
+    above = closed_form_gain(_gp(pr).at_rate(sup * (1 + 1e-6)))
     assert below.all_ccm_ok and not above.all_ccm_ok
 
 
@@ -58,7 +57,7 @@ def test_scalar_case_optimum_by_hand():
     # alpha*^2 = (m^2 e^2 / (a' - 2 lambda m)) (k^2 / (2 lambda m)), minimal at lambda = a'/(4m).
     a, m, e, k, lam0 = 3.0, 0.8, 1.3, 2.0, 0.4
     arr = lambda v: np.array([[[v]]])  # noqa: E731
-    r = lambda_search(arr(-a), arr(m), arr(e), arr(k), lam0)
+    r = lambda_search(GainProblem(arr(-a), arr(m), arr(e), arr(k), lam0))
     a_p = a + 2 * lam0 * m
     lam_hand = a_p / (4 * m)
     alpha_hand = math.sqrt(m**2 * e**2 / (a_p - 2 * lam_hand * m) * k**2 / (2 * lam_hand * m))
@@ -71,7 +70,7 @@ def test_scalar_case_optimum_by_hand():
 
 def test_search_beats_a_dense_sweep_and_is_a_local_minimum():
     pr = random_problem(3, n=25)
-    r = lambda_search(*_args(pr))
+    r = lambda_search(_gp(pr))
     lo, hi = r.bracket
     sweep = min(_direct_alpha(pr, float(x)) for x in np.geomspace(lo, hi, 300))
     assert r.alpha_star <= sweep * (1 + 1e-12)
@@ -89,15 +88,15 @@ def test_n_tried_counts_every_evaluation(monkeypatch):
         return orig(self, lam_new)
 
     monkeypatch.setattr(ls._Spectral, "alpha_star", counting)
-    r = lambda_search(*_args(pr), n_grid=11)
+    r = lambda_search(_gp(pr), n_grid=11)
     assert r.n_tried == len(seen) > 11
     assert r.curve_lam.shape == r.curve_alpha.shape == (11,)
 
 
 def test_user_bracket_is_respected_and_clipped():
     pr = random_problem(5, n=10)
-    sup = max_feasible_lambda(*_args(pr))
-    r = lambda_search(*_args(pr), bracket=(0.5 * sup, 10 * sup))
+    sup = max_feasible_lambda(_gp(pr))
+    r = lambda_search(_gp(pr), bracket=(0.5 * sup, 10 * sup))
     assert r.bracket[0] == 0.5 * sup and r.bracket[1] < sup
     assert 0.5 * sup <= r.lam_star < sup and np.isfinite(r.curve_alpha).all()
 
@@ -106,7 +105,7 @@ def test_no_feasible_lambda():
     pr = random_problem(6, n=5)
     Ccm = pr.Ccm.copy()
     Ccm[1] += 100 * np.eye(4)  # needs lambda < 0 to become negative definite
-    r = lambda_search(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam)
+    r = lambda_search(GainProblem(Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam))
     assert not r.feasible and math.isnan(r.lam_star) and math.isinf(r.alpha_star)
     assert r.gain is None and r.lam_sup <= 0 and r.n_tried == 0
 
@@ -114,8 +113,8 @@ def test_no_feasible_lambda():
 def test_bad_input():
     pr = random_problem(7, n=5)
     with pytest.raises(InputError, match="bracket"):
-        lambda_search(*_args(pr), bracket=(1.0, 0.5))
+        lambda_search(_gp(pr), bracket=(1.0, 0.5))
     with pytest.raises(InputError, match="n_grid"):
-        lambda_search(*_args(pr), n_grid=2)
+        lambda_search(_gp(pr), n_grid=2)
     with pytest.raises(InputError, match="positive definite"):
-        lambda_search(pr.Ccm, -pr.M, pr.E_w, pr.Ccal, pr.lam)
+        lambda_search(GainProblem(pr.Ccm, -pr.M, pr.E_w, pr.Ccal, pr.lam))

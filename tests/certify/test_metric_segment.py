@@ -14,6 +14,8 @@ import pytest
 import torch
 
 from certify.gain import closed_form_gain, corrected_blocks, fixed_metric_gain
+from certify.gain_problem import GainProblem
+from certify.gain_pool import Pool
 from certify.metric_segment import segment_gain, segment_metric
 from certify.sdp import rich_sdp
 from rccm_verify.errors import InputError
@@ -27,6 +29,10 @@ REL = 1e-5
 
 def _t(pr: Problem) -> tuple[torch.Tensor, ...]:
     return tuple(torch.as_tensor(a) for a in (pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.Acal))
+
+
+def _gp(pr: Problem) -> GainProblem:
+    return GainProblem(pr.Ccm, pr.M, pr.E_w, pr.Ccal, pr.lam, pr.Acal)
 
 
 def _jordan(k: float = 0.5, lam: float = 0.1) -> Problem:
@@ -63,11 +69,11 @@ def test_segment_metric_is_the_affine_path():
 @pytest.mark.parametrize("seed", [3, 4])
 def test_segment_reaches_the_grid_minimum_and_never_exceeds_its_start(seed):
     pr = random_problem(seed, n=12)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    cf = closed_form_gain(_gp(pr))
     rng = np.random.default_rng(seed)
     B = rng.standard_normal((4, 4))
     N1 = 0.3 * B @ B.T  # an arbitrary PSD correction: the segment's end need not be good
-    seg = segment_gain(*_t(pr), pr.lam, cf.c_star, 0.5 * cf.c_star, N1, tol=1e-6)
+    seg = segment_gain(_gp(pr), cf.c_star, 0.5 * cf.c_star, N1, tol=1e-6)
     assert seg.alpha <= cf.alpha_star * (1 + 1e-12)
     assert seg.alpha <= _grid_min(pr, cf.c_star, 0.5 * cf.c_star, N1) * (1 + REL)
     # The reported gain is the gain of the reported metric, recomputed here.
@@ -83,11 +89,11 @@ def test_cutting_planes_over_the_points_reach_the_full_set_optimum(seed):
     segment ends at twice the SDP's correction, so its optimum (theta ~ 0.5) is interior and
     ~14 % below c* M."""
     pr = random_problem(seed, n=300)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
-    r = rich_sdp(*_t(pr), pr.lam)
+    cf = closed_form_gain(_gp(pr))
+    r = rich_sdp(_gp(pr))
     N1 = 2.0 * np.asarray(r.N_corr)
-    every = segment_gain(*_t(pr), pr.lam, cf.c_star, r.c, N1, tol=1e-6, k=10_000)
-    few = segment_gain(*_t(pr), pr.lam, cf.c_star, r.c, N1, tol=1e-6, k=2)
+    every = segment_gain(_gp(pr), cf.c_star, r.c, N1, tol=1e-6, k=10_000)
+    few = segment_gain(_gp(pr), cf.c_star, r.c, N1, tol=1e-6, k=2)
     assert 0.3 < every.theta < 0.7 and every.alpha < 0.9 * cf.alpha_star
     assert few.evaluations > every.evaluations  # it did need more than one round
     assert few.alpha == pytest.approx(every.alpha, rel=REL)
@@ -98,10 +104,10 @@ def test_cutting_planes_over_the_points_reach_the_full_set_optimum(seed):
 
 def test_segment_goes_to_the_sdp_metric_when_it_is_better():
     pr = _jordan(0.5)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
-    r = rich_sdp(*_t(pr), pr.lam)
+    cf = closed_form_gain(_gp(pr))
+    r = rich_sdp(_gp(pr))
     assert r.verified and r.alpha < 0.5 * cf.alpha_star  # as in test_sdp
-    seg = segment_gain(*_t(pr), pr.lam, cf.c_star, r.c, r.N_corr, tol=1e-6)
+    seg = segment_gain(_gp(pr), cf.c_star, r.c, r.N_corr, tol=1e-6)
     assert seg.theta > 1 - 1e-5
     assert seg.alpha == pytest.approx(r.alpha, rel=REL)
 
@@ -110,9 +116,9 @@ def test_segment_whose_end_breaks_contraction_stays_near_its_start():
     """N1 = -big I makes Ccm' indefinite beyond a small theta: both golden probes are then
     infinite at first, and the search must keep the finite part next to theta = 0."""
     pr = random_problem(5, n=8)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    cf = closed_form_gain(_gp(pr))
     N1 = -50.0 * cf.c_star * np.eye(4)  # c M + N is not even positive definite at theta = 1
-    seg = segment_gain(*_t(pr), pr.lam, cf.c_star, cf.c_star, N1, tol=1e-6)
+    seg = segment_gain(_gp(pr), cf.c_star, cf.c_star, N1, tol=1e-6)
     assert math.isfinite(seg.alpha) and seg.theta < 0.05
     assert seg.alpha <= cf.alpha_star * (1 + 1e-12)
     assert seg.alpha <= _grid_min(pr, cf.c_star, cf.c_star, N1, n=2001) * (1 + REL)
@@ -120,22 +126,19 @@ def test_segment_whose_end_breaks_contraction_stays_near_its_start():
 
 def test_segment_rejects_bad_input():
     pr = random_problem(1, n=4)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    cf = closed_form_gain(_gp(pr))
     with pytest.raises(InputError, match="N1"):
-        segment_gain(*_t(pr), pr.lam, cf.c_star, 1.0, np.zeros((3, 3)))
+        segment_gain(_gp(pr), cf.c_star, 1.0, np.zeros((3, 3)))
     with pytest.raises(InputError, match="c0"):
-        segment_gain(*_t(pr), pr.lam, 0.0, 1.0, np.zeros((4, 4)))
+        segment_gain(_gp(pr), 0.0, 1.0, np.zeros((4, 4)))
     bad = np.zeros((4, 4))
     bad[0, 0] = math.nan
     with pytest.raises(InputError, match="N1"):
-        segment_gain(*_t(pr), pr.lam, cf.c_star, 1.0, bad)
+        segment_gain(_gp(pr), cf.c_star, 1.0, bad)
 
 
-def _pool(pr: Problem):
-    from types import SimpleNamespace
-
-    Ccm, M, E_w, Ccal, Acal = _t(pr)
-    return SimpleNamespace(Ccm=Ccm, M=M, E_w=E_w, Ccal=Ccal, Acal=Acal)
+def _pool(pr: Problem) -> Pool:
+    return Pool(_gp(pr), pr.Ccm.shape[0], None)
 
 
 def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkeypatch):
@@ -147,7 +150,7 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
 
     pr = _jordan(0.5)
     pool = _pool(pr)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    cf = closed_form_gain(_gp(pr))
     good = cm.corrected_gain(pool, None, pr.lam, cf, 50)
     assert good.verified and good.theta > 1 - 1e-2
     assert good.alpha == pytest.approx(good.sdp.alpha, rel=1e-3)
@@ -175,7 +178,7 @@ def test_gain_stage_keeps_the_sdp_metric_when_the_segment_cannot_start(monkeypat
     import certify.corrected_metric as cm
 
     pr = _jordan(0.5)
-    cf = closed_form_gain(*_t(pr)[:4], pr.lam)
+    cf = closed_form_gain(_gp(pr))
 
     def refuse(*args, **kw):
         raise InputError("the segment's start c0 M has no finite gain at these points")

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from certify.certificate import build_certificate
+from certify.gain_problem import GainProblem
 from certify.gain import check_gain
 from certify.pipeline import certify_checkpoint
 from certify.reference_import import import_reference
@@ -58,8 +59,7 @@ def test_reference_model_at_reduced_rate_passes_few_samples_but_is_incomplete(re
     g = res.gain
     assert g.lam < reference_ckpt.lam  # the trained rate fails at some points; auto lowers it
     # Independent re-check of the reported optimum by full-matrix eigenvalues on the pool.
-    chk = check_gain(g.pool.Ccm, g.pool.M, g.pool.E_w, g.pool.Ccal, g.lam, g.closed.c_star,
-                     g.closed.mu_star, g.closed.alpha_star)
+    chk = check_gain(g.pool.problem, g.closed.c_star, g.closed.mu_star, g.closed.alpha_star)
     assert chk.all_ok
     assert g.methods_agree is True
     assert g.rel_diff <= 1e-6
@@ -134,8 +134,7 @@ def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
     assert cor.alpha <= g.closed.alpha_star * (1 + 1e-12)
     pool = g.pool
     # Independent re-check on the pool by full-matrix eigenvalues with the chosen metric.
-    chk = check_gain(pool.Ccm, pool.M, pool.E_w, pool.Ccal, g.lam, cor.c, cor.mu, cor.alpha,
-                     cor.N, Acal=pool.Acal)
+    chk = check_gain(pool.problem, cor.c, cor.mu, cor.alpha, cor.N)
     assert chk.all_ok
     # ... and at every vertex of the vertex states, each vertex's blocks written out in full.
     vd = res.vertices
@@ -146,8 +145,8 @@ def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
         Acal_v = vd.Acal0[i] + torch.einsum("vk,kij->vij", signs, vd.dAcal[i])
         nv = signs.shape[0]
         rep = lambda t: t[i].expand(nv, *t.shape[1:])  # noqa: E731
-        chk_v = check_gain(Ccm_v, rep(vd.M), rep(vd.E_w), rep(vd.Ccal), g.lam, cor.c, cor.mu,
-                           cor.alpha, cor.N, Acal=Acal_v)
+        vertices = GainProblem(Ccm_v, rep(vd.M), rep(vd.E_w), rep(vd.Ccal), g.lam, Acal_v)
+        chk_v = check_gain(vertices, cor.c, cor.mu, cor.alpha, cor.N)
         assert chk_v.all_ok, i
 
 
@@ -180,11 +179,11 @@ def test_design_lambda_keeps_its_margin_below_the_feasible_supremum(reference_ck
     s = reference_ckpt.domain.sample(400, torch.Generator().manual_seed(3), torch.float64)
     pd = evaluate_points(reference_ckpt, s, reference_ckpt.lam, progress=False)
     pool = build_pool(pd, None, pd.lam)
-    lam_sup = max_feasible_lambda(pool.Ccm, pool.M, pool.E_w, pool.Ccal, pd.lam)
+    lam_sup = max_feasible_lambda(pool.problem)
     lam, search = choose_lambda(pd, None, margin=0.3)
     assert search.feasible and 0 < lam <= 0.7 * lam_sup * (1 + 1e-12)
     # At the chosen rate every design point keeps Ccm <= -2 (lam_sup - lam) M < 0.
-    shifted = pool.Ccm + 2 * (lam - pd.lam) * pool.M
+    shifted = pool.problem.Ccm + 2 * (lam - pd.lam) * pool.problem.M
     assert float(torch.linalg.eigvalsh(shifted)[:, -1].max()) < 0
 
 

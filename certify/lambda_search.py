@@ -111,8 +111,8 @@ def _golden(f, a: float, b: float, rtol: float, max_iter: int) -> tuple[float, f
 
 
 def lambda_search(
-    problem: GainProblem, *, bracket: tuple[float, float] | None = None, n_grid: int = 41, rtol: float = 1e-8,
-    max_iter: int = 200,
+    problem: GainProblem, *, bracket: tuple[float, float] | None = None, n_grid: int = 41,
+    rtol: float = 1e-8, max_iter: int = 200,
 ) -> LambdaSearchResult:
     """Smallest closed-form alpha* over lambda in `bracket` intersected with (0, lam_sup).
 

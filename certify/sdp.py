@@ -359,8 +359,9 @@ def scaling_sdp(
 
 def rich_sdp(
     problem: GainProblem, *, m_low: float | None = None, m_up: float | None = None,
-    scale_bounds: bool = True, k_init: int = 8, k_add: int = 32, max_active: int = 300, max_iter: int = 20,
-    rtol: float = FLOAT64_EIG_RTOL, solver_opts: dict | None = None, initial: Any = None,
+    scale_bounds: bool = True, k_init: int = 8, k_add: int = 32, max_active: int = 300,
+    max_iter: int = 20, rtol: float = FLOAT64_EIG_RTOL, solver_opts: dict | None = None,
+    initial: Any = None,
 ) -> SdpResult:
     """SDP over `(c, N, mu, alpha[, t])` for `M' = c M + N`; the result records `(c, N)`.
     `problem.Acal` is required."""

@@ -192,7 +192,6 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
     """
     commit = git_commit()
-    torch.set_default_dtype(torch.float64)
     if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
         config = dataclasses.replace(config, lambda_mode="fixed", sdp=False,
                                      metric_correction=False, tube=False)

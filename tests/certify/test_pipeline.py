@@ -300,3 +300,32 @@ def test_checkpoint_without_a_domain_needs_one_passed():
 
     with pytest.raises(InputError, match="--domain"):
         evaluate_vertices(bare, s, torch.arange(2), 0.5, progress=False)
+
+
+def test_run_sets_no_global_dtype_and_does_not_depend_on_it():
+    """Every tensor of a run takes its dtype from the float64 samples and checkpoint: with the
+    process default float32 the run leaves the default alone and gives bit-identical numbers
+    (lambda search, closed form, SDP, trained check; the corrected metric is left out for
+    time, `certify run` on the CLI runs it with the default float32)."""
+    from tests.certify.certificate_fixtures import SHIPPED_RCCM
+
+    ckpt = load_checkpoint(SHIPPED_RCCM, dtype=torch.float64)
+    cfg = CertifyConfig(points=100, vertex_states=4, lambda_mode="auto", sdp=True,
+                        metric_correction=False, grid=False, tube=False, progress=False)
+    before = torch.get_default_dtype()
+    runs = []
+    try:
+        for default in (torch.float64, torch.float32):
+            torch.set_default_dtype(default)
+            runs.append(certify_checkpoint(ckpt, cfg))
+            assert torch.get_default_dtype() == default
+    finally:
+        torch.set_default_dtype(before)
+    a, b = (r.gain for r in runs)
+    assert math.isfinite(a.closed.alpha_star) and a.sdp is not None and b.sdp is not None
+    assert (a.lam, a.closed.alpha_star, a.closed.c_star) == (b.lam, b.closed.alpha_star,
+                                                             b.closed.c_star)
+    assert a.sdp.alpha == b.sdp.alpha and a.trained_check is not None
+    assert torch.equal(a.closed.mu0, b.closed.mu0) and torch.equal(a.check.max_eig_r1,
+                                                                   b.check.max_eig_r1)
+    assert b.pool.problem.Ccm.dtype == torch.float64 and runs[0].verdict is runs[1].verdict

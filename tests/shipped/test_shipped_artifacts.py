@@ -149,3 +149,22 @@ def test_shipped_certificates_verify_against_their_checkpoints(name, ckpt):
 
     res = verify_certificate(REPORTS / name, REPO_ROOT / ckpt, sample=500, progress=False)
     assert res.ok, (res.step, res.problem)
+
+
+@pytest.mark.parametrize("path", [("gain", "alpha_star"), ("points", "worst_ccm_eig"),
+                                  ("timings", "sampling"), ("settings", "points")])
+def test_editing_a_number_of_a_shipped_certificate_is_refused(tmp_path, capsys, path):
+    """Any edit shows: `certify report` refuses the folder and `certify verify` exits 1."""
+    import shutil
+
+    from certify.cli import main
+
+    folder = Path(shutil.copytree(REPORTS / "quadrotor_rccm", tmp_path / "edited"))
+    cert = json.loads((folder / "certificate.json").read_text(encoding="utf-8"))
+    cert[path[0]][path[1]] = cert[path[0]][path[1]] * 0.9 + 1  # a different number
+    (folder / "certificate.json").write_text(json.dumps(cert, indent=2), encoding="utf-8")
+    assert main(["report", str(folder)]) == 1
+    assert main(["verify", str(folder), "--checkpoint", str(REPO_ROOT / SHIPPED["quadrotor_rccm"]),
+                 "--no-progress"]) == 1
+    out = capsys.readouterr()
+    assert "content_sha256 does not match" in out.out + out.err

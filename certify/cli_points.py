@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from certify.points import evaluate_user_points, read_points, write_points
+from certify.schema import certificate_domain
 from certify.verify import CertificateRejected, certificate_for_use
 from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.domain import QuadrotorDomain
 from rccm_verify.errors import InputError
 
 __all__ = ["add_arguments", "main"]
@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
             return 1
         cg = cert["certified_gain"]
         lam, alpha, mu, c = cg["lambda"], cg["alpha"], cg["mu"], cg["c"]
-        domain = QuadrotorDomain.from_dict(cert["domain"], where="certificate domain")
+        domain = certificate_domain(cert, where="certificate domain")
         source = f"at the certificate's certified_gain ({cert['verdict']}, metric c M)"
     else:
         lam = ckpt.lam if args.lam is None else args.lam

@@ -20,9 +20,9 @@ from certify.gain_stage import METHODS_RTOL
 from certify.pipeline import METRIC_BOUND_RTOL
 from certify.run_config import CertifyConfig
 from certify.scenario import eps as scenario_eps
+from certify.schema import certificate_domain
 from certify.tube import disturbance_bound
 from certify.verdict import strength_shortfalls
-from rccm_verify.domain import QuadrotorDomain
 from rccm_verify.errors import ConfigError
 
 __all__ = ["REL_TOL", "EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
@@ -157,7 +157,7 @@ def _certified_gain(cert: dict[str, Any], g: dict[str, Any]) -> list[str]:
             out.append(f"certified_gain.{key} = {cg[key]!r} is not gain.{src} = {g.get(src)!r}")
     if cg["metric"] != "c M":
         out.append(f"certified_gain.metric is {cg['metric']!r}, not 'c M'")
-    wbar = disturbance_bound(QuadrotorDomain.from_dict(cert["domain"]))
+    wbar = disturbance_bound(certificate_domain(cert))
     if not _close(cg["wbar"], wbar):
         out.append(f"certified_gain.wbar = {cg['wbar']!r} is not max ||w||_2 over the domain's w "
                    f"box = {wbar!r}")

@@ -11,7 +11,7 @@ import math
 import re
 from typing import Any
 
-from rccm_verify.domain import QuadrotorDomain
+from certify.schema import certificate_domain, sample_widths
 from rccm_verify.errors import UserError
 
 __all__ = ["SCHEMA_VERSION", "VERDICTS", "CLAIMS_GAIN", "CLAIMS_CCM", "schema_problems"]
@@ -100,14 +100,14 @@ def _values(cert: dict[str, Any]) -> list[str]:
             for c in cert["claims"] if c["status"] not in STATUSES]
     if cert["points"]["n"] < 1:
         out.append("points.n must be at least 1")
+    try:
+        widths = sample_widths(certificate_domain(cert))
+    except UserError as exc:
+        return out + [f"domain: {exc}"]
     for k, row in enumerate(cert["worst_points"]):
-        for key, width in (("x", 15), ("x_star", 15), ("u_star", 4), ("w", 6)):
+        for key, width in widths.items():
             if len(row[key]) != width or not all(_is(v, "num") for v in row[key]):
                 out.append(f"worst_points[{k}].{key} is not {width} finite numbers")
-    try:
-        QuadrotorDomain.from_dict(cert["domain"], where="domain")
-    except UserError as exc:
-        out.append(f"domain: {exc}")
     return out
 
 

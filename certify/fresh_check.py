@@ -19,8 +19,8 @@ from certify.evaluate import evaluate_points
 from certify.gain import check_gain, closed_form_gain
 from certify.gain_problem import GainProblem
 from certify.pipeline import METRIC_BOUND_RTOL
+from certify.schema import certificate_domain
 from rccm_verify.checkpoint import Checkpoint
-from rccm_verify.domain import QuadrotorDomain
 
 __all__ = ["FRESH_SEED_OFFSET", "fresh_seed", "fresh_point_problem"]
 
@@ -39,7 +39,7 @@ def fresh_point_problem(cert: dict[str, Any], ckpt: Checkpoint, k: int, seed: in
     `cert` must already have passed the consistency checks (its keys are trusted here)."""
     if k <= 0 or cert["verdict"] == "VIOLATED":
         return None
-    domain = QuadrotorDomain.from_dict(cert["domain"], where="domain")
+    domain = certificate_domain(cert)
     gen = torch.Generator().manual_seed(fresh_seed(cert, seed))
     s = domain.sample(k, gen, torch.float64)
     lam = cert["gain"]["lambda"]

@@ -37,8 +37,9 @@ from certify.evaluate import evaluate_points
 from certify.fresh_check import fresh_point_problem
 from certify.gain import check_gain, closed_form_gain
 from certify.gain_problem import GainProblem
+from certify.schema import certificate_domain
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
-from rccm_verify.domain import QuadrotorDomain, Samples
+from rccm_verify.domain import Samples
 from rccm_verify.errors import InputError
 
 __all__ = ["PER_POINT_ATOL", "PER_POINT_RTOL", "STATE_TOL", "CertificateFiles",
@@ -221,7 +222,7 @@ def recomputation_problems(cert: dict[str, Any], arrays: dict[str, np.ndarray],
                            ckpt: Checkpoint, *, sample: int = 2000, seed: int = 0,
                            progress: bool = True) -> tuple[str | None, int, dict[str, float]]:
     """Step (e): `(first problem or None, points recomputed, max |diff| by array)`."""
-    domain = QuadrotorDomain.from_dict(cert["domain"], where="domain")
+    domain = certificate_domain(cert)
     n, draw_seed = cert["points"]["n"], cert["points"]["seed"]
     samples = domain.sample(n, torch.Generator().manual_seed(draw_seed), torch.float64)
     problem = _worst_point_problem(cert, samples)

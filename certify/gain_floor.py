@@ -31,8 +31,8 @@ import torch
 from rccm_verify.domain import QuadrotorDomain
 from rccm_verify.errors import InputError
 from rccm_verify.lmi import system_terms
-from rccm_verify.quadrotor import Quadrotor, state_from
-from rccm_verify.so3 import from_euler
+from rccm_verify.plant_hooks import NO_EQUILIBRIUM_REASON, equilibrium, has_equilibrium_hook
+from rccm_verify.quadrotor import Quadrotor
 
 __all__ = ["FLOOR_RTOL", "EquilibriumData", "GainFloor", "equilibrium_data", "hover_point",
            "gain_floor", "floor_curve", "default_rates", "floor_summary"]
@@ -86,25 +86,10 @@ def equilibrium_data(system: Any, x: torch.Tensor, u_star: torch.Tensor) -> Equi
 
 def hover_point(system: Quadrotor, domain: QuadrotorDomain | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """Hover `x* = (p*, 0, Rz(yaw))`, `u* = (g, 0, 0, 0)` with zero error and `w = 0`, placed in
-    `domain` (`p*` at the centre of its box, yaw the point of its box nearest 0); `None` if the
-    domain does not contain such a point. Without a domain: `p* = 0`, yaw 0."""
-    g = system.params.gravity
-    if domain is None:
-        p, yaw = torch.zeros(3, dtype=torch.float64), 0.0
-    else:
-        lo, hi = domain.ref_pos.tensors(torch.float64)
-        p = 0.5 * (lo + hi)
-        yaw = min(max(0.0, domain.ref_rpy.low[2]), domain.ref_rpy.high[2])
-    R = from_euler(torch.tensor([[0.0, 0.0, yaw]], dtype=torch.float64))
-    x = state_from(p.reshape(1, 3), torch.zeros(1, 3, dtype=torch.float64), R)[0]
-    u = torch.tensor([g, 0.0, 0.0, 0.0], dtype=torch.float64)
-    if domain is not None:
-        inside = domain.contains(x.reshape(1, -1), x.reshape(1, -1), u.reshape(1, -1),
-                                 torch.zeros(1, 6, dtype=torch.float64), tol=0.0)
-        if not bool(inside[0]):
-            return None
-    return x, u
+    """The quadrotor's equilibrium hook (`Quadrotor.equilibrium`): hover `x* = (p*, 0, Rz(yaw))`,
+    `u* = (g, 0, 0, 0)` with zero error and `w = 0` in `domain`; `None` if the domain does not
+    contain such a point. Without a domain: `p* = 0`, yaw 0."""
+    return system.equilibrium(domain)
 
 
 def gain_floor(data: EquilibriumData, lam: float) -> GainFloor:
@@ -129,15 +114,17 @@ def floor_curve(data: EquilibriumData, rates: Sequence[float]) -> list[GainFloor
 
 def floor_summary(system: Any, domain: Any, lam: float | None,
                   alpha_certified: float | None) -> dict[str, Any]:
-    """The `gain_floor` section of certificate.json (docs/certificate.md): applicable only for
-    the quadrotor on a domain containing hover. `consistent` is False if a certified gain lies
-    below the floor at its rate (that would be a defect of the certifier)."""
-    if not isinstance(system, Quadrotor) or not isinstance(domain, QuadrotorDomain):
-        return {"applicable": False, "reason": "defined for the quadrotor's hover equilibrium"}
-    point = hover_point(system, domain)
+    """The `gain_floor` section of certificate.json (docs/certificate.md): applicable for a
+    system with an equilibrium hook (`rccm_verify.plant_hooks`) on a domain containing its
+    equilibrium. `consistent` is False if a certified gain lies below the floor at its rate
+    (that would be a defect of the certifier)."""
+    if not has_equilibrium_hook(system):
+        return {"applicable": False, "reason": NO_EQUILIBRIUM_REASON}
+    point = None if domain is None else equilibrium(system, domain)
     if point is None:
-        return {"applicable": False, "reason": "the domain does not contain hover with zero "
-                "error, u* = (g, 0, 0, 0) and w = 0"}
+        what = getattr(system, "equilibrium_description",
+                       "the system's equilibrium with zero error and w = 0")
+        return {"applicable": False, "reason": f"the domain does not contain {what}"}
     data = equilibrium_data(system, *point)
     curve = floor_curve(data, default_rates())
     ok = [c for c in curve if c.status == "optimal"]
@@ -150,7 +137,8 @@ def floor_summary(system: Any, domain: Any, lam: float | None,
         consistent = bool(alpha_certified >= at.alpha)
     return {
         "applicable": True,
-        "point": {"x_star": data.x.tolist(), "u_star": data.u_star.tolist(), "w": [0.0] * 6},
+        "point": {"x_star": data.x.tolist(), "u_star": data.u_star.tolist(),
+                  "w": [0.0] * int(system.p)},
         "lambda": lam,
         "alpha_floor": None if at is None else at.alpha,
         "min_alpha_floor": None if best is None else best.alpha,

@@ -155,6 +155,20 @@ class LinearSystem(ControlAffineSystem):
         if bool(bad.any()):
             raise StateError(f"linear state has non-finite entries in rows {_row_list(bad)}")
 
+    def equilibrium(self, domain: Any = None) -> tuple[Tensor, Tensor] | None:
+        """The origin `x = 0 (n,)`, `u* = 0 (m,)` (an equilibrium of every linear system) with
+        zero error and `w = 0`; None if `domain` does not contain it (`rccm_verify.plant_hooks`).
+        """
+        x = torch.zeros(self.n, dtype=torch.float64)
+        u = torch.zeros(self.m, dtype=torch.float64)
+        if domain is not None:
+            row = x.reshape(1, -1)
+            inside = domain.contains(row, row, u.reshape(1, -1),
+                                     torch.zeros(1, self.p, dtype=torch.float64), tol=0.0)
+            if not bool(inside[0]):
+                return None
+        return x, u
+
     def params_dict(self) -> dict[str, Any]:
         """`{"A", "B", "Bw", "C", "D"}` as nested lists of floats."""
         return {k: self._mats[k].tolist() for k in _NAMES}

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from rccm_verify.so3 import attitude_error, hat, is_rotation, project_to_rotation
+from rccm_verify.so3 import attitude_error, from_euler, hat, is_rotation, project_to_rotation
 from rccm_verify.system import (
     ControlAffineSystem,
     FieldTerms,
@@ -99,6 +99,8 @@ class Quadrotor(ControlAffineSystem):
 
     name = "quadrotor"
     n, q, m, p, l = 15, 9, 4, 6, 7  # noqa: E741
+    gridding_chart = True  # certify.grid_box charts its (v, roll, pitch, yaw) box
+    equilibrium_description = "hover with zero error, u* = (g, 0, 0, 0) and w = 0"
 
     def __init__(self, params: QuadrotorParams | None = None) -> None:
         self.params = params if params is not None else QuadrotorParams()
@@ -280,6 +282,30 @@ class Quadrotor(ControlAffineSystem):
             if bool((~rot).any()):
                 parts.append(f"R not a rotation (tol={tol:g}) in rows {_row_list(~rot)}")
             raise StateError(f"invalid quadrotor state: {'; '.join(parts)}")
+
+    def equilibrium(self, domain: Any = None) -> tuple[Tensor, Tensor] | None:
+        """Hover `x* = (p*, 0, Rz(yaw)) (15,)`, `u* = (g, 0, 0, 0) (4,)` with zero error and
+        `w = 0`, placed in `domain` (`p*` at the centre of its reference position box, yaw the
+        point of its yaw box nearest 0); None if the domain holds no such point or is not a
+        quadrotor domain. Without a domain: `p* = 0`, yaw 0 (`rccm_verify.plant_hooks`)."""
+        f64 = torch.float64
+        if domain is None:
+            p, yaw = torch.zeros(3, dtype=f64), 0.0
+        elif not (hasattr(domain, "ref_pos") and hasattr(domain, "ref_rpy")):
+            return None
+        else:
+            lo, hi = domain.ref_pos.tensors(f64)
+            p = 0.5 * (lo + hi)
+            yaw = min(max(0.0, domain.ref_rpy.low[2]), domain.ref_rpy.high[2])
+        R = from_euler(torch.tensor([[0.0, 0.0, yaw]], dtype=f64))
+        x = state_from(p.reshape(1, 3), torch.zeros(1, 3, dtype=f64), R)[0]
+        u = torch.tensor([self.params.gravity, 0.0, 0.0, 0.0], dtype=f64)
+        if domain is not None:
+            inside = domain.contains(x.reshape(1, -1), x.reshape(1, -1), u.reshape(1, -1),
+                                     torch.zeros(1, self.p, dtype=f64), tol=0.0)
+            if not bool(inside[0]):
+                return None
+        return x, u
 
     def params_dict(self) -> dict[str, Any]:
         """`{"mass", "gravity", "Q", "Rw", "tangent_scale"}` with lists for the weights."""

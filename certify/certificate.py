@@ -182,6 +182,12 @@ def _grid(gr: Any) -> dict[str, Any] | None:
     }
 
 
+def _not_applicable(res: CertifyResult, stage: str) -> dict[str, Any] | None:
+    """`{"applicable": false, "reason"}` when `stage` does not apply to the plant, else None."""
+    reason = getattr(res, "not_applicable", {}).get(stage)
+    return None if reason is None else {"applicable": False, "reason": reason}
+
+
 def _metric_grid(res: CertifyResult) -> dict[str, Any] | None:
     """The metric-bound gridding, or the weight-only global bound when that already suffices."""
     bound = res.metric_global_bound
@@ -247,14 +253,16 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "checkpoint_sha256": ck.sha256,
         "checkpoint": {"path": str(ck.path), "name": Path(str(ck.path)).stem,
                        "system": ck.system.name, "robust": ck.robust,
-                       "tangent_scale": getattr(ck.system.params, "tangent_scale", None),
+                       "tangent_scale": getattr(getattr(ck.system, "params", None),
+                                                "tangent_scale", None),
                        "provenance": ck.provenance},
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": command, "gain": _gain(res), "points": _points(res),
         "vertices": _vertices(res), "scenario": res.scenario,
-        "c1_grid": _grid(res.c1_grid), "metric_grid": _metric_grid(res),
-        "tube": res.tube,
-        "simulation": None if res.simulation is None else res.simulation,
+        "c1_grid": _not_applicable(res, "c1_grid") or _grid(res.c1_grid),
+        "metric_grid": _not_applicable(res, "metric_grid") or _metric_grid(res),
+        "tube": _not_applicable(res, "tube") or res.tube,
+        "simulation": _not_applicable(res, "simulation") or res.simulation,
         "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
         "domain_units": res.domain.units() if hasattr(res.domain, "units") else None,

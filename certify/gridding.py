@@ -44,6 +44,7 @@ from certify.grid_cells import _leave_pending, _sigint_flag, _split, _take, _Tal
 from certify.grid_outside import OutsideTest
 from certify.grid_result import CellStatus, GridResult, StopReason
 from rccm_verify.errors import InputError
+from rccm_verify.plant_hooks import NO_CHART_REASON, has_gridding_chart
 
 __all__ = [
     "StateBox",
@@ -219,6 +220,9 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN` leaf.
     `desc` labels the progress bar.
     """
+    if not has_gridding_chart(system):
+        raise InputError(f"C1 gridding is not applicable to system "
+                         f"{getattr(system, 'name', type(system).__name__)!r}: {NO_CHART_REASON}")
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = C1Condition(metric, system, lam, state_box)

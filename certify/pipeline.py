@@ -28,6 +28,7 @@ from certify.verdict import StageEvidence, VerdictReport, decide
 from rccm_verify.checkpoint import Checkpoint
 from rccm_verify.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
+from rccm_verify.plant_hooks import NO_CHART_REASON, has_gridding_chart
 from rccm_verify.provenance import git_commit
 
 __all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
@@ -74,6 +75,9 @@ class CertifyResult:
     simulation_arrays: dict[str, Any] | None = None
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     gain_floor: dict[str, Any] | None = None  # certify.gain_floor.floor_summary at gain.lam
+    # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
+    # this plant (`rccm_verify.plant_hooks`); such a stage is not applicable, not skipped
+    not_applicable: dict[str, str] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     git_commit: str | None = None  # of the code when the run started (the tree may change after)
 
@@ -136,7 +140,8 @@ def stage_evidence(gain: GainStageResult, checks: PointChecks, robust: bool,
 def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = True,
                    floor: dict[str, Any] | None = None, *, config: CertifyConfig | None = None,
                    metric_grid: Any = None, metric_grid_needed: bool = False,
-                   domain: Any = None, scenario_eps: float = 0.0) -> VerdictReport:
+                   domain: Any = None, scenario_eps: float = 0.0,
+                   metric_grid_applicable: bool = True) -> VerdictReport:
     """The verdict ladder (`certify.verdict.decide`) over one run's stage results.
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
@@ -144,11 +149,12 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
     `certify.gain_floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
     domain's hover point, so it is a violation too. `metric_grid`: the metric-bound gridding,
     whose in-domain counterexamples refute the metric bounds. `config` (default settings when
-    None) decides which checks ran below the default strength.
+    None) decides which checks ran below the default strength. `metric_grid_applicable=False`:
+    the plant has no gridding chart (not a skipped check; `certify.verdict.decide`).
     """
     ev = stage_evidence(gain, checks, robust, floor, metric_grid)
     return decide(ev, config if config is not None else CertifyConfig(), scenario_eps,
-                  metric_grid_needed, domain)
+                  metric_grid_needed, domain, metric_grid_applicable=metric_grid_applicable)
 
 
 def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
@@ -239,16 +245,23 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         floor = floor_summary(ckpt.system, domain, gain.lam,
                               alpha if gain.closed.all_ccm_ok and np.isfinite(alpha) else None)
         timings["gain_floor"] = time.perf_counter() - t0
-    c1_grid, metric_grid, global_bound = _run_gridding(ckpt, config, domain, gain.lam, timings)
+    not_applicable: dict[str, str] = {}
+    chart = has_gridding_chart(ckpt.system)
+    if chart:
+        c1_grid, metric_grid, global_bound = _run_gridding(ckpt, config, domain, gain.lam,
+                                                           timings)
+    else:
+        c1_grid = metric_grid = global_bound = None
+        not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
     scenario = _scenario(config, gain)
     needed = not (global_bound is not None and global_bound <= 1.0 / ckpt.m_low)
     report = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
                             metric_grid=metric_grid, metric_grid_needed=needed, domain=domain,
-                            scenario_eps=scenario["eps"])
+                            scenario_eps=scenario["eps"], metric_grid_applicable=chart)
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, report,
                            scenario, c1_grid=c1_grid, metric_grid=metric_grid,
                            metric_global_bound=global_bound, timings=timings,
-                           gain_floor=floor, git_commit=commit)
+                           gain_floor=floor, git_commit=commit, not_applicable=not_applicable)
     _run_tube_and_simulation(result, ccm_path)
     return result
 
@@ -303,6 +316,12 @@ def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> Non
     from certify import tube_stage
 
     config, ckpt, timings = result.config, result.ckpt, result.timings
+    reason = tube_stage.not_applicable_reason(ckpt.system)
+    if reason is not None:  # no manifold/benchmark hook: tube and simulation are quadrotor-only
+        for stage, wanted in (("tube", config.tube), ("simulation", config.simulate)):
+            if wanted:
+                result.not_applicable[stage] = reason
+        return
     if not (result.report.gain_certified and np.isfinite(result.gain.closed.alpha_star)):
         return
     if config.tube:

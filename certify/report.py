@@ -143,6 +143,9 @@ def _row(name: str, kind: CheckKind, checked: Iterable[tuple[Any, str]],
 
 
 def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
+    if _get(grid, "applicable") is False:  # the plant has no gridding chart
+        return _row(name, CheckKind.WORST_CASE_OVER_CELLS, [],
+                    note=f"not applicable: {_get(grid, 'reason')}")
     cells = _get(grid, "cells") or {}
     stopped, outside = _get(grid, "stopped"), cells.get("outside")
     kinds = [("certified", "certified"), ("uncertified", "uncertified"),

@@ -66,14 +66,18 @@ def format_summary(cert: dict[str, Any]) -> str:
                                           f"states x {v['n_vertices']}"))
     rows.append(("scenario eps", f"{_num(sc['eps'], '.3e')} at confidence {sc['confidence']}"))
     for key, label in (("c1_grid", "C1 gridding"), ("metric_grid", "metric gridding")):
-        if cert.get(key):
+        if _not_applicable(cert.get(key)):
+            rows.append((label, f"not applicable: {cert[key].get('reason')}"))
+        elif cert.get(key):
             gr = cert[key]
             outside = gr.get("outside_volume_fraction")
             rows.append((label, f"{_pct(gr['certified_volume_fraction'])} of the volume, "
                                 f"{gr['counterexamples']} counterexamples"
                                 + ("" if not outside else
                                    f", {_pct(outside)} proved outside the domain's states")))
-    if cert.get("tube"):
+    if _not_applicable(cert.get("tube")):
+        rows.append(("tube", f"not applicable: {cert['tube'].get('reason')}"))
+    elif cert.get("tube"):
         t = cert["tube"]
         rows.append(("tube: beta, radius alpha wbar", f"{_num(t['default']['beta'])}, "
                                                       f"{_num(t['asymptotic_radius'])}"))
@@ -84,3 +88,8 @@ def format_summary(cert: dict[str, Any]) -> str:
     lines += [f"incomplete: {r}" for r in cert.get("incomplete", [])]
     lines += [f"warning: {w}" for w in cert.get("warnings", [])]
     return "\n".join(lines)
+
+
+def _not_applicable(section: Any) -> bool:
+    """True for a stage's `{"applicable": false, "reason"}` block."""
+    return isinstance(section, dict) and section.get("applicable") is False

@@ -17,10 +17,20 @@ from certify.geodesic import geodesic_energy
 from certify.simulate import REFERENCE_X0
 from certify.tube import disturbance_bound, domain_predicate, tube_bound
 from rccm_verify.planner import Spiral, plan
+from rccm_verify.quadrotor import Quadrotor
 
-__all__ = ["benchmark_pair", "run_tube_stage"]
+__all__ = ["benchmark_pair", "run_tube_stage", "not_applicable_reason"]
+
+NOT_APPLICABLE_REASON = ("the geodesic tube and the simulation are defined for the quadrotor "
+                         "only (R^6 x SO(3) geodesics, the spiral benchmark)")
 
 TUBE_RANDOM_SEED_OFFSET = 1  # random starts use the certification seed + 1
+
+
+def not_applicable_reason(system: Any) -> str | None:
+    """Why the tube stage (and the simulation) does not apply to `system`, or None for the
+    quadrotor: no system provides a manifold or benchmark hook yet."""
+    return None if isinstance(system, Quadrotor) else NOT_APPLICABLE_REASON
 
 
 def benchmark_pair() -> tuple[np.ndarray, np.ndarray]:

@@ -21,10 +21,12 @@ from certify.status import Verdict
 
 __all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence",
            "decide", "strength_shortfalls", "domain_warnings", "SCOPE_GAIN", "SCOPE_CCM",
-           "NOT_CLAIMED"]
+           "NOT_CLAIMED", "NO_CHART_WARNING"]
 
 SCOPE_GAIN = "contraction and L-infinity gain"
 SCOPE_CCM = "contraction only, no gain"
+NO_CHART_WARNING = ("the metric bound is sampled only (checked at the points): the plant has no "
+                    "gridding chart, so the metric-bound gridding does not apply to it")
 
 NOT_CLAIMED = (
     ("C1", "a training guide (Killing-type condition on W along the input directions); "
@@ -269,10 +271,18 @@ def domain_warnings(domain: Any) -> list[str]:
 
 
 def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
-           metric_grid_needed: bool, domain: Any) -> VerdictReport:
-    """The verdict ladder over the stage evidence (see the module docstring)."""
+           metric_grid_needed: bool, domain: Any, *,
+           metric_grid_applicable: bool = True) -> VerdictReport:
+    """The verdict ladder over the stage evidence (see the module docstring).
+
+    `metric_grid_applicable=False` (the plant has no gridding chart): the metric gridding is
+    not applicable, which is not a skipped check; the metric bound then rests on the points
+    alone (its claim's checks say so) and `NO_CHART_WARNING` is added to the warnings.
+    """
     violations = _violations(ev)
-    incomplete = strength_shortfalls(config, ev.robust, scenario_eps, metric_grid_needed)
+    needed = metric_grid_needed and metric_grid_applicable
+    incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed)
+    warnings = domain_warnings(domain) + ([] if metric_grid_applicable else [NO_CHART_WARNING])
     if violations:
         verdict = Verdict.VIOLATED
     elif incomplete:
@@ -281,4 +291,4 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
         verdict = Verdict.CERTIFIED_ON_SAMPLES
     return VerdictReport(verdict, SCOPE_GAIN if ev.robust else SCOPE_CCM,
                          tuple(_claims(ev, violations, config)), tuple(violations),
-                         tuple(incomplete), tuple(domain_warnings(domain)))
+                         tuple(incomplete), tuple(warnings))

@@ -266,11 +266,13 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
                            and mg["global_bound"] <= mg["threshold"]):
         out.append("metric_grid says the weights prove the metric bound, but its global_bound "
                    "does not lie below its threshold")
-    if not by_weights and config.grid and mg is None:
+    not_applicable = isinstance(mg, dict) and mg.get("applicable") is False  # plant: no chart
+    if not (by_weights or not_applicable) and config.grid and mg is None:
         out.append("settings.grid is on but the certificate has no metric_grid")
     eps = cert["scenario"]["eps"]
     weak = strength_shortfalls(config, bool(cert["checkpoint"]["robust"]),
-                               eps if _num(eps) else math.inf, metric_grid_needed=not by_weights)
+                               eps if _num(eps) else math.inf,
+                               metric_grid_needed=not (by_weights or not_applicable))
     return out + [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
 
 

@@ -54,7 +54,7 @@ def format_summary(cert: dict[str, Any]) -> str:
                                      f"{_num(g['alpha_sdp'], '.6g')}"),
         ("mu*, metric scale c*", f"{_num(g['mu_star'])}, {_num(g['scale_c'])}"),
         ("trained alpha, mu (certify?)", trained),
-        ("gain floor at hover: lambda*, best", _floor(g.get("floor"))),
+        ("gain floor at equilibrium: lambda*, best", _floor(g.get("floor"))),
         ("points: Ccm < 0", f"{_pct(p['ccm_fraction_ok'])} of {p['n']}, worst eig "
                             f"{_num(p['worst_ccm_eig'], '.3e')}"),
         ("points: metric bounds", _pct(p["metric_bounds"]["fraction_ok"])),

@@ -42,7 +42,8 @@ _STATEMENTS = {
     "metric_bounds": "the dual metric satisfies I/m_up <= W(x) <= I/m_low",
     "R1": "R1 <= 0 at (lambda, mu*, c*)",
     "R2": "R2 >= 0 at (lambda, alpha*, mu*, c*)",
-    "gain_floor": "alpha* is no smaller than the gain floor at the domain's hover point",
+    "gain_floor": "alpha* is no smaller than the gain floor at the domain's equilibrium (hover "
+                  "for the quadrotor)",
 }
 
 

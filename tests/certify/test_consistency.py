@@ -37,6 +37,12 @@ def _problems(cert: dict, edit, check=C.consistency_problems) -> list[str]:
     return check(forged)
 
 
+def _edit(cert: dict, edit) -> dict:
+    forged = copy.deepcopy(cert)
+    edit(forged)
+    return forged
+
+
 def _has(problems: list[str], text: str) -> bool:
     return any(text in p for p in problems)
 
@@ -214,3 +220,16 @@ def test_file_digests_are_not_part_of_the_pure_checks(gain) -> None:
     forged = copy.deepcopy(gain[0])
     forged["content_sha256"] = "0" * 64
     assert C.consistency_problems(forged) == []
+
+
+def test_a_metric_grid_not_applicable_to_the_plant_is_not_a_shortfall(gain) -> None:
+    """A plant without a gridding chart has no metric grid to run: verify must not call the
+    certificate weak for it (the verdict's rule does the same), even with --no-grid."""
+    def chartless(c):
+        c.update(verdict="CERTIFIED_ON_SAMPLES", incomplete=[])
+        c["metric_grid"] = {"applicable": False, "reason": "the plant has no gridding chart"}
+        c["settings"]["grid"] = False
+
+    probs = C.strength_problems(_edit(gain[0], chartless))
+    assert not _has(probs, "metric-bound gridding")
+    assert _has(probs, "--points 600 is below the default")  # the other shortfalls remain

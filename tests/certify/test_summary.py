@@ -16,12 +16,12 @@ def test_summary_shows_the_gain_floor_or_why_there_is_none() -> None:
     cert["gain"]["floor"] = {"applicable": True, "alpha_floor": 1.2106, "min_alpha_floor": 0.9394,
                              "argmin_lambda": 1.583}
     text = format_summary(cert)
-    assert "1.211, 0.9394 (at lambda 1.583)" in _row(text, "gain floor at hover: lambda*, best")
+    assert "1.211, 0.9394 (at lambda 1.583)" in _row(text, "gain floor at equilibrium: lambda*, best")
     cert["gain"]["floor"] = {"applicable": False, "reason": "no hover in the domain"}
-    assert _row(format_summary(cert), "gain floor at hover: lambda*, best") == \
+    assert _row(format_summary(cert), "gain floor at equilibrium: lambda*, best") == \
         "n/a (no hover in the domain)"
     cert["gain"]["floor"] = None
-    assert _row(format_summary(cert), "gain floor at hover: lambda*, best") == "n/a"
+    assert _row(format_summary(cert), "gain floor at equilibrium: lambda*, best") == "n/a"
 
 
 def test_summary_never_rounds_an_incomplete_gridding_to_100_percent() -> None:

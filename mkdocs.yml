@@ -21,6 +21,7 @@ nav:
   - Home: index.md
   - Certificate: certificate.md
   - Design: design.md
+  - Adding a system: adding-a-system.md
   - Findings: findings.md
   - API reference:
       - rccm_verify: api/rccm_verify.md

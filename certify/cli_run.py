@@ -24,7 +24,7 @@ import torch
 from certify.run_config import CertifyConfig, field_problem
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, merge_overrides
-from rccm_verify.domain_protocol import check_domain_fits, domain_from_dict
+from rccm_verify.domain_protocol import domain_of_system
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "main"]
@@ -136,11 +136,9 @@ def _domain(path: str, system: Any) -> Any:
     `kind = "..."` for another system's domain type is refused naming both."""
     data = load_toml(path)  # its errors name the file
     try:
-        domain = domain_from_dict(data, system=system.name, where="")
-        check_domain_fits(domain, system)
+        return domain_of_system(data, system, where="")
     except ConfigError as exc:
         raise ConfigError(f"--domain {path}: {exc}") from None
-    return domain
 
 
 def default_out(checkpoint: str, now: datetime.datetime | None = None) -> Path:

@@ -32,8 +32,7 @@ from torch import Tensor, nn
 
 from rccm_verify.atomic import atomic_path
 from rccm_verify.config import dataclass_to_dict
-from rccm_verify.domain_protocol import Domain, check_domain_fits, domain_from_dict
-from rccm_verify.domain_protocol import domain_to_dict
+from rccm_verify.domain_protocol import Domain, domain_of_system, domain_to_dict
 from rccm_verify.errors import CheckpointError, UserError
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
 from rccm_verify.provenance import git_commit as _git_commit
@@ -248,11 +247,9 @@ def _domain(entry: Any, system: Any) -> Domain | None:
     if entry is None:
         return None
     try:
-        domain = domain_from_dict(entry, system=system.name, where="domain")
-        check_domain_fits(domain, system)
+        return domain_of_system(entry, system)
     except UserError as exc:
         raise CheckpointError(f"invalid domain: {exc}") from None
-    return domain
 
 
 def _networks(data: Mapping[str, Any], system: Any, m_up: float, dtype: torch.dtype,

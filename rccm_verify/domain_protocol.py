@@ -25,7 +25,7 @@ from rccm_verify.errors import ConfigError
 __all__ = [
     "Domain", "Samples", "register_domain", "registered_domain_kinds", "domain_type",
     "domain_type_of_kind", "domain_from_dict", "domain_to_dict", "strip_kind",
-    "check_domain_fits",
+    "check_domain_fits", "domain_of_system",
 ]
 
 
@@ -160,3 +160,11 @@ def check_domain_fits(domain: Any, system: Any) -> None:
     if got != want:
         raise ConfigError(f"the {domain.kind!r} domain samples (x, x*, u*, w) of widths {got}, "
                           f"but system {system.name!r} needs {want}")
+
+
+def domain_of_system(data: Any, system: Any, where: str = "domain") -> Any:
+    """`domain_from_dict(data, system=system.name)` that also fits `system`'s sizes
+    (`check_domain_fits`); `ConfigError` otherwise."""
+    domain = domain_from_dict(data, system=system.name, where=where)
+    check_domain_fits(domain, system)
+    return domain

@@ -2,10 +2,10 @@
 
 - points per second of steps 3-4: block assembly at sampled points plus the closed-form gain;
 - the cutting-plane SDP time at N = 10^5 points;
-- the segment search of the corrected metric (`certify.metric_segment`) at N = 10^5 points, from
+- the segment search of the corrected metric (`certify.gain.metric_segment`) at N = 10^5 points, from
   c* M to c* (M + 0.1 I) (its cost barely depends on the segment's end);
 - gridding cells per second (C1 over the state box, fixed short budget);
-- cells per second of the outside-the-domain test (`certify.grid_outside`) on random cells.
+- cells per second of the outside-the-domain test (`certify.gridding.outside`) on random cells.
 
 Usage: `python bench/certify_speed.py [CKPT] [--points N] [--threads T]`; the checkpoint defaults to
 the shipped `checkpoints/quadrotor_rccm.pt`. The last line is one JSON object
@@ -22,13 +22,13 @@ from pathlib import Path
 
 import torch
 
-from certify.evaluate import evaluate_points
-from certify.gain import closed_form_gain
-from certify.gain_problem import GainProblem
-from certify.grid_outside import OutsideTest
-from certify.gridding import box_from_domain, grid_c1
-from certify.metric_segment import segment_gain
-from certify.sdp import scaling_sdp
+from certify.sampling.evaluate import evaluate_points
+from certify.gain.closed_form import closed_form_gain
+from certify.gain.problem import GainProblem
+from certify.gridding.outside import OutsideTest
+from certify.gridding.run import box_from_domain, grid_c1
+from certify.gain.metric_segment import segment_gain
+from certify.gain.sdp import scaling_sdp
 from rccm_verify.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Benchmark: wall and CPU time of the hover gain floor (`certify.gain_floor.floor_summary`).
+"""Benchmark: wall and CPU time of the hover gain floor (`certify.gain.floor.floor_summary`).
 
 One call solves the floor SDP at the 25 rates of `default_rates()` plus the certificate's rate,
 as `certify run` does once per certificate. Repeats `--repeats` times on the default domain and
@@ -15,7 +15,7 @@ import json
 import statistics
 import time
 
-from certify.gain_floor import default_rates, floor_summary
+from certify.gain.floor import default_rates, floor_summary
 from rccm_verify.domain import default_domain
 from rccm_verify.quadrotor import Quadrotor
 

@@ -22,8 +22,8 @@ import time
 
 import torch
 
-from certify.geodesic import GeodesicSolver
-from certify.geodesic_types import GeodesicOptions
+from certify.tube.geodesic import GeodesicSolver
+from certify.tube.geodesic_types import GeodesicOptions
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.domain import default_domain
 from rccm_verify.networks import DualMetric, default_quadrotor_specs

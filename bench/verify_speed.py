@@ -1,6 +1,6 @@
 """Benchmark: wall and CPU time of `certify verify` on a shipped certificate.
 
-Runs `certify.verify.verify_certificate` on `--report` against `--checkpoint` with the default
+Runs `certify.verification.verify.verify_certificate` on `--report` against `--checkpoint` with the default
 `--sample 2000` recomputed points and `--fresh 1000` fresh points, and once with every point of
 the certificate recomputed (`--sample N`). Prints one JSON object on the last line:
 `{"default_s", "default_cpu_s", "full_s", "full_cpu_s", "n_points", "torch_threads"}`.
@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from certify.verify import verify_certificate
+from certify.verification.verify import verify_certificate
 
 __all__ = ["main"]
 

@@ -12,29 +12,29 @@ from typing import Any
 _PUBLIC = {
     "certify.pipeline": ("CertifyResult", "certify_checkpoint", "decide_verdict"),
     "certify.run_config": ("CertifyConfig",),
-    "certify.certificate": ("build_certificate", "write_certificate"),
+    "certify.report.certificate": ("build_certificate", "write_certificate"),
     "certify.status": ("Verdict", "CheckKind"),
-    "certify.gain_problem": ("GainProblem",),
-    "certify.gain": ("GainResult", "GainCheck", "GainStatus", "mu0", "alpha0",
+    "certify.gain.problem": ("GainProblem",),
+    "certify.gain.closed_form": ("GainResult", "GainCheck", "GainStatus", "mu0", "alpha0",
                      "closed_form_gain", "check_gain", "corrected_blocks", "fixed_metric_gain"),
-    "certify.sdp": ("SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"),
-    "certify.lambda_search": ("LambdaSearchResult", "lambda_search", "max_feasible_lambda"),
-    "certify.scenario": ("SCENARIO_ASSUMPTIONS",),
-    "certify.gridding": ("StateBox", "box_from_domain", "GridResult", "grid_c1",
+    "certify.gain.sdp": ("SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"),
+    "certify.gain.lambda_search": ("LambdaSearchResult", "lambda_search", "max_feasible_lambda"),
+    "certify.gain.scenario": ("SCENARIO_ASSUMPTIONS",),
+    "certify.gridding.run": ("StateBox", "box_from_domain", "GridResult", "grid_c1",
                          "grid_metric_upper"),
-    "certify.metric_bound": ("metric_saturation_bound",),
-    "certify.geodesic": ("geodesic_energy", "GeodesicSolver", "metric_to_casadi"),
-    "certify.geodesic_types": ("GeodesicResult", "GeodesicStatus", "GeodesicOptions"),
-    "certify.tube": ("TubeBound", "tube_bound", "beta_offset", "bound_curve",
+    "certify.gridding.metric_bound": ("metric_saturation_bound",),
+    "certify.tube.geodesic": ("geodesic_energy", "GeodesicSolver", "metric_to_casadi"),
+    "certify.tube.geodesic_types": ("GeodesicResult", "GeodesicStatus", "GeodesicOptions"),
+    "certify.tube.bound": ("TubeBound", "tube_bound", "beta_offset", "bound_curve",
                      "disturbance_bound"),
     "certify.simulate": ("run_case_study", "CaseStudyResult", "CaseSummary", "UDE_VARIANTS"),
     "certify.sim_reference": ("ReferenceUDE", "ReferenceSpiral"),
     "certify.reference_import": ("import_reference", "load_reference_file"),
-    "certify.report": ("render_report", "ReportPaths"),
-    "certify.points": ("evaluate_user_points",),
+    "certify.report.render": ("render_report", "ReportPaths"),
+    "certify.sampling.points": ("evaluate_user_points",),
 }
 _WHERE = {name: module for module, names in _PUBLIC.items() for name in names}
-_ALIASES = {"scenario_eps": ("certify.scenario", "eps")}
+_ALIASES = {"scenario_eps": ("certify.gain.scenario", "eps")}
 
 __all__ = sorted([*_WHERE, *_ALIASES])
 

@@ -4,7 +4,7 @@ Stages: sample fresh points from the domain; assemble every block in float64; ve
 `(u*, w)` box at a subset of states; the gain stage (lambda, closed form, SDP, corrected metric,
 trained values); metric bounds, C1, C2/C3 residuals at the points; the verdict; the scenario
 bound; gridding of C1 and of the metric upper bound over the state box; geodesic tubes.
-Nothing here writes files (see `certify.certificate`).
+Nothing here writes files (see `certify.report.certificate`).
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from certify.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
-from certify.metric_bound import metric_saturation_bound
-from certify.gain_floor import floor_summary
-from certify.gain_stage import GainStageResult, choose_lambda, run_gain_stage
+from certify.sampling.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
+from certify.gridding.metric_bound import metric_saturation_bound
+from certify.gain.floor import floor_summary
+from certify.gain.stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
-from certify.scenario import eps as scenario_eps
+from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
 from certify.verdict import StageEvidence, VerdictReport, decide
 from rccm_verify.checkpoint import Checkpoint
@@ -74,7 +74,7 @@ class CertifyResult:
     simulation: Any = None
     simulation_arrays: dict[str, Any] | None = None
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
-    gain_floor: dict[str, Any] | None = None  # certify.gain_floor.floor_summary at gain.lam
+    gain_floor: dict[str, Any] | None = None  # certify.gain.floor.floor_summary at gain.lam
     # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
     # this plant (`rccm_verify.plant_hooks`); such a stage is not applicable, not skipped
     not_applicable: dict[str, str] = field(default_factory=dict)
@@ -146,7 +146,7 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
     contraction block (points and vertices) and the metric bounds are claimed. `floor`: the
-    `certify.gain_floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
+    `certify.gain.floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
     domain's hover point, so it is a violation too. `metric_grid`: the metric-bound gridding,
     whose in-domain counterexamples refute the metric bounds. `config` (default settings when
     None) decides which checks ran below the default strength. `metric_grid_applicable=False`:
@@ -269,7 +269,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
 def _run_simulation(result: CertifyResult, ccm_path: str | None) -> None:
     from certify.simulate import run_case_study
 
-    from certify.tube import disturbance_bound
+    from certify.tube.bound import disturbance_bound
 
     beta = None if result.tube is None else result.tube["default"]["beta"]
     study = run_case_study(result.ckpt, ccm_path, alpha_star=result.gain.closed.alpha_star,
@@ -292,7 +292,7 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
     the metric grid runs only when the weight-only bound does not already prove the bound."""
     if not config.grid:
         return None, None, None
-    from certify.gridding import grid_c1, grid_metric_upper
+    from certify.gridding.run import grid_c1, grid_metric_upper
 
     t0 = time.perf_counter()
     c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, time_budget_s=config.grid_time_s,
@@ -313,8 +313,7 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
 def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> None:
     """Tube and simulation (each optional, each timed), only with a certified gain: a VIOLATED
     certificate has no gain to draw a tube with."""
-    from certify import tube_stage
-
+    from certify.tube import stage as tube_stage
     config, ckpt, timings = result.config, result.ckpt, result.timings
     reason = tube_stage.not_applicable_reason(ckpt.system)
     if reason is not None:  # no manifold/benchmark hook: tube and simulation are quadrotor-only

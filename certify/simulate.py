@@ -5,7 +5,7 @@ with the UDE re-planning the reference, `w* = [f_hat/m, 0]`), `geometric` (Lee e
 (neural CCM, when a CCM checkpoint is given or shipped). All share the initial state, the injected
 disturbance of the case study and the zero-order hold at `dt`. The tube: asymptotic radius
 `alpha* wbar`, `wbar` the certificate's disturbance bound (sup_t ||w(t)||_2 over the domain's w
-box, `certify.tube.disturbance_bound`; the injected signal's own `max_k ||w(t_k)||` and whether
+box, `certify.tube.bound.disturbance_bound`; the injected signal's own `max_k ||w(t_k)||` and whether
 it stays in the w box are recorded under `provenance.disturbance`), and with an energy offset
 `beta` the bound
 `sqrt(alpha*^2 wbar^2 + beta exp(-2 lambda t))`. Domain flags are those of the RCCM checkpoint's
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from certify.sim_reference import ReferenceSpiral, ReferenceUDE
-from certify.tube import disturbance_bound
+from certify.tube.bound import disturbance_bound
 from rccm_verify.atomic import write_text_atomic, write_with_atomic
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError

@@ -3,9 +3,9 @@ is "not applicable" for it, never a failure).
 
 - `equilibrium(domain) -> (x (n,), u_star (m,)) | None`: an equilibrium `f(x) + B(x) u* = 0`
   with zero tracking error and `w = 0` inside `domain` (None: the domain holds none), read by
-  the gain floor (`certify.gain_floor`).
+  the gain floor (`certify.gain.floor`).
 - `gridding_chart`: a class attribute, True when certify's gridding of C1 and of the metric
-  bound has a chart of the system's state box (`certify.grid_box`; today the quadrotor's
+  bound has a chart of the system's state box (`certify.gridding.box`; today the quadrotor's
   `(v, roll, pitch, yaw)` box).
 
 The functions here are the only readers of the hooks, so that every stage asks in one way.
@@ -20,7 +20,7 @@ from torch import Tensor
 __all__ = ["HasEquilibrium", "equilibrium", "has_equilibrium_hook", "has_gridding_chart",
            "NO_CHART_REASON", "NO_EQUILIBRIUM_REASON"]
 
-NO_CHART_REASON = "the system has no gridding chart (certify.grid_box charts the quadrotor only)"
+NO_CHART_REASON = "the system has no gridding chart (certify.gridding.box charts the quadrotor only)"
 NO_EQUILIBRIUM_REASON = "the system provides no equilibrium hook"
 
 

@@ -99,7 +99,7 @@ class Quadrotor(ControlAffineSystem):
 
     name = "quadrotor"
     n, q, m, p, l = 15, 9, 4, 6, 7  # noqa: E741
-    gridding_chart = True  # certify.grid_box charts its (v, roll, pitch, yaw) box
+    gridding_chart = True  # certify.gridding.box charts its (v, roll, pitch, yaw) box
     equilibrium_description = "hover with zero error, u* = (g, 0, 0, 0) and w = 0"
 
     def __init__(self, params: QuadrotorParams | None = None) -> None:

@@ -2,7 +2,7 @@
 
 The metric and C1 of the quadrotor depend on the state only through `v` and `R` (`R =
 so3.from_euler(rpy) = Rz(yaw) Ry(pitch) Rx(roll)`), so a box in `xi` is the set that gridding
-certifies (`certify.gridding`) and that training can sample C1 on (`synthesis`). Lengths in `xi`
+certifies (`certify.gridding.run`) and that training can sample C1 on (`synthesis`). Lengths in `xi`
 are measured in the norm `||d xi||_w = sqrt(|dv|^2 + 4 |d rpy|^2)` (`XI_WEIGHTS`), in which
 `||d vec R||_F <= 2 |d rpy|`. `box_from_domain` covers every state a `QuadrotorDomain` can
 produce; `box_states` turns box points into states.

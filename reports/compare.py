@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from certify.summary import percent
+from certify.report.summary import percent
 
 ROOT = Path(__file__).resolve().parent
 MODELS = (

@@ -3,8 +3,8 @@ the solvers: read from the source (every `import`, also inside functions), not f
 
 `rccm_verify` (the core) imports neither `synthesis` nor `certify`; `certify` never imports
 `synthesis` and `synthesis` never imports `certify`. Among the modules of the three packages
-the import graph has no cycle. cvxpy is imported only by `certify.sdp` and `certify.sdp_floor`,
-CasADi only by `certify.geodesic` (the README says so).
+the import graph has no cycle. cvxpy is imported only by `certify.gain.sdp` and `certify.gain.sdp_floor`,
+CasADi only by `certify.tube.geodesic` (the README says so).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rccm_verify", "synthesis", "certify")
-SOLVER_MODULES = {"cvxpy": {"certify.sdp", "certify.sdp_floor"}, "casadi": {"certify.geodesic"}}
+SOLVER_MODULES = {"cvxpy": {"certify.gain.sdp", "certify.gain.sdp_floor"}, "casadi": {"certify.tube.geodesic"}}
 
 
 def _module_name(path: Path) -> str:
@@ -54,7 +54,7 @@ def _graph() -> dict[str, set[str]]:
 
 def test_the_graph_is_read_from_the_tree():
     graph = _graph()
-    assert "certify.pipeline" in graph and "rccm_verify.lmi" in graph["certify.evaluate"]
+    assert "certify.pipeline" in graph and "rccm_verify.lmi" in graph["certify.sampling.evaluate"]
 
 
 @pytest.mark.parametrize("importer, forbidden", [

@@ -4,9 +4,9 @@
 `gain_certificate(dir)`: the shipped RCCM checkpoint on 600 points (no counterexample, but below
 the default strength: INCOMPLETE, with a `certified_gain`); `violated_certificate(dir)`: the small
 random checkpoint of `small_checkpoint` (Ccm fails everywhere: VIOLATED, no gain). Both are
-written by `certify.certificate.write_certificate`; each returns `(folder, checkpoint path)`.
+written by `certify.report.certificate.write_certificate`; each returns `(folder, checkpoint path)`.
 `reseal(folder, edit)` applies `edit(cert, arrays)` and writes both files again with fresh
-digests, as a forger who knows `certify.digest` would.
+digests, as a forger who knows `certify.report.digest` would.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import torch
 
-from certify.certificate import write_certificate
-from certify.digest import content_digest, file_digest
+from certify.report.certificate import write_certificate
+from certify.report.digest import content_digest, file_digest
 from certify.pipeline import certify_checkpoint
 from certify.run_config import CertifyConfig
 from rccm_verify.checkpoint import load_checkpoint

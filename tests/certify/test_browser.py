@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from certify.figures import FIGURE_SPECS
-from certify.report import render_report
+from certify.report.figures import FIGURE_SPECS
+from certify.report.render import render_report
 from tests.certify.report_fixtures import make_certificate, write_certificate
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from certify.cli import main
+from certify.cli.main import main
 from tests.certify.small_checkpoint import small_checkpoint
 
 

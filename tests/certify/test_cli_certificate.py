@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from certify.cli import main
-from certify.gain import check_gain
-from certify.gain_problem import GainProblem
+from certify.cli.main import main
+from certify.gain.closed_form import check_gain
+from certify.gain.problem import GainProblem
 from certify.simulate import run_case_study
-from certify.tube import disturbance_bound
+from certify.tube.bound import disturbance_bound
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.lmi import assemble
 from tests.certify.certificate_fixtures import read, reseal

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 import certify.pipeline
-from certify.cli import main
-from certify.cli_run import DEFAULT_OUT_ROOT, default_out
+from certify.cli.main import main
+from certify.cli.run import DEFAULT_OUT_ROOT, default_out
 from certify.run_config import CertifyConfig, field_problem
 from rccm_verify.errors import ConfigError, UserError
 from tests.certify.small_checkpoint import small_checkpoint

@@ -1,4 +1,4 @@
-"""The pure consistency checks of `certify.consistency` on real certificates: untouched ones have
+"""The pure consistency checks of `certify.verification.consistency` on real certificates: untouched ones have
 no problem, and each single edit that contradicts another recorded number is named."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from certify import consistency as C
-from certify.scenario import eps as scenario_eps
+from certify.verification import consistency as C
+from certify.gain.scenario import eps as scenario_eps
 from tests.certify.certificate_fixtures import gain_certificate, read, violated_certificate
 
 
@@ -216,7 +216,7 @@ def test_worst_points_are_the_largest_eigenvalues(gain) -> None:
 
 
 def test_file_digests_are_not_part_of_the_pure_checks(gain) -> None:
-    """The pure checks read the dict only: the digests are checked by certify.verify."""
+    """The pure checks read the dict only: the digests are checked by certify.verification.verify."""
     forged = copy.deepcopy(gain[0])
     forged["content_sha256"] = "0" * 64
     assert C.consistency_problems(forged) == []

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from certify.cli import main
+from certify.cli.main import main
 from certify.reference_import import import_reference, reference_domain
 from rccm_verify.checkpoint import checkpoint_from_dict, load_checkpoint
 from rccm_verify.domain import default_domain

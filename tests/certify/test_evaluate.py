@@ -13,8 +13,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from certify.evaluate import evaluate_points, evaluate_vertices, vertex_signs, vertex_worst
-from certify.gain import mu0
+from certify.sampling.evaluate import evaluate_points, evaluate_vertices, vertex_signs, vertex_worst
+from certify.gain.closed_form import mu0
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.lmi import assemble
 from tests.certify.small_checkpoint import small_checkpoint
@@ -104,9 +104,9 @@ def test_vertex_worst_equals_brute_force_over_vertices(ckpt):
 
 
 def test_vertex_mu0_equals_the_gain_module_mu0(ckpt):
-    """The fast per-vertex mu0 (M E_w shared per state) against certify.gain.mu0 vertex by
+    """The fast per-vertex mu0 (M E_w shared per state) against certify.gain.closed_form.mu0 vertex by
     vertex (same formula, independent code path); a negative rate makes Ccm < 0 everywhere."""
-    from certify.evaluate import _mu0_fast
+    from certify.sampling.evaluate import _mu0_fast
 
     s = _samples(ckpt, 2, seed=7)
     vd = evaluate_vertices(ckpt, s, torch.arange(2), -60.0, progress=False)

@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from certify.certificate import write_certificate
+from certify.report.certificate import write_certificate
 from certify.pipeline import certify_checkpoint
-from certify.report import render_report
+from certify.report.render import render_report
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
-from certify.tube_stage import not_applicable_reason
-from certify.verify import verify_certificate
+from certify.tube.stage import not_applicable_reason
+from certify.verification.verify import verify_certificate
 from rccm_verify.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from rccm_verify.domain_protocol import check_domain_fits, domain_type
 from rccm_verify.networks import Controller, DualMetric

@@ -9,8 +9,8 @@ import pytest
 import scipy.linalg
 import torch
 
-from certify.gain_problem import GainProblem
-from certify.gain import (
+from certify.gain.problem import GainProblem
+from certify.gain.closed_form import (
     GainStatus,
     alpha0,
     check_gain,
@@ -178,7 +178,7 @@ def test_check_gain_rejects_bad_scalars_and_missing_acal():
 
 
 def test_check_gain_chunking_is_invisible(monkeypatch):
-    import certify.gain as gain_module
+    import certify.gain.closed_form as gain_module
 
     pr = random_problem(15, n=23)
     r = closed_form_gain(_gp(pr))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from certify.gain_floor import (
+from certify.gain.floor import (
     FLOOR_RTOL,
     EquilibriumData,
     equilibrium_data,

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from certify.gain import closed_form_gain
-from certify.gain_problem import GainProblem
-from certify.lambda_search import shift_lambda
+from certify.gain.closed_form import closed_form_gain
+from certify.gain.problem import GainProblem
+from certify.gain.lambda_search import shift_lambda
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import random_problem
 

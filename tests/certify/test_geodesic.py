@@ -12,14 +12,14 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from certify.chebyshev import (
+from certify.tube.chebyshev import (
     cgl_nodes, clenshaw_curtis_weights, differentiation_matrix, interpolation_matrix,
 )
-from certify.geodesic import (
+from certify.tube.geodesic import (
     GeodesicSolver, geodesic_energy, metric_to_casadi, so3_exp_sx, so3_jr_sx, so3_log_sx,
     state_and_velocity,
 )
-from certify.geodesic_types import GeodesicOptions, GeodesicStatus
+from certify.tube.geodesic_types import GeodesicOptions, GeodesicStatus
 from rccm_verify.errors import InputError
 from rccm_verify.networks import DualMetric, MLPSpec
 from rccm_verify.quadrotor import Quadrotor, QuadrotorParams

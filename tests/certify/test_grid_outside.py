@@ -1,4 +1,4 @@
-"""Tests of certify.grid_outside: cells proved free of a domain's states.
+"""Tests of certify.gridding.outside: cells proved free of a domain's states.
 
 Independent references: the domain's own sampler (`QuadrotorDomain.sample`, states built as
 `R* R_e`) for soundness, closed-form geodesic distances of pure rotations about one axis for
@@ -12,8 +12,8 @@ import math
 import pytest
 import torch
 
-from certify.grid_outside import OutsideTest, euler_grid
-from certify.gridding import (  # the refinement's private steps, driven by a stand-in
+from certify.gridding.outside import OutsideTest, euler_grid
+from certify.gridding.run import (  # the refinement's private steps, driven by a stand-in
     CellStatus,
     _batch,
     _refine,

@@ -1,4 +1,4 @@
-"""Tests of certify.gridding: C1 / metric bounds over whole boxes, checked independently.
+"""Tests of certify.gridding.run: C1 / metric bounds over whole boxes, checked independently.
 
 Independent references: `rccm_verify.lmi.assemble` (autograd jvp) for C1, the metric module
 itself for W, sampled difference quotients and sampled deviations for the Lipschitz and cell
@@ -17,14 +17,14 @@ import threading
 import pytest
 import torch
 
-from certify import interval as iv
-from certify.grid_box import XI_WEIGHTS as _WEIGHTS
-from certify.grid_box import domain_witness as _domain_witness
-from certify.grid_conditions import Condition
-from certify.grid_conditions import _vertex_upper  # tested on a set with extra symbols
-from certify.grid_network import MetricNetwork as _Network  # tested for its tightness claims
-from certify.grid_network import lipschitz_parts as _lipschitz_parts
-from certify.gridding import (
+from certify.gridding import interval as iv
+from certify.gridding.box import XI_WEIGHTS as _WEIGHTS
+from certify.gridding.box import domain_witness as _domain_witness
+from certify.gridding.conditions import Condition
+from certify.gridding.conditions import _vertex_upper  # tested on a set with extra symbols
+from certify.gridding.network import MetricNetwork as _Network  # tested for its tightness claims
+from certify.gridding.network import lipschitz_parts as _lipschitz_parts
+from certify.gridding.run import (
     C1Condition,
     CellStatus,
     MetricCondition,
@@ -564,7 +564,7 @@ def test_small_networks_are_enclosed_with_lifted_remainders_and_that_is_tighter(
     """C1 and W lift the network's remainders when that adds <= LIFT_MAX_SYMBOLS symbols; on a
     small net that gives a smaller cell bound (both sound: covered by the sampled-maximum
     tests above, which run with it on); two 128-wide layers are enclosed as before."""
-    from certify.grid_conditions import LIFT_MAX_SYMBOLS
+    from certify.gridding.conditions import LIFT_MAX_SYMBOLS
 
     small = C1Condition(_random_metric(3, (16,)), Quadrotor(), LAM, WIDE_BOX)
     assert small.lift and MetricCondition(_random_metric(3, (16,)), 0.1, WIDE_BOX).lift

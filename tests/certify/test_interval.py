@@ -1,4 +1,4 @@
-"""Tests of certify.interval: every enclosure contains the values it encloses.
+"""Tests of certify.gridding.interval: every enclosure contains the values it encloses.
 
 Members are sampled inside each input set (random points and the extreme corners) and the
 operation is applied to them pointwise in float64; the enclosure must contain every result. A
@@ -18,8 +18,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from certify import interval as iv
-
+from certify.gridding import interval as iv
 DT = torch.float64
 
 
@@ -256,7 +255,7 @@ def test_lift_is_the_same_set_and_mixed_symbol_counts_combine_soundly() -> None:
 
 
 def test_lifted_network_encloses_outputs_and_is_tighter() -> None:
-    from certify.grid_network import MetricNetwork
+    from certify.gridding.network import MetricNetwork
     from rccm_verify.networks import DualMetric, MLPSpec
 
     torch.manual_seed(3)

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-import certify.lambda_search as ls
-from certify.gain_problem import GainProblem
-from certify.gain import closed_form_gain
-from certify.lambda_search import lambda_search, max_feasible_lambda, shift_lambda
+import certify.gain.lambda_search as ls
+from certify.gain.problem import GainProblem
+from certify.gain.closed_form import closed_form_gain
+from certify.gain.lambda_search import lambda_search, max_feasible_lambda, shift_lambda
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import random_problem
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from certify.cli import main as certify_main
-from certify.evaluate import evaluate_points, evaluate_vertices
-from certify.gain_stage import build_pool
+from certify.cli.main import main as certify_main
+from certify.sampling.evaluate import evaluate_points, evaluate_vertices
+from certify.gain.stage import build_pool
 from certify.run_config import CertifyConfig
-from certify.verify import verify_certificate
+from certify.verification.verify import verify_certificate
 from rccm_verify.checkpoint import load_checkpoint
 from synthesis.cli import main as train_main
 
@@ -126,12 +126,12 @@ def _violators(P: _Blocks, c: float, mu: float, alpha: float) -> np.ndarray:
 
 
 def test_alpha_star_matches_an_independent_sdp_over_every_pool_block(certified) -> None:
-    """alpha* (closed form `sqrt(U0 A0)`, `certify.gain`) against an SDP over (c, mu, alpha).
+    """alpha* (closed form `sqrt(U0 A0)`, `certify.gain.closed_form`) against an SDP over (c, mu, alpha).
 
     Independent of the closed form: no mu0, alpha0, Schur complement or generalized eigenvalue
     is computed here; the LMIs R1 <= 0 and R2 >= 0 are written from their definition (R2 in
     its Schur form with alpha I, not the pipeline's reduced block) and handed to cvxpy +
-    Clarabel, with its own scaling (not `certify.sdp`'s congruence) and its own active set. The
+    Clarabel, with its own scaling (not `certify.gain.sdp`'s congruence) and its own active set. The
     blocks are the pipeline's assembly at the certificate's rate, rebuilt from the checkpoint
     and the default seed: the random points and the worst vertex of each vertex state. One SDP
     is solved on a growing set of points until its solution satisfies every pool block

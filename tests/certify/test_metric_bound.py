@@ -7,7 +7,7 @@ import math
 
 import torch
 
-from certify.metric_bound import metric_saturation_bound
+from certify.gridding.metric_bound import metric_saturation_bound
 from rccm_verify.networks import DualMetric, MLPSpec
 
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from certify.gain import closed_form_gain, corrected_blocks, fixed_metric_gain
-from certify.gain_problem import GainProblem
-from certify.gain_pool import Pool
-from certify.metric_segment import segment_gain, segment_metric
-from certify.sdp import rich_sdp
+from certify.gain.closed_form import closed_form_gain, corrected_blocks, fixed_metric_gain
+from certify.gain.problem import GainProblem
+from certify.gain.pool import Pool
+from certify.gain.metric_segment import segment_gain, segment_metric
+from certify.gain.sdp import rich_sdp
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import Problem, brute_force_fixed_gain, random_problem
 
@@ -146,7 +146,7 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
     be) never makes the corrected family look worse than its member c* M."""
     import dataclasses
 
-    import certify.corrected_metric as cm
+    import certify.gain.corrected_metric as cm
 
     pr = _jordan(0.5)
     pool = _pool(pr)
@@ -175,7 +175,7 @@ def test_gain_stage_correction_never_reports_worse_than_the_scaled_metric(monkey
 def test_gain_stage_keeps_the_sdp_metric_when_the_segment_cannot_start(monkeypatch):
     """A segment that cannot start (c* M without a finite gain) must not abort the run: the
     SDP's own metric and its checked values are kept, with no segment position."""
-    import certify.corrected_metric as cm
+    import certify.gain.corrected_metric as cm
 
     pr = _jordan(0.5)
     cf = closed_form_gain(_gp(pr))

@@ -6,11 +6,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from certify.gridding import grid_c1
-from certify.report import render_documents
+from certify.gridding.run import grid_c1
+from certify.report.render import render_documents
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
-from certify.summary import format_summary
+from certify.report.summary import format_summary
 from certify.verdict import NO_CHART_WARNING, StageEvidence, decide
 from rccm_verify.box_domain import BoxDomain
 from rccm_verify.domain import Box

@@ -12,9 +12,9 @@ import math
 import pytest
 import torch
 
-from certify.certificate import build_certificate
-from certify.gain_problem import GainProblem
-from certify.gain import check_gain
+from certify.report.certificate import build_certificate
+from certify.gain.problem import GainProblem
+from certify.gain.closed_form import check_gain
 from certify.pipeline import certify_checkpoint
 from certify.reference_import import import_reference
 from certify.run_config import CertifyConfig
@@ -123,7 +123,7 @@ def test_config_rejects_bad_values():
 
 @pytest.mark.slow
 def test_corrected_metric_is_checked_at_points_and_every_vertex(reference_ckpt):
-    from certify.evaluate import ccm_at_lambda, vertex_signs
+    from certify.sampling.evaluate import ccm_at_lambda, vertex_signs
 
     cfg = CertifyConfig(**dict(FAST, points=400, metric_correction=True))
     res = certify_checkpoint(reference_ckpt, cfg)
@@ -172,9 +172,9 @@ def test_plain_ccm_is_judged_on_ccm_alone_and_never_given_a_gain(tmp_path):
 
 @pytest.mark.slow
 def test_design_lambda_keeps_its_margin_below_the_feasible_supremum(reference_ckpt):
-    from certify.evaluate import evaluate_points
-    from certify.gain_stage import build_pool, choose_lambda
-    from certify.lambda_search import max_feasible_lambda
+    from certify.sampling.evaluate import evaluate_points
+    from certify.gain.stage import build_pool, choose_lambda
+    from certify.gain.lambda_search import max_feasible_lambda
 
     s = reference_ckpt.domain.sample(400, torch.Generator().manual_seed(3), torch.float64)
     pd = evaluate_points(reference_ckpt, s, reference_ckpt.lam, progress=False)
@@ -192,7 +192,7 @@ def test_corrected_metric_is_information_only_and_never_the_certified_gain():
     the certificate's gain is always the closed form on c* M: no `alpha_certified` key."""
     from types import SimpleNamespace
 
-    from certify.certificate import _gain
+    from certify.report.certificate import _gain
 
     def fake(alpha_rich, vertex_ok, theta=1.0, verified=True):
         closed = SimpleNamespace(alpha_star=6.0, mu_star=6.0, c_star=1.0, all_ccm_ok=True,
@@ -248,13 +248,13 @@ def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):
 
 def test_certificate_records_the_commit_the_run_started_from(reference_ckpt, monkeypatch):
     # The tree can change during a 20-minute run; the certificate names the code that ran.
-    import certify.certificate
+    import certify.report.certificate
     import certify.pipeline
 
     monkeypatch.setattr(certify.pipeline, "git_commit", lambda: "commit-at-start")
     res = certify_checkpoint(reference_ckpt, CertifyConfig(**dict(FAST, points=200),
                                                            lambda_mode="fixed", lambda_value=0.05))
-    monkeypatch.setattr(certify.certificate, "git_commit", lambda: "commit-at-end")
+    monkeypatch.setattr(certify.report.certificate, "git_commit", lambda: "commit-at-end")
     assert build_certificate(res, "test")["git_commit"] == "commit-at-start"
 
 
@@ -296,7 +296,7 @@ def test_checkpoint_without_a_domain_needs_one_passed():
     with pytest.raises(InputError, match="--domain"):
         certify_checkpoint(bare, cfg)
     s = ckpt.domain.sample(4, torch.Generator().manual_seed(0), torch.float64)
-    from certify.evaluate import evaluate_vertices
+    from certify.sampling.evaluate import evaluate_vertices
 
     with pytest.raises(InputError, match="--domain"):
         evaluate_vertices(bare, s, torch.arange(2), 0.5, progress=False)

@@ -1,4 +1,4 @@
-"""`certify.points.read_points`: a state whose attitude block is not a rotation is refused with
+"""`certify.sampling.points.read_points`: a state whose attitude block is not a rotation is refused with
 what is wrong (a reflection, or how far R^T R is from I) and how to project it onto SO(3)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from certify.points import read_points
+from certify.sampling.points import read_points
 from rccm_verify.domain import default_domain
 from rccm_verify.errors import InputError
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from certify.cli import main
+from certify.cli.main import main
 from certify.reference_import import import_reference, infer_kind, load_reference_file
 from rccm_verify.checkpoint import load_checkpoint
 from rccm_verify.errors import CheckpointError

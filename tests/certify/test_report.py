@@ -20,10 +20,11 @@ import pytest
 from matplotlib.scale import SymmetricalLogTransform
 from PIL import Image
 
-from certify import cli_report, figures
-from certify.figures import (FIGURE_SPECS, MissingData, ReportFigure, classify_against_bound,
+from certify.cli import report as cli_report
+from certify.report import figures
+from certify.report.figures import (FIGURE_SPECS, MissingData, ReportFigure, classify_against_bound,
                              coverage_image, histogram_bins, make_figures)
-from certify.report import SECTIONS, fmt, render_documents, render_report
+from certify.report.render import SECTIONS, fmt, render_documents, render_report
 from rccm_verify.errors import InputError
 from tests.certify.report_fixtures import make_certificate, write_certificate
 

@@ -7,7 +7,7 @@ import math
 import pytest
 from scipy.stats import binom
 
-from certify.scenario import eps, log_binomial_tail
+from certify.gain.scenario import eps, log_binomial_tail
 from rccm_verify.errors import InputError
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from certify.schema import certificate_domain, sample_widths
+from certify.report.schema import certificate_domain, sample_widths
 from rccm_verify.box_domain import BoxDomain
 from rccm_verify.domain import QuadrotorDomain, default_domain
 from rccm_verify.errors import UserError

@@ -9,9 +9,9 @@ import warnings
 import numpy as np
 import pytest
 
-from certify.gain_problem import GainProblem
-from certify.gain import closed_form_gain
-from certify.sdp import BOUNDS_RTOL, SdpStatus, rich_sdp, scaling_sdp
+from certify.gain.problem import GainProblem
+from certify.gain.closed_form import closed_form_gain
+from certify.gain.sdp import BOUNDS_RTOL, SdpStatus, rich_sdp, scaling_sdp
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import Problem, brute_force_gain, full_r1_r2_ok, random_problem
 
@@ -219,7 +219,7 @@ def test_sdp_agrees_on_ill_conditioned_metric(seed):
 
 
 def test_solver_failure_mid_loop_keeps_the_last_metric_and_checks_it(monkeypatch):
-    import certify.sdp as sdp_module
+    import certify.gain.sdp as sdp_module
 
     pr = random_problem(3, n=80)
     cf = closed_form_gain(_gp(pr))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from certify.cli import main as cli_main
+from certify.cli.main import main as cli_main
 from certify.sim_figures import FIGURES
 from certify.simulate import CASES, ERROR_BOX, REFERENCE_X0, SHIPPED_CCM, initial_state, run_case_study
 from rccm_verify.errors import InputError

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from certify.summary import format_summary
+from certify.report.summary import format_summary
 from tests.certify.report_fixtures import make_certificate
 
 

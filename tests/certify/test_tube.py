@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 
-from certify import cli_tube
-from certify.geodesic import geodesic_energy
-from certify.tube import (
+from certify.cli import tube as cli_tube
+from certify.tube.geodesic import geodesic_energy
+from certify.tube.bound import (
     beta_offset, bound_curve, disturbance_bound, domain_predicate, tube_bound,
 )
 from rccm_verify.checkpoint import load_checkpoint, save_checkpoint
@@ -172,13 +172,13 @@ def test_tube_command_rejects_bad_states(checkpoint, x0, message):
 
 
 def test_tube_command_exit_code_2_with_one_line(checkpoint, tmp_path, capsys):
-    """Through the real dispatcher (`certify.cli`), once every command module exists."""
-    for name in ("cli_run", "cli_points", "cli_tube", "cli_simulate", "cli_import"):
+    """Through the real dispatcher (`certify.cli.main`), once every command module exists."""
+    for name in ("run", "points", "tube", "simulate", "import_reference"):
         try:
-            importlib.import_module(f"certify.{name}")
+            importlib.import_module(f"certify.cli.{name}")
         except ImportError:
-            pytest.skip(f"certify.{name} not there yet; the dispatcher cannot be built")
-    from certify.cli import main
+            pytest.skip(f"certify.cli.{name} not there yet; the dispatcher cannot be built")
+    from certify.cli.main import main
 
     rc = main(["tube", str(checkpoint), "--x0", "1,2,3", "--x0star", _csv(X0STAR)])
     err = capsys.readouterr().err

@@ -102,7 +102,7 @@ def test_a_skipped_or_weakened_check_is_incomplete_never_certified(config, words
 
 def test_the_issue_example_one_point_no_vertices_no_sdp_never_exits_0():
     config = CertifyConfig(points=1, vertices=False, sdp=False, grid=False, tube=False)
-    from certify.scenario import eps
+    from certify.gain.scenario import eps
 
     rep = _decide(_evidence(n_points=1, n_vertex_states=None, methods_agree=None), config,
                   eps=eps(1, 3, config.confidence, 1))
@@ -148,7 +148,7 @@ def test_zero_width_boxes_are_warned_and_a_point_domain_says_so():
 def test_false_metric_bound_on_the_shipped_model_is_violated_by_the_metric_grid():
     """m_low 0.1 -> 0.206 claims lambda_max(W) <= 4.854; the metric reaches ~4.88 in the domain
     (the 2000 points only reach ~4.85, so the points alone would pass)."""
-    from certify.certificate import build_certificate
+    from certify.report.certificate import build_certificate
     from certify.pipeline import certify_checkpoint
     from rccm_verify.checkpoint import load_checkpoint
 
@@ -169,7 +169,7 @@ def test_false_metric_bound_on_the_shipped_model_is_violated_by_the_metric_grid(
 
 @pytest.mark.slow
 def test_cli_run_with_one_point_and_checks_skipped_exits_3_and_says_why(tmp_path, capsys):
-    from certify.cli import main
+    from certify.cli.main import main
 
     out = tmp_path / "one"
     code = main(["run", str(ROOT / "checkpoints" / "quadrotor_rccm.pt"), "--points", "1",

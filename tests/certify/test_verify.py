@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from certify.cli import main
-from certify.verify import PER_POINT_ATOL, verify_certificate
+from certify.cli.main import main
+from certify.verification.verify import PER_POINT_ATOL, verify_certificate
 from tests.certify.certificate_fixtures import read, reseal
 
 
@@ -190,7 +190,7 @@ def test_fresh_points_are_not_checked_for_a_violated_certificate(capsys, violate
 
 
 def test_fresh_seed_differs_from_every_seed_of_the_run() -> None:
-    from certify.fresh_check import fresh_seed
+    from certify.verification.fresh import fresh_seed
 
     cert = {"seed": 20261212}
     assert fresh_seed(cert, 0) not in {20261212, 20261213, 20261214}

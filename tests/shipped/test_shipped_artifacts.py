@@ -83,9 +83,9 @@ def test_closed_form_equals_sdp_on_the_shipped_checkpoint():
 
 @pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_rccm_paper"])
 def test_shipped_gains_respect_the_hover_floor(name):
-    """No certificate can beat the floor at hover (certify.gain_floor), recomputed here from the
+    """No certificate can beat the floor at hover (certify.gain.floor), recomputed here from the
     report's own rate and domain: a shipped alpha* below it would be a certifier defect."""
-    from certify.gain_floor import floor_summary
+    from certify.gain.floor import floor_summary
     from rccm_verify.domain import QuadrotorDomain
     from rccm_verify.quadrotor import Quadrotor
 
@@ -145,7 +145,7 @@ def test_shipped_certificates_verify_against_their_checkpoints(name, ckpt):
     """Digests, checkpoint hash, consistency, a recomputation of 500 re-drawn points (plus
     every worst point) from the checkpoint, and every claim at 1000 fresh points, as
     `certify verify` does."""
-    from certify.verify import verify_certificate
+    from certify.verification.verify import verify_certificate
 
     res = verify_certificate(REPORTS / name, REPO_ROOT / ckpt, sample=500, progress=False)
     assert res.ok, (res.step, res.problem)
@@ -157,7 +157,7 @@ def test_editing_a_number_of_a_shipped_certificate_is_refused(tmp_path, capsys, 
     """Any edit shows: `certify report` refuses the folder and `certify verify` exits 1."""
     import shutil
 
-    from certify.cli import main
+    from certify.cli.main import main
 
     folder = Path(shutil.copytree(REPORTS / "quadrotor_rccm", tmp_path / "edited"))
     cert = json.loads((folder / "certificate.json").read_text(encoding="utf-8"))

@@ -1,0 +1,195 @@
+"""`python -m certify run CKPT [--out DIR] [--force] [--config FILE] [--points N] ...`: certify a
+checkpoint and write the report.
+
+Without `--out` the report goes to a new folder `certify-out/<checkpoint stem>-<UTC time>` under
+the current directory, so the shipped reports are never overwritten by accident; a folder that
+already holds a `certificate.json` is refused unless `--force`. The output folder is created and
+probed for writing before any computation. Errors name the flag (or the `--config` file and its
+TOML key) that set the bad value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from certify.run_config import CertifyConfig, field_problem
+from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, merge_overrides
+from rccm_verify.domain_protocol import domain_of_system
+from rccm_verify.errors import ConfigError, UserError
+
+__all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "main"]
+
+DESCRIPTION = (
+    "Certify a checkpoint: draw fresh samples from its domain, check every condition in float64 "
+    "(also at the vertices of the input and disturbance boxes), compute the tightest gain "
+    "(alpha, mu, c) for a rate lambda by closed form and by SDP, bound the scenario risk, grid "
+    "C1 and the metric bound over the state box, compute the tube, and write certificate.json, "
+    "certificate.md and certificate.html to the output folder."
+)
+DEFAULT_OUT_ROOT = Path("certify-out")
+_CERTIFICATE = "certificate.json"
+# CertifyConfig field -> the flag that sets it (errors name the flag the user typed).
+_FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-states",
+          "grid_time_s": "--grid-time", "metric_grid_time_s": "--metric-grid-time",
+          "max_scenario_eps": "--max-scenario-eps", "lambda_mode": "--lambda",
+          "lambda_value": "--lambda", "vertices": "--no-vertices", "sdp": "--no-sdp",
+          "grid": "--no-grid", "tube": "--no-tube", "progress": "--no-progress",
+          "simulate": "--simulate"}
+_D = CertifyConfig()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the `run` arguments: the checkpoint and the flags that override `CertifyConfig` keys."""
+    parser.add_argument("checkpoint", help="checkpoint (.pt) written by synthesis or the importer")
+    parser.add_argument("--out", metavar="DIR", help=f"output folder (default: a new folder "
+                        f"{DEFAULT_OUT_ROOT}/<checkpoint name>-<UTC time> in the current one)")
+    parser.add_argument("--force", action="store_true",
+                        help=f"overwrite a folder that already holds a {_CERTIFICATE}")
+    parser.add_argument("--config", metavar="FILE",
+                        help="TOML file with CertifyConfig keys (flags override it)")
+    parser.add_argument("--domain", metavar="FILE",
+                        help="TOML domain file (default: the checkpoint's domain)")
+    parser.add_argument("--points", type=int, metavar="N",
+                        help=f"number of fresh samples (default {_D.points})")
+    parser.add_argument("--seed", type=int, metavar="S", help=f"sampling seed (default {_D.seed})")
+    parser.add_argument("--lambda", dest="lam", metavar="auto|RATE",
+                        help=f"'auto' (search) or a fixed rate (default {_D.lambda_mode})")
+    parser.add_argument("--vertex-states", type=int, metavar="N",
+                        help=f"states with the vertex-exact check (default {_D.vertex_states})")
+    parser.add_argument("--no-vertices", action="store_true", help="skip the vertex check")
+    parser.add_argument("--no-sdp", action="store_true", help="skip the SDP cross-checks")
+    parser.add_argument("--no-grid", action="store_true", help="skip the C1/metric gridding")
+    parser.add_argument("--grid-time", type=float, metavar="SECONDS",
+                        help=f"C1 gridding budget (default {_D.grid_time_s:g})")
+    parser.add_argument("--metric-grid-time", type=float, metavar="SECONDS",
+                        help=f"metric-bound gridding budget (default {_D.metric_grid_time_s:g})")
+    parser.add_argument("--max-scenario-eps", type=float, metavar="EPS",
+                        help="largest scenario eps, in (0, 1), that still certifies; above it "
+                        f"the verdict is INCOMPLETE (default {_D.max_scenario_eps:g})")
+    parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
+    parser.add_argument("--simulate", action="store_true", help="add the four-case simulation")
+    parser.add_argument("--ccm", metavar="CKPT",
+                        help="CCM checkpoint for the simulation's CCM case")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    over: dict[str, Any] = {"points": args.points, "seed": args.seed,
+                            "vertex_states": args.vertex_states, "grid_time_s": args.grid_time,
+                            "metric_grid_time_s": args.metric_grid_time,
+                            "max_scenario_eps": args.max_scenario_eps}
+    if args.lam is not None:
+        if args.lam == "auto":
+            over["lambda_mode"] = "auto"
+        else:
+            try:
+                over["lambda_value"], over["lambda_mode"] = float(args.lam), "fixed"
+            except ValueError:
+                raise ConfigError(f"--lambda: expected 'auto' or a number, "
+                                  f"got {args.lam!r}") from None
+            if not over["lambda_value"] > 0:
+                raise ConfigError(f"--lambda: a fixed rate must be positive, got {args.lam}")
+    for flag, key in (("no_vertices", "vertices"), ("no_sdp", "sdp"), ("no_grid", "grid"),
+                      ("no_tube", "tube"), ("no_progress", "progress")):
+        if getattr(args, flag):
+            over[key] = False
+    if args.simulate:
+        over["simulate"] = True
+    return {k: v for k, v in over.items() if v is not None}
+
+
+def _strip_class(exc: ConfigError) -> str:
+    text = str(exc)
+    prefix = f"{CertifyConfig.__name__}: "
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
+def _config(args: argparse.Namespace) -> CertifyConfig:
+    """Defaults < `--config` file < flags; an error names the flag or file key that set it."""
+    over = _overrides(args)
+    for key, value in over.items():
+        problem = field_problem(key, value)
+        if problem is not None:
+            raise ConfigError(f"{_FLAGS[key]}: {problem}")
+    if args.config is None:
+        return load_dataclass(CertifyConfig, None, over)
+    data = load_toml(args.config)  # its errors name the file
+    try:  # the file's own keys, without those the flags replace
+        dataclass_from_dict(CertifyConfig, {k: v for k, v in data.items() if k not in over})
+        return dataclass_from_dict(CertifyConfig, merge_overrides(data, over))
+    except ConfigError as exc:
+        raise ConfigError(f"{args.config}: {_strip_class(exc)}") from None
+
+
+def _domain(path: str, system: Any) -> Any:
+    """The `--domain` TOML file as the domain type of `system` (the checkpoint's); a file with
+    `kind = "..."` for another system's domain type is refused naming both."""
+    data = load_toml(path)  # its errors name the file
+    try:
+        return domain_of_system(data, system, where="")
+    except ConfigError as exc:
+        raise ConfigError(f"--domain {path}: {exc}") from None
+
+
+def default_out(checkpoint: str, now: datetime.datetime | None = None) -> Path:
+    """`certify-out/<checkpoint stem>-<UTC time, e.g. 20260101T120000Z>`."""
+    now = now or datetime.datetime.now(datetime.timezone.utc)
+    return DEFAULT_OUT_ROOT / f"{Path(checkpoint).stem}-{now.strftime('%Y%m%dT%H%M%SZ')}"
+
+
+def _prepare_out(out: Path, force: bool) -> bool:
+    """Create `out` and probe it for writing; True if this call created it."""
+    if (out / _CERTIFICATE).exists() and not force:
+        raise UserError(f"--out {out}: the folder already holds a {_CERTIFICATE}; pass --force "
+                        "to overwrite it or choose another --out")
+    existed = out.is_dir()
+    probe = out / f".write-probe-{os.getpid()}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create or write the folder "
+                        f"({exc.strerror or exc})") from None
+    return not existed
+
+
+def main(args: argparse.Namespace) -> int:
+    """Certify `args.checkpoint`, write the certificate and its report, print the summary.
+
+    Returns the verdict's exit code (0 certified on samples, 1 violated, 3 incomplete)."""
+    from certify.report.certificate import write_certificate
+    from certify.pipeline import certify_checkpoint
+
+    config = _config(args)
+    ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
+    domain = _domain(args.domain, ckpt.system) if args.domain else None
+    out = Path(args.out) if args.out else default_out(args.checkpoint)
+    created = _prepare_out(out, args.force)
+    command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])
+    t0 = time.perf_counter()
+    try:
+        result = certify_checkpoint(ckpt, config, domain, ccm_path=args.ccm)
+    except BaseException:
+        if created and not any(out.iterdir()):
+            out.rmdir()  # leave no empty folder behind a failed or interrupted run
+        raise
+    cert = write_certificate(result, out, command)
+    from certify.report.render import render_report
+    from certify.report.summary import format_summary
+
+    render_report(out)
+    print(format_summary(cert))
+    print(f"report: {out / 'certificate.html'} (and certificate.md, certificate.json); "
+          f"{time.perf_counter() - t0:.0f} s")
+    return result.verdict.exit_code

@@ -1,0 +1,2 @@
+"""Geodesic energies (CasADi) and the tracking tube they bound.
+"""

@@ -1,0 +1,3 @@
+"""Reading a certificate back: schema, digests, internal consistency, recomputation and
+fresh points (`certify verify`).
+"""

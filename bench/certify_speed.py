@@ -29,7 +29,7 @@ from certify.gridding.outside import OutsideTest
 from certify.gridding.run import box_from_domain, grid_c1
 from certify.gain.metric_segment import segment_gain
 from certify.gain.sdp import scaling_sdp
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 

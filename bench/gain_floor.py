@@ -16,8 +16,8 @@ import statistics
 import time
 
 from certify.gain.floor import default_rates, floor_summary
-from rccm_verify.domain import default_domain
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.systems.quadrotor.domain import default_domain
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 __all__ = ["main"]
 

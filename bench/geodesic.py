@@ -24,8 +24,8 @@ import torch
 
 from certify.tube.geodesic import GeodesicSolver
 from certify.tube.geodesic_types import GeodesicOptions
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.domain import default_domain
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.networks import DualMetric, default_quadrotor_specs
 
 __all__ = ["main"]

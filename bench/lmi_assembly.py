@@ -23,10 +23,10 @@ from typing import Callable
 
 import torch
 
-from rccm_verify.lmi import RCCMBlocks, assemble, system_terms
+from rccm_verify.conditions.lmi import RCCMBlocks, assemble, system_terms
 from rccm_verify.networks import Controller, DualMetric, default_quadrotor_specs
-from rccm_verify.quadrotor import Quadrotor, state_from
-from rccm_verify.so3 import exp
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, state_from
+from rccm_verify.lie.so3 import exp
 
 __all__ = ["main"]
 

@@ -18,19 +18,19 @@ from pathlib import Path
 
 import torch
 
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.geometric import GeometricController
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.systems.quadrotor.geometric import GeometricController
 from rccm_verify.networks import Controller, default_quadrotor_specs
-from rccm_verify.planner import Spiral
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.simulation import (
+from rccm_verify.systems.quadrotor.planner import Spiral
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.systems.quadrotor.simulation import (
     NeuralController,
     PlannedReference,
     case_study_disturbance,
     perturb,
     simulate,
 )
-from rccm_verify.ude import UDE
+from rccm_verify.systems.quadrotor.ude import UDE
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from rccm_verify.system import make_system
+from rccm_verify.systems.base import make_system
 from synthesis.config import TrainConfig
 from synthesis.model import build_model
 from synthesis.train import TRAIN_DTYPE, batch_loss

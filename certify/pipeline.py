@@ -25,11 +25,11 @@ from certify.run_config import CertifyConfig
 from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
 from certify.verdict import StageEvidence, VerdictReport, decide
-from rccm_verify.checkpoint import Checkpoint
-from rccm_verify.domain import QuadrotorDomain, Samples
+from rccm_verify.io.checkpoint import Checkpoint
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain, Samples
 from rccm_verify.errors import InputError
-from rccm_verify.plant_hooks import NO_CHART_REASON, has_gridding_chart
-from rccm_verify.provenance import git_commit
+from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
+from rccm_verify.io.provenance import git_commit
 
 __all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
            "stage_evidence"]
@@ -76,7 +76,7 @@ class CertifyResult:
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     gain_floor: dict[str, Any] | None = None  # certify.gain.floor.floor_summary at gain.lam
     # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
-    # this plant (`rccm_verify.plant_hooks`); such a stage is not applicable, not skipped
+    # this plant (`rccm_verify.systems.hooks`); such a stage is not applicable, not skipped
     not_applicable: dict[str, str] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     git_commit: str | None = None  # of the code when the run started (the tree may change after)

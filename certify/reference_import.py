@@ -32,12 +32,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rccm_verify.checkpoint import save_checkpoint
-from rccm_verify.domain import Box, QuadrotorDomain
+from rccm_verify.io.checkpoint import save_checkpoint
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import CheckpointError
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
-from rccm_verify.provenance import sha256_file
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams
+from rccm_verify.io.provenance import sha256_file
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
 
 __all__ = [
     "load_reference_file",

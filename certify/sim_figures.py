@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from rccm_verify.atomic import atomic_path  # noqa: E402
+from rccm_verify.io.atomic import atomic_path  # noqa: E402
 
 __all__ = ["FIGURES", "write_figures"]
 

@@ -1,5 +1,5 @@
 """Emulation of the public reference implementation's RCCM + UDE run, for the cross-check on
-the spiral benchmark only (the case study's default: the principled `rccm_verify.ude.UDE` + `plan`).
+the spiral benchmark only (the case study's default: the principled `rccm_verify.systems.quadrotor.ude.UDE` + `plan`).
 
 Read off the reference's simulation loop and its closed-form spiral planner, three differences
 reproduce its published maxima of `||z - z*||` (0.9788 / 0.3342 / 0.1380 over all t / t >= 3 s /
@@ -21,7 +21,7 @@ t >= 7 s); with the plant ignoring omega_d (`rate_disturbance=False`) on the pub
    Both vanish without an estimate (so the other cases agree), but with the estimate's x component
    the reference `(x*, u*)` violate `R*' = R* hat(omega*)`; the wrong `u*` is what the controller
    tracks and what `z*` contains, which sets the maximum after 7 s (0.069 -> 0.138).
-Times and shapes as in `rccm_verify.simulation`: `x (B, 15)`, `u (B, 4)`, forces in newtons.
+Times and shapes as in `rccm_verify.systems.quadrotor.simulation`: `x (B, 15)`, `u (B, 4)`, forces in newtons.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
-from rccm_verify.planner import Reference, Spiral, plan
-from rccm_verify.ude import UDE
+from rccm_verify.systems.quadrotor.planner import Reference, Spiral, plan
+from rccm_verify.systems.quadrotor.ude import UDE
 
 __all__ = ["ReferenceUDE", "ReferenceSpiral"]
 

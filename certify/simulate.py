@@ -28,13 +28,13 @@ import torch
 
 from certify.sim_reference import ReferenceSpiral, ReferenceUDE
 from certify.tube.bound import disturbance_bound
-from rccm_verify.atomic import write_text_atomic, write_with_atomic
-from rccm_verify.checkpoint import Checkpoint, load_checkpoint
+from rccm_verify.io.atomic import write_text_atomic, write_with_atomic
+from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
-from rccm_verify.geometric import GeometricController
-from rccm_verify.planner import FlatTrajectory, Spiral
-from rccm_verify.provenance import git_commit, package_versions
-from rccm_verify.simulation import (
+from rccm_verify.systems.quadrotor.geometric import GeometricController
+from rccm_verify.systems.quadrotor.planner import FlatTrajectory, Spiral
+from rccm_verify.io.provenance import git_commit, package_versions
+from rccm_verify.systems.quadrotor.simulation import (
     NeuralController,
     PlannedReference,
     SimulationResult,
@@ -42,7 +42,7 @@ from rccm_verify.simulation import (
     perturb,
     simulate,
 )
-from rccm_verify.ude import UDE
+from rccm_verify.systems.quadrotor.ude import UDE
 
 __all__ = [
     "CASES",

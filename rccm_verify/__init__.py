@@ -1,12 +1,12 @@
 """rccm-verify core: Lie groups, control-affine systems, networks, RCCM condition assembly,
 checkpoints and simulation. No training loop, no solver, no report code lives here.
 
-`so3` is exported as a module (`rccm_verify.so3.exp`), since `exp`/`log` would be ambiguous at
+`so3` is exported as a module (`rccm_verify.lie.so3.exp`), since `exp`/`log` would be ambiguous at
 package level. Importing the package registers the built-in systems ("quadrotor", "linear").
 """
 
-from rccm_verify import so3
-from rccm_verify.checkpoint import (
+from rccm_verify.lie import so3
+from rccm_verify.io.checkpoint import (
     Checkpoint,
     checkpoint_from_dict,
     checkpoint_to_dict,
@@ -20,11 +20,11 @@ from rccm_verify.config import (
     load_toml,
     merge_overrides,
 )
-from rccm_verify.domain import Box, QuadrotorDomain, Samples, default_domain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain, Samples, default_domain
 from rccm_verify.errors import CheckpointError, ConfigError, InputError, UserError
-from rccm_verify.geometric import GeometricController, GeometricGains, geometric_control
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.lmi import (
+from rccm_verify.systems.quadrotor.geometric import GeometricController, GeometricGains, geometric_control
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.conditions.lmi import (
     RCCMBlocks,
     SystemTerms,
     assemble,
@@ -33,7 +33,7 @@ from rccm_verify.lmi import (
     system_terms,
 )
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, default_quadrotor_specs
-from rccm_verify.planner import (
+from rccm_verify.systems.quadrotor.planner import (
     Circle,
     FlatOutput,
     Hover,
@@ -42,8 +42,8 @@ from rccm_verify.planner import (
     make_trajectory,
     plan,
 )
-from rccm_verify.quadrotor import POS, ROT, VEL, Quadrotor, QuadrotorParams, split_state, state_from
-from rccm_verify.simulation import (
+from rccm_verify.systems.quadrotor.dynamics import POS, ROT, VEL, Quadrotor, QuadrotorParams, split_state, state_from
+from rccm_verify.systems.quadrotor.simulation import (
     NeuralController,
     PlannedReference,
     SampledEstimator,
@@ -51,9 +51,9 @@ from rccm_verify.simulation import (
     case_study_disturbance,
     simulate,
 )
-from rccm_verify.state_box import StateBox, box_from_domain, box_states, sample_box_states
-from rccm_verify.ude import UDE
-from rccm_verify.system import (
+from rccm_verify.systems.quadrotor.state_box import StateBox, box_from_domain, box_states, sample_box_states
+from rccm_verify.systems.quadrotor.ude import UDE
+from rccm_verify.systems.base import (
     ControlAffineSystem,
     FieldTerms,
     make_system,

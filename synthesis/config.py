@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
 
 from rccm_verify.config import dataclass_from_dict, dataclass_to_dict, load_toml, merge_overrides
-from rccm_verify.domain import default_domain
-from rccm_verify.domain_protocol import domain_from_dict, domain_type
+from rccm_verify.systems.quadrotor.domain import default_domain
+from rccm_verify.systems.domain import domain_from_dict, domain_type
 from rccm_verify.errors import ConfigError
-from rccm_verify.system import make_system
+from rccm_verify.systems.base import make_system
 
 __all__ = [
     "SystemConfig", "NetConfig", "ModelConfig", "RCCMConfig", "LossConfig", "DataConfig",
@@ -98,7 +98,7 @@ class LossConfig:
     weight of the extra RCCM term `L_PD(-Ccm)` (`ccm_weight`, 0: none), weight of the equality
     terms `||C2||_F, ||C3||_F` (`equality_weight`; the certificate never uses C2, C3), weight of
     `L_PD(-C1)` at states drawn from the gridding box of the domain (`c1_box_weight`, 0: none;
-    `rccm_verify.state_box.box_from_domain`, a superset of the domain's states, which is where
+    `rccm_verify.systems.quadrotor.state_box.box_from_domain`, a superset of the domain's states, which is where
     certify grids C1), and of `L_PD(-C1)` at the training points (`c1_weight`, default 1; 0
     drops C1 from training altogether, an experiment only: certify grids C1 regardless)."""
 

@@ -20,8 +20,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from rccm_verify.domain_protocol import Domain, Samples
-from rccm_verify.lmi import assemble
+from rccm_verify.systems.domain import Domain, Samples
+from rccm_verify.conditions.lmi import assemble
 
 __all__ = ["snap_to_vertices", "violation_score", "mine_hard"]
 

@@ -9,7 +9,7 @@
   `ReLU(margin - v^T A v)`. It is blind to violations that live in a thin cone of directions.
 
 Matrices are batched `(B, d, d)`, per-sample losses `(B,)`; `rccm_loss` / `ccm_loss` return batch
-means, each term separately, in a `LossTerms`. Block names follow `rccm_verify.lmi.RCCMBlocks`.
+means, each term separately, in a `LossTerms`. Block names follow `rccm_verify.conditions.lmi.RCCMBlocks`.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def rccm_loss(
     certificate does not use them). `ccm_weight > 0` adds `ccm_weight L_PD(-Ccm)`:
     `R1 <= -margin I` already implies `Ccm <= -margin I`, but while `mu` is too small for R1 the
     separate term keeps pushing the condition the certificate needs first.
-    `c1_box (B', q-m, q-m)`: C1 at other states (the gridding box, `rccm_verify.lmi.c1_block`),
+    `c1_box (B', q-m, q-m)`: C1 at other states (the gridding box, `rccm_verify.conditions.lmi.c1_block`),
     adding `c1_box_weight` times their mean `L_PD(-C1)`.
     """
     kw = {"num_dirs": num_dirs, "generator": generator}

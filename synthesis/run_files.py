@@ -2,7 +2,7 @@
 
     config.json    resolved TrainConfig (every value filled in)
     metrics.jsonl  one JSON object per finished epoch
-    NAME.pt        best-on-validation model (rccm_verify.checkpoint format), named after the
+    NAME.pt        best-on-validation model (rccm_verify.io.checkpoint format), named after the
                    run folder NAME so that its certificate is titled after the run; a folder
                    that already holds a `ckpt.pt` keeps that name, so `--resume` continues it
     last.pt        latest model, same format
@@ -21,10 +21,10 @@ from typing import Any
 
 import torch
 
-from rccm_verify.atomic import atomic_path, write_text_atomic
-from rccm_verify.checkpoint import save_checkpoint
+from rccm_verify.io.atomic import atomic_path, write_text_atomic
+from rccm_verify.io.checkpoint import save_checkpoint
 from rccm_verify.errors import CheckpointError
-from rccm_verify.safe_load import safe_torch_load
+from rccm_verify.io.safe_load import safe_torch_load
 from synthesis.config import TrainConfig
 from synthesis.model import RCCMModel
 
@@ -89,7 +89,7 @@ def write_metrics(path: Path, history: list[dict[str, Any]]) -> None:
 
 def save_model(path: Path, model: RCCMModel, system, cfg: TrainConfig,
                history: list[dict[str, Any]], provenance: dict[str, Any]) -> None:
-    """A `rccm_verify.checkpoint` file of the model (networks in their training dtype)."""
+    """A `rccm_verify.io.checkpoint` file of the model (networks in their training dtype)."""
     save_checkpoint(
         path, system=system, metric=model.metric, controller=model.controller,
         scalars={"alpha": float(model.alpha.detach()), "mu": float(model.mu.detach()), "lam": cfg.rccm.lam,

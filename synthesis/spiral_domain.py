@@ -9,7 +9,7 @@ residual, not `w`, and it dips below zero while the estimate lags, so a domain f
 needs its range too (the estimate covers the force only; omega_d is passed on unchanged).
 `synthesis/configs/quadrotor_rccm_spiral.toml` records these numbers with margins.
 
-Independent of `rccm_verify.planner` on purpose (a cross-check, in numpy): `R*` is built by
+Independent of `rccm_verify.systems.quadrotor.planner` on purpose (a cross-check, in numpy): `R*` is built by
 flatness, `R* = [x_B, y_B, z_B]`, `z_B = a/|a|` with `a = p*'' - g_I - f_hat/m`,
 `y_B = z_B x x_C / |.|`, `x_C = (cos psi, sin psi, 0)`, `x_B = y_B x z_B`; thrust/m `= |a|`; the
 body rates are NOT taken from a closed form but from `omega = vee(R*^T dR*/dt)` with `dR*/dt` by

@@ -12,7 +12,7 @@ Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the trainin
 `(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points
 overwrite random training rows (the training set is then kept in `state.pt` for resuming).
 With `loss.c1_box_weight > 0`, every step also penalises C1 at `data.c1_box_batch` fresh states
-of the domain's gridding box (`rccm_verify.state_box`; seeded by epoch and step, so resuming
+of the domain's gridding box (`rccm_verify.systems.quadrotor.state_box`; seeded by epoch and step, so resuming
 redraws the same ones), and validation reports the fraction of `n_val // 8` fixed box states
 where C1 < 0 (`C1_box`, outside the per-point `all`).
 """
@@ -32,11 +32,11 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from rccm_verify.domain import Samples
+from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import ConfigError, UserError
-from rccm_verify.lmi import RCCMBlocks, assemble, c1_block
-from rccm_verify.state_box import box_from_domain, sample_box_states
-from rccm_verify.system import make_system
+from rccm_verify.conditions.lmi import RCCMBlocks, assemble, c1_block
+from rccm_verify.systems.quadrotor.state_box import box_from_domain, sample_box_states
+from rccm_verify.systems.base import make_system
 from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices
 from synthesis.losses import LossTerms, ccm_loss, rccm_loss

@@ -4,7 +4,7 @@ Conditions (no margin: these are the conditions themselves, not the training tar
 `Ccm < 0`, `R1 <= 0`, `R2 >= 0`, `C1 < 0`, `W <= (1/m_low) I` (`M >= m_low I`) and
 `W >= (1/m_up) I` (`M <= m_up I`). `W = Theta^T Theta + (1/m_up) I` meets the lower bound by
 construction, so it is checked with a rounding allowance relative to `||W||_2` (`_LOWER_REL_TOL`).
-Blocks follow `rccm_verify.lmi.RCCMBlocks`, matrices `(B, d, d)`.
+Blocks follow `rccm_verify.conditions.lmi.RCCMBlocks`, matrices `(B, d, d)`.
 """
 
 from __future__ import annotations

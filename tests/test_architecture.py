@@ -54,7 +54,7 @@ def _graph() -> dict[str, set[str]]:
 
 def test_the_graph_is_read_from_the_tree():
     graph = _graph()
-    assert "certify.pipeline" in graph and "rccm_verify.lmi" in graph["certify.sampling.evaluate"]
+    assert "certify.pipeline" in graph and "rccm_verify.conditions.lmi" in graph["certify.sampling.evaluate"]
 
 
 @pytest.mark.parametrize("importer, forbidden", [

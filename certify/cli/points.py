@@ -20,7 +20,7 @@ import torch
 from certify.sampling.points import evaluate_user_points, read_points, write_points
 from certify.report.schema import certificate_domain
 from certify.verification.verify import CertificateRejected, certificate_for_use
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import InputError
 
 __all__ = ["add_arguments", "main"]

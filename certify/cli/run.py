@@ -22,9 +22,9 @@ from typing import Any
 import torch
 
 from certify.run_config import CertifyConfig, field_problem
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, merge_overrides
-from rccm_verify.domain_protocol import domain_of_system
+from rccm_verify.systems.domain import domain_of_system
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "main"]

@@ -20,7 +20,7 @@ import numpy as np
 
 from certify.simulate import format_table, run_case_study, write_outputs
 from certify.verification.verify import CertificateRejected, certificate_for_use
-from rccm_verify.checkpoint import Checkpoint, load_checkpoint
+from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
 
 __all__ = ["add_arguments", "main", "parse_x0", "gain_from_certificate"]

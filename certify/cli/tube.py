@@ -24,10 +24,10 @@ import numpy as np
 from certify.tube.geodesic import geodesic_energy
 from certify.tube.bound import beta_offset, disturbance_bound, domain_predicate, tube_bound
 from certify.verification.verify import CertificateRejected, certificate_for_use
-from rccm_verify.atomic import write_text_atomic
-from rccm_verify.checkpoint import Checkpoint, load_checkpoint
+from rccm_verify.io.atomic import write_text_atomic
+from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
-from rccm_verify.provenance import package_versions
+from rccm_verify.io.provenance import package_versions
 
 __all__ = ["add_arguments", "main", "parse_state", "gain_from_certificate"]
 

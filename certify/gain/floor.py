@@ -28,11 +28,11 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from rccm_verify.domain import QuadrotorDomain
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain
 from rccm_verify.errors import InputError
-from rccm_verify.lmi import system_terms
-from rccm_verify.plant_hooks import NO_EQUILIBRIUM_REASON, equilibrium, has_equilibrium_hook
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.conditions.lmi import system_terms
+from rccm_verify.systems.hooks import NO_EQUILIBRIUM_REASON, equilibrium, has_equilibrium_hook
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 __all__ = ["FLOOR_RTOL", "EquilibriumData", "GainFloor", "equilibrium_data", "hover_point",
            "gain_floor", "floor_curve", "default_rates", "floor_summary"]
@@ -115,7 +115,7 @@ def floor_curve(data: EquilibriumData, rates: Sequence[float]) -> list[GainFloor
 def floor_summary(system: Any, domain: Any, lam: float | None,
                   alpha_certified: float | None) -> dict[str, Any]:
     """The `gain_floor` section of certificate.json (docs/certificate.md): applicable for a
-    system with an equilibrium hook (`rccm_verify.plant_hooks`) on a domain containing its
+    system with an equilibrium hook (`rccm_verify.systems.hooks`) on a domain containing its
     equilibrium. `consistent` is False if a certified gain lies below the floor at its rate
     (that would be a defect of the certifier)."""
     if not has_equilibrium_hook(system):

@@ -1,8 +1,8 @@
-"""The gridding box (`rccm_verify.state_box`, re-exported here) and its ties to a domain.
+"""The gridding box (`rccm_verify.systems.quadrotor.state_box`, re-exported here) and its ties to a domain.
 
 Cells live in `xi = (v (3), roll, pitch, yaw)` with `R = from_euler(rpy)` (the metric and C1 of
 the quadrotor depend on the state only through `v` and `R`, `certify.gridding.conditions`); the box,
-its `w`-norm and `box_from_domain` are core (`rccm_verify.state_box`, shared with training).
+its `w`-norm and `box_from_domain` are core (`rccm_verify.systems.quadrotor.state_box`, shared with training).
 `domain_witness` searches a reference state that puts a box point back inside the domain.
 """
 
@@ -16,7 +16,7 @@ from torch import Tensor
 
 from certify.gridding.interval import rotation_from_euler
 from rccm_verify.errors import InputError
-from rccm_verify.state_box import XI_NAMES, XI_WEIGHTS, StateBox, box_from_domain, error_angle_bound
+from rccm_verify.systems.quadrotor.state_box import XI_NAMES, XI_WEIGHTS, StateBox, box_from_domain, error_angle_bound
 
 __all__ = ["XI_NAMES", "XI_WEIGHTS", "StateBox", "error_angle_bound", "box_from_domain",
            "domain_witness", "finite_number"]

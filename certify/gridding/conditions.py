@@ -1,7 +1,7 @@
 """The matrix conditions that gridding certifies, and the rigorous bound over one cell.
 
 Coordinates. For the quadrotor `C1 = E_perp^T (-d_f W + S_f W + W S_f^T + 2 lam W) E_perp`
-(`rccm_verify.lmi`) depends on the state only through `v` and `R`: the metric reads `x[in]` with
+(`rccm_verify.conditions.lmi`) depends on the state only through `v` and `R`: the metric reads `x[in]` with
 `in` inside `v, vec(R)` (checked), `f = [v; g_I; 0]` so `d_f W = (dW/dv) g_I`, `R` does not move
 along `f` so `S_f = (d_f P_S^T + P_S^T df/dx) S` is constant (identity in its (p, v) block;
 checked numerically), and `E_perp = [[I3, 0], [0, R e1, R e2], [0, 0]]`. Cells live in
@@ -203,7 +203,7 @@ class C1Condition(Condition):
     strict = True
 
     def __init__(self, metric: Any, system: Any, lam: float, box: StateBox) -> None:
-        from rccm_verify.lmi import system_terms
+        from rccm_verify.conditions.lmi import system_terms
 
         self.net, self.threshold = MetricNetwork(metric), 0.0
         self.lam = finite_number(lam, "lambda")
@@ -255,7 +255,7 @@ class C1Condition(Condition):
         return self.matrix_vr(xi[..., 0:3], iv.rotation_from_euler(xi[..., 3:6]))
 
     def matrix_at_states(self, x: Tensor) -> Tensor:
-        """`C1 (B, 5, 5)` at quadrotor states `x (B, 15)` (to compare with `rccm_verify.lmi`)."""
+        """`C1 (B, 5, 5)` at quadrotor states `x (B, 15)` (to compare with `rccm_verify.conditions.lmi`)."""
         return self.matrix_vr(x[:, 3:6].to(_DT), x[:, 6:15].to(_DT).reshape(-1, 3, 3))
 
 

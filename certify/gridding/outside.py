@@ -31,8 +31,8 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import from_euler
-from rccm_verify.state_box import error_angle_bound
+from rccm_verify.lie.so3 import from_euler
+from rccm_verify.systems.quadrotor.state_box import error_angle_bound
 
 __all__ = ["OutsideTest", "euler_grid"]
 

@@ -44,7 +44,7 @@ from certify.gridding.cells import _leave_pending, _sigint_flag, _split, _take, 
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus, GridResult, StopReason
 from rccm_verify.errors import InputError
-from rccm_verify.plant_hooks import NO_CHART_REASON, has_gridding_chart
+from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
 
 __all__ = [
     "StateBox",

@@ -22,8 +22,8 @@ from certify.report.digest import DIGEST_KEY, content_digest, file_digest
 from certify.pipeline import CertifyResult
 from certify.report.schema import SCHEMA_VERSION
 from certify.tube.bound import disturbance_bound
-from rccm_verify.atomic import atomic_path, write_text_atomic
-from rccm_verify.provenance import git_commit, package_versions
+from rccm_verify.io.atomic import atomic_path, write_text_atomic
+from rccm_verify.io.provenance import git_commit, package_versions
 
 __all__ = ["SCHEMA_VERSION", "build_certificate", "certificate_arrays", "write_certificate",
            "to_jsonable", "certified_gain", "seal_certificate"]

@@ -5,7 +5,7 @@
 Renderers only format. Every number shown is read from the JSON (figures from the npz,
 `certify.report.figures`); the Python here only arranges values into rows, and the formatting rules
 (`fmt`, one place, precision per kind of number) are the only templates' filters. Everything is
-rendered in memory first, then written file by file with `rccm_verify.atomic`: a failure while
+rendered in memory first, then written file by file with `rccm_verify.io.atomic`: a failure while
 rendering writes nothing, a crash while writing leaves only complete files.
 """
 
@@ -25,7 +25,7 @@ from certify.report.figures import ReportFigure, make_figures
 from certify.report.schema import SCHEMA_VERSION
 from certify.status import CheckKind, Verdict
 from certify.report.summary import percent
-from rccm_verify.atomic import write_with_atomic
+from rccm_verify.io.atomic import write_with_atomic
 from rccm_verify.errors import InputError
 
 __all__ = ["ReportPaths", "render_report", "render_documents", "load_certificate", "build_context",

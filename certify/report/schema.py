@@ -9,7 +9,7 @@ from typing import Any
 
 import torch
 
-from rccm_verify.domain_protocol import domain_from_dict
+from rccm_verify.systems.domain import domain_from_dict
 
 __all__ = ["SCHEMA_VERSION", "certificate_domain", "sample_widths"]
 

@@ -1,6 +1,6 @@
 """Evaluate a checkpoint's RCCM blocks at many points in float64, chunk by chunk.
 
-`evaluate_points` assembles every block (rccm_verify.lmi) at N sampled points and keeps only what
+`evaluate_points` assembles every block (rccm_verify.conditions.lmi) at N sampled points and keeps only what
 the later stages need: the contraction block `Ccm`, `M`, `E_w`, `Ccal`, `Acal` (for the corrected
 metric family) and per-point scalars (eigenvalues of W, of C1, residuals of C2/C3).
 
@@ -23,10 +23,10 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from rccm_verify.checkpoint import Checkpoint
-from rccm_verify.domain import Samples
+from rccm_verify.io.checkpoint import Checkpoint
+from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import InputError
-from rccm_verify.lmi import assemble
+from rccm_verify.conditions.lmi import assemble
 
 __all__ = [
     "PointData",

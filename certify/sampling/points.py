@@ -19,12 +19,12 @@ import torch
 
 from certify.gain.closed_form import alpha0, check_gain, mu0
 from certify.gain.problem import GainProblem
-from rccm_verify.atomic import atomic_path
-from rccm_verify.checkpoint import Checkpoint
-from rccm_verify.domain import QuadrotorDomain
+from rccm_verify.io.atomic import atomic_path
+from rccm_verify.io.checkpoint import Checkpoint
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain
 from rccm_verify.errors import InputError
-from rccm_verify.lmi import assemble
-from rccm_verify.so3 import is_rotation, rotation_defect
+from rccm_verify.conditions.lmi import assemble
+from rccm_verify.lie.so3 import is_rotation, rotation_defect
 
 __all__ = ["ROTATION_TOL", "read_points", "evaluate_user_points", "write_points"]
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import is_rotation, rotation_defect
+from rccm_verify.lie.so3 import is_rotation, rotation_defect
 
 __all__ = [
     "GeodesicStatus",

@@ -16,8 +16,8 @@ import torch
 from certify.tube.geodesic import geodesic_energy
 from certify.simulate import REFERENCE_X0
 from certify.tube.bound import disturbance_bound, domain_predicate, tube_bound
-from rccm_verify.planner import Spiral, plan
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.systems.quadrotor.planner import Spiral, plan
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 __all__ = ["benchmark_pair", "run_tube_stage", "not_applicable_reason"]
 

@@ -20,7 +20,7 @@ from certify.gain.closed_form import check_gain, closed_form_gain
 from certify.gain.problem import GainProblem
 from certify.pipeline import METRIC_BOUND_RTOL
 from certify.report.schema import certificate_domain
-from rccm_verify.checkpoint import Checkpoint
+from rccm_verify.io.checkpoint import Checkpoint
 
 __all__ = ["FRESH_SEED_OFFSET", "fresh_seed", "fresh_point_problem"]
 

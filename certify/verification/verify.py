@@ -38,8 +38,8 @@ from certify.verification.fresh import fresh_point_problem
 from certify.gain.closed_form import check_gain, closed_form_gain
 from certify.gain.problem import GainProblem
 from certify.report.schema import certificate_domain
-from rccm_verify.checkpoint import Checkpoint, load_checkpoint
-from rccm_verify.domain import Samples
+from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
+from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import InputError
 
 __all__ = ["PER_POINT_ATOL", "PER_POINT_RTOL", "STATE_TOL", "CertificateFiles",

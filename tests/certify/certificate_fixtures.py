@@ -23,7 +23,7 @@ from certify.report.certificate import write_certificate
 from certify.report.digest import content_digest, file_digest
 from certify.pipeline import certify_checkpoint
 from certify.run_config import CertifyConfig
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from tests.certify.small_checkpoint import small_checkpoint
 
 __all__ = ["FAST", "SHIPPED_RCCM", "gain_certificate", "violated_certificate", "read", "reseal"]

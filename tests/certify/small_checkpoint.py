@@ -6,10 +6,10 @@ from pathlib import Path
 
 import torch
 
-from rccm_verify.checkpoint import save_checkpoint
-from rccm_verify.domain import default_domain
+from rccm_verify.io.checkpoint import save_checkpoint
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.networks import Controller, DualMetric, default_quadrotor_specs
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
 
 
 def small_checkpoint(path: str | Path, *, seed: int = 0, weight_scale: float = 0.3) -> Path:

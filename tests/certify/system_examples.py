@@ -14,8 +14,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import Box, default_domain
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import Box, default_domain
 from rccm_verify.networks import MLPSpec, QuadrotorSpecs, default_quadrotor_specs
 
 __all__ = ["SystemExample", "EXAMPLES", "generic_specs"]

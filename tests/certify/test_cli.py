@@ -27,7 +27,7 @@ def _one_line_error(capsys) -> str:
 
 
 def _points_file(path, ckpt_path, n=5, seed=0):
-    from rccm_verify.checkpoint import load_checkpoint
+    from rccm_verify.io.checkpoint import load_checkpoint
 
     ck = load_checkpoint(ckpt_path)
     s = ck.domain.sample(n, torch.Generator().manual_seed(seed), torch.float64)
@@ -91,7 +91,7 @@ def test_wrong_shapes_and_nan_points_exit_2(tmp_path, capsys, ckpt_path):
 
 
 def test_empty_domain_file_exits_2(tmp_path, capsys, ckpt_path):
-    from rccm_verify.domain import default_domain
+    from rccm_verify.systems.quadrotor.domain import default_domain
 
     boxes = default_domain().to_dict()
     boxes["err_vel"] = {"low": [0.5, -0.5, -0.5], "high": [-0.5, 0.5, 0.5]}

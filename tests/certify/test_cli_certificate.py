@@ -17,8 +17,8 @@ from certify.gain.closed_form import check_gain
 from certify.gain.problem import GainProblem
 from certify.simulate import run_case_study
 from certify.tube.bound import disturbance_bound
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.lmi import assemble
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.conditions.lmi import assemble
 from tests.certify.certificate_fixtures import read, reseal
 
 

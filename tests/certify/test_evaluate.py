@@ -1,6 +1,6 @@
 """Point and vertex evaluation of `certify run`.
 
-The vertex-exact check rests on two claims, each tested against direct assembly (rccm_verify.lmi
+The vertex-exact check rests on two claims, each tested against direct assembly (rccm_verify.conditions.lmi
 at the actual inputs, not the affine formula): (1) Ccm is affine in (u*, w), so the affine
 reconstruction from the centre and the 2(m+p) axis points reproduces Ccm at random inputs;
 (2) lambda_max(Ccm) and mu0 are convex in (u*, w), so no interior input does worse than the
@@ -15,8 +15,8 @@ import torch
 
 from certify.sampling.evaluate import evaluate_points, evaluate_vertices, vertex_signs, vertex_worst
 from certify.gain.closed_form import mu0
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.lmi import assemble
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.conditions.lmi import assemble
 from tests.certify.small_checkpoint import small_checkpoint
 
 

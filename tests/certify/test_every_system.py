@@ -23,11 +23,11 @@ from certify.run_config import CertifyConfig
 from certify.status import Verdict
 from certify.tube.stage import not_applicable_reason
 from certify.verification.verify import verify_certificate
-from rccm_verify.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from rccm_verify.domain_protocol import check_domain_fits, domain_type
+from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from rccm_verify.systems.domain import check_domain_fits, domain_type
 from rccm_verify.networks import Controller, DualMetric
-from rccm_verify.plant_hooks import has_gridding_chart
-from rccm_verify.system import SystemParamsError, make_system, registered_systems
+from rccm_verify.systems.hooks import has_gridding_chart
+from rccm_verify.systems.base import SystemParamsError, make_system, registered_systems
 from tests.certify.system_examples import EXAMPLES, generic_specs
 
 SYSTEMS = registered_systems()

@@ -16,10 +16,10 @@ from certify.gain.floor import (
     gain_floor,
     hover_point,
 )
-from rccm_verify.domain import Box, default_domain
+from rccm_verify.systems.quadrotor.domain import Box, default_domain
 from rccm_verify.errors import InputError
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 # Clarabel stops at a relative duality gap and feasibility of ~1e-8; on these well-scaled small
 # problems that moves the optimum by well under 1e-6 relative, so 1e-5 is a safe bound that

@@ -22,7 +22,7 @@ from certify.tube.geodesic import (
 from certify.tube.geodesic_types import GeodesicOptions, GeodesicStatus
 from rccm_verify.errors import InputError
 from rccm_verify.networks import DualMetric, MLPSpec
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
 
 # float64 tolerances. Closed forms: IPOPT starts at the exact optimum (or converges to tol 1e-8
 # on the gradient, so the energy error is O(tol^2)); 1e-8 leaves room for summation rounding of

@@ -21,9 +21,9 @@ from certify.gridding.run import (  # the refinement's private steps, driven by 
     box_from_domain,
     error_angle_bound,
 )
-from rccm_verify.domain import Box, QuadrotorDomain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import from_euler, to_euler
+from rccm_verify.lie.so3 import from_euler, to_euler
 
 DT = torch.float64
 

@@ -1,6 +1,6 @@
 """Tests of certify.gridding.run: C1 / metric bounds over whole boxes, checked independently.
 
-Independent references: `rccm_verify.lmi.assemble` (autograd jvp) for C1, the metric module
+Independent references: `rccm_verify.conditions.lmi.assemble` (autograd jvp) for C1, the metric module
 itself for W, sampled difference quotients and sampled deviations for the Lipschitz and cell
 bounds, an affine matrix whose largest eigenvalue over a cell is at a corner, and a hand-built
 metric whose C1 eigenvalues have a closed form.
@@ -35,12 +35,12 @@ from certify.gridding.run import (
     grid_c1,
     grid_metric_upper,
 )
-from rccm_verify.domain import Box, QuadrotorDomain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import InputError
-from rccm_verify.lmi import assemble
+from rccm_verify.conditions.lmi import assemble
 from rccm_verify.networks import DualMetric, MLPSpec
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.so3 import from_euler, to_euler
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.lie.so3 import from_euler, to_euler
 
 DT = torch.float64
 LAM = 0.5

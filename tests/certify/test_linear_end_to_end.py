@@ -20,7 +20,7 @@ from certify.sampling.evaluate import evaluate_points, evaluate_vertices
 from certify.gain.stage import build_pool
 from certify.run_config import CertifyConfig
 from certify.verification.verify import verify_certificate
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from synthesis.cli import main as train_main
 
 pytestmark = pytest.mark.slow  # about a minute on one core: training, certify run, the SDP

@@ -12,10 +12,10 @@ from certify.run_config import CertifyConfig
 from certify.status import Verdict
 from certify.report.summary import format_summary
 from certify.verdict import NO_CHART_WARNING, StageEvidence, decide
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import Box
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import Box
 from rccm_verify.errors import InputError
-from rccm_verify.linear_system import LinearSystem
+from rccm_verify.systems.linear import LinearSystem
 from rccm_verify.networks import DualMetric, MLPSpec
 from tests.certify.report_fixtures import make_certificate
 

@@ -19,7 +19,7 @@ from certify.pipeline import certify_checkpoint
 from certify.reference_import import import_reference
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import ConfigError
 
 FAST = dict(points=600, vertex_states=20, grid=False, tube=False, progress=False,
@@ -263,7 +263,7 @@ def test_domain_file_sets_the_vertex_box_not_the_checkpoints(tmp_path):
     must be centred on the given domain's box, and its U0 must follow that box."""
     import dataclasses
 
-    from rccm_verify.domain import Box
+    from rccm_verify.systems.quadrotor.domain import Box
     from tests.certify.small_checkpoint import small_checkpoint
 
     ckpt = load_checkpoint(small_checkpoint(tmp_path / "small.pt"), dtype=torch.float64)

@@ -12,7 +12,7 @@ import torch
 from certify.sampling.evaluate import evaluate_points, evaluate_vertices
 from certify.gain.stage import choose_lambda, run_gain_stage
 from certify.gridding.run import grid_c1, grid_metric_upper
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from tests.certify.small_checkpoint import small_checkpoint
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from certify.sampling.points import read_points
-from rccm_verify.domain import default_domain
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import InputError
 
 

@@ -18,9 +18,9 @@ import torch
 
 from certify.cli.main import main
 from certify.reference_import import import_reference, infer_kind, load_reference_file
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import CheckpointError
-from rccm_verify.lmi import assemble
+from rccm_verify.conditions.lmi import assemble
 
 RCCM = "rccm_model_best.pth.tar"
 CCM = "ccm_model_best.pth.tar"

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from certify.report.schema import certificate_domain, sample_widths
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import QuadrotorDomain, default_domain
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain, default_domain
 from rccm_verify.errors import UserError
 
 BOX = {"x_star": {"low": [-1.0, -1.0], "high": [1.0, 1.0]},

@@ -11,11 +11,11 @@ import torch
 
 from certify.sim_reference import ReferenceSpiral, ReferenceUDE
 from rccm_verify.errors import InputError
-from rccm_verify.geometric import GeometricController
-from rccm_verify.planner import Hover, Spiral, plan
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams
-from rccm_verify.simulation import ConstantDisturbance, PlannedReference, simulate
-from rccm_verify.so3 import exp, vee
+from rccm_verify.systems.quadrotor.geometric import GeometricController
+from rccm_verify.systems.quadrotor.planner import Hover, Spiral, plan
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
+from rccm_verify.systems.quadrotor.simulation import ConstantDisturbance, PlannedReference, simulate
+from rccm_verify.lie.so3 import exp, vee
 
 G = 9.81
 F_HAT = torch.tensor([0.48, 0.56, 0.24], dtype=torch.float64)  # f_hat/m ~ the case study's f_d/m

@@ -14,8 +14,8 @@ from certify.cli.main import main as cli_main
 from certify.sim_figures import FIGURES
 from certify.simulate import CASES, ERROR_BOX, REFERENCE_X0, SHIPPED_CCM, initial_state, run_case_study
 from rccm_verify.errors import InputError
-from rccm_verify.planner import Hover, Spiral, plan
-from rccm_verify.so3 import is_rotation, to_euler
+from rccm_verify.systems.quadrotor.planner import Hover, Spiral, plan
+from rccm_verify.lie.so3 import is_rotation, to_euler
 from tests.certify.small_checkpoint import small_checkpoint
 
 T_FINAL = 3.5  # long enough for a non-empty "after 3 s" window, short enough for a quick test

@@ -18,12 +18,12 @@ from certify.tube.geodesic import geodesic_energy
 from certify.tube.bound import (
     beta_offset, bound_curve, disturbance_bound, domain_predicate, tube_bound,
 )
-from rccm_verify.checkpoint import load_checkpoint, save_checkpoint
-from rccm_verify.domain import default_domain
+from rccm_verify.io.checkpoint import load_checkpoint, save_checkpoint
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import CheckpointError, InputError
 from rccm_verify.networks import Controller, DualMetric, default_quadrotor_specs
-from rccm_verify.so3 import from_euler
-from rccm_verify.system import make_system
+from rccm_verify.lie.so3 import from_euler
+from rccm_verify.systems.base import make_system
 
 SCALARS = {"alpha": 1.25, "mu": 1.2, "lam": 0.5, "m_low": 0.1, "m_up": 10.0}
 TOL_ROUND = 1e-12  # float64 evaluation of the same closed forms by another route

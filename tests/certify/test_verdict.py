@@ -17,7 +17,7 @@ import torch
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
 from certify.verdict import SCOPE_CCM, SCOPE_GAIN, StageEvidence, decide, domain_warnings
-from rccm_verify.domain import Box, default_domain
+from rccm_verify.systems.quadrotor.domain import Box, default_domain
 
 ROOT = Path(__file__).resolve().parents[2]
 FULL = CertifyConfig()  # default strength
@@ -150,7 +150,7 @@ def test_false_metric_bound_on_the_shipped_model_is_violated_by_the_metric_grid(
     (the 2000 points only reach ~4.85, so the points alone would pass)."""
     from certify.report.certificate import build_certificate
     from certify.pipeline import certify_checkpoint
-    from rccm_verify.checkpoint import load_checkpoint
+    from rccm_verify.io.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(ROOT / "checkpoints" / "quadrotor_rccm.pt", dtype=torch.float64)
     bad = dataclasses.replace(ckpt, m_low=0.206)

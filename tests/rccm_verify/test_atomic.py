@@ -7,7 +7,7 @@ import stat
 
 import pytest
 
-from rccm_verify.atomic import atomic_path, write_text_atomic
+from rccm_verify.io.atomic import atomic_path, write_text_atomic
 
 
 def test_success_replaces_target_with_usual_permissions(tmp_path):

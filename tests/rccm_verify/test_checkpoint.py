@@ -1,4 +1,4 @@
-"""Tests of rccm_verify.checkpoint: bit-exact round trip, atomic writes, safe loading and a
+"""Tests of rccm_verify.io.checkpoint: bit-exact round trip, atomic writes, safe loading and a
 one-line CheckpointError for every kind of bad file."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from rccm_verify.checkpoint import (
+from rccm_verify.io.checkpoint import (
     FORMAT,
     VERSION,
     checkpoint_from_dict,
@@ -22,10 +22,10 @@ from rccm_verify.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from rccm_verify.domain import default_domain
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import CheckpointError
 from rccm_verify.networks import Controller, DualMetric, default_quadrotor_specs
-from rccm_verify.system import make_system
+from rccm_verify.systems.base import make_system
 
 SCALARS = {"alpha": 1.25, "mu": 1.5, "lam": 0.5, "m_low": 0.1, "m_up": 10.0}
 

@@ -1,4 +1,4 @@
-"""Tests of rccm_verify.domain: box validation, uniform sampling, membership by inversion."""
+"""Tests of rccm_verify.systems.quadrotor.domain: box validation, uniform sampling, membership by inversion."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from rccm_verify.config import load_toml
-from rccm_verify.domain import Box, QuadrotorDomain, default_domain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain, default_domain
 from rccm_verify.errors import ConfigError, InputError
-from rccm_verify.so3 import from_euler
+from rccm_verify.lie.so3 import from_euler
 
 # Inversion via scipy (an independent Euler implementation) agrees with the sampled angles to
 # float64 round-off amplified by atan2 near the boxes' interiors: 1e-9 is far above that (~1e-15)

@@ -7,10 +7,10 @@ import math
 import pytest
 import torch
 
-import rccm_verify.system as system_registry
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import Box, QuadrotorDomain, default_domain
-from rccm_verify.domain_protocol import (
+import rccm_verify.systems.base as system_registry
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain, default_domain
+from rccm_verify.systems.domain import (
     Domain,
     check_domain_fits,
     domain_from_dict,
@@ -21,9 +21,9 @@ from rccm_verify.domain_protocol import (
     registered_domain_kinds,
 )
 from rccm_verify.errors import ConfigError
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.so3 import from_euler
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.lie.so3 import from_euler
 
 PROTOCOL_METHODS = ("sample", "contains", "input_boxes", "units", "to_dict", "from_dict")
 

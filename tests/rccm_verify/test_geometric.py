@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.geometric import GeometricController, GeometricGains, geometric_control, heading_from_attitude
-from rccm_verify.planner import Circle, Hover, Spiral, plan
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.simulation import PlannedReference, perturb, simulate
-from rccm_verify.so3 import from_euler
+from rccm_verify.systems.quadrotor.geometric import GeometricController, GeometricGains, geometric_control, heading_from_attitude
+from rccm_verify.systems.quadrotor.planner import Circle, Hover, Spiral, plan
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.systems.quadrotor.simulation import PlannedReference, perturb, simulate
+from rccm_verify.lie.so3 import from_euler
 
 G = 9.81
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from rccm_verify.errors import ConfigError
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.system import StateError, SystemParamsError, make_system
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.systems.base import StateError, SystemParamsError, make_system
 
 # Every identity below is a handful of float64 products of O(1) numbers: 1e-13 leaves ~100 ulp.
 TOL64 = 1e-13

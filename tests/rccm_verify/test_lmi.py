@@ -18,8 +18,8 @@ import pytest
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.lmi import (
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.conditions.lmi import (
     RCCMBlocks,
     _metric_directions,
     assemble,
@@ -28,9 +28,9 @@ from rccm_verify.lmi import (
     system_terms,
 )
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams, state_from
-from rccm_verify.so3 import exp, vee
-from rccm_verify.system_terms import _jvp_field_terms
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams, state_from
+from rccm_verify.lie.so3 import exp, vee
+from rccm_verify.conditions.terms import _jvp_field_terms
 
 LAM, ALPHA, MU = 0.7, 3.0, 1.5
 # Closed forms: O(1) data, a 4x4 inverse and a few products in float64; 1e-11 leaves ~1e4 ulp

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from rccm_verify.domain import default_domain
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.networks import (
     MLP,
@@ -16,7 +16,7 @@ from rccm_verify.networks import (
     default_quadrotor_specs,
     select_inputs,
 )
-from rccm_verify.system import make_system
+from rccm_verify.systems.base import make_system
 
 # numpy and torch evaluate the same float64 products and tanh; differences are summation-order
 # round-off of ~1e-15 relative to entries of size <= ~1e2 here; 1e-11 leaves wide margin.
@@ -233,7 +233,7 @@ def test_networks_work_with_forward_mode(quad, points) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Analytic derivatives (what rccm_verify.lmi uses) against torch.func forward/reverse mode
+# Analytic derivatives (what rccm_verify.conditions.lmi uses) against torch.func forward/reverse mode
 # --------------------------------------------------------------------------------------------
 # Same float64 products summed in another order: ~1e-15 relative on entries of size <= ~1e2.
 AD_TOL = 1e-12

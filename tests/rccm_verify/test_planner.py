@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.planner import Circle, Hover, Spiral, make_trajectory, plan
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.systems.quadrotor.planner import Circle, Hover, Spiral, make_trajectory, plan
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 # Central differences with step H have truncation error H^2/6 |f'''| (<= ~1e-8 here for
 # derivatives of size <= 30) and rounding error ~1e-16/H (1e-12): 1e-6 leaves a wide margin
@@ -56,7 +56,7 @@ CASES = {
 def test_reference_satisfies_the_dynamics(case: str) -> None:
     """d/dt x* (central difference) == f(x*) + B(x*) u* + B_w(x*) w* along the reference."""
     traj, f_hat, mass = CASES[case]
-    from rccm_verify.quadrotor import QuadrotorParams
+    from rccm_verify.systems.quadrotor.dynamics import QuadrotorParams
 
     system = Quadrotor(QuadrotorParams(mass=mass))
 

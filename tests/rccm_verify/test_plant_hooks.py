@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import torch
 
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import Box, default_domain
-from rccm_verify.linear_system import LinearSystem
-from rccm_verify.plant_hooks import equilibrium, has_equilibrium_hook, has_gridding_chart
-from rccm_verify.quadrotor import Quadrotor
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import Box, default_domain
+from rccm_verify.systems.linear import LinearSystem
+from rccm_verify.systems.hooks import equilibrium, has_equilibrium_hook, has_gridding_chart
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
 LIN = LinearSystem([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]])
 

@@ -14,9 +14,9 @@ import pytest
 import torch
 from torch.func import jacfwd, jvp, vmap
 
-from rccm_verify import so3
+from rccm_verify.lie import so3
 from rccm_verify.errors import ConfigError, UserError
-from rccm_verify.quadrotor import (
+from rccm_verify.systems.quadrotor.dynamics import (
     POS,
     ROT,
     VEL,
@@ -25,7 +25,7 @@ from rccm_verify.quadrotor import (
     split_state,
     state_from,
 )
-from rccm_verify.system import ControlAffineSystem, make_system
+from rccm_verify.systems.base import ControlAffineSystem, make_system
 
 # Products of O(1) entries in float64: a few eps = 2.2e-16 of rounding (e.g. sqrt(2)/sqrt(2)).
 EXACT64 = 1e-15

@@ -9,13 +9,13 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
-from rccm_verify.domain import Box, QuadrotorDomain
+from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import InputError
-from rccm_verify.geometric import GeometricController
+from rccm_verify.systems.quadrotor.geometric import GeometricController
 from rccm_verify.networks import Controller, default_quadrotor_specs
-from rccm_verify.planner import Hover, Spiral
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.simulation import (
+from rccm_verify.systems.quadrotor.planner import Hover, Spiral
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.systems.quadrotor.simulation import (
     ConstantDisturbance,
     NeuralController,
     PlannedReference,
@@ -24,8 +24,8 @@ from rccm_verify.simulation import (
     perturb,
     simulate,
 )
-from rccm_verify.so3 import exp, from_euler, hat, log
-from rccm_verify.ude import UDE
+from rccm_verify.lie.so3 import exp, from_euler, hat, log
+from rccm_verify.systems.quadrotor.ude import UDE
 
 
 def _field(t: float, e: torch.Tensor, R: torch.Tensor):

@@ -1,4 +1,4 @@
-"""Property tests of rccm_verify.so3 against scipy, finite differences and closed forms.
+"""Property tests of rccm_verify.lie.so3 against scipy, finite differences and closed forms.
 
 Samples: seeded random rotation vectors, near-identity (|phi| ~ 1e-7), across the series
 threshold (|phi| ~ 0.1), and near pi (pi - 1e-4 ... pi exactly). Every closeness check also
@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from scipy.linalg import polar
 from scipy.spatial.transform import Rotation
 
-from rccm_verify import so3
+from rccm_verify.lie import so3
 from rccm_verify.errors import UserError
 
 # float64 round-off of O(1) matrix products is a few eps = 2.2e-16; 1e-12 leaves headroom

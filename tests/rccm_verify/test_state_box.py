@@ -1,4 +1,4 @@
-"""Box points to quadrotor states (`rccm_verify.state_box`); the box-from-domain cover itself is
+"""Box points to quadrotor states (`rccm_verify.systems.quadrotor.state_box`); the box-from-domain cover itself is
 tested with the gridding (tests/certify/test_gridding.py)."""
 
 from __future__ import annotations
@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from rccm_verify.domain import default_domain
+from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import to_euler
-from rccm_verify.state_box import StateBox, box_from_domain, box_states, sample_box_states
+from rccm_verify.lie.so3 import to_euler
+from rccm_verify.systems.quadrotor.state_box import StateBox, box_from_domain, box_states, sample_box_states
 
 # Euler angles recovered by to_euler away from gimbal lock (|pitch| <= 0.66 here): atan2/asin
 # of float64 entries, a few ulp of pi.

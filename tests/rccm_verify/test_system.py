@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from rccm_verify import system as system_mod
+from rccm_verify.systems import base as system_mod
 from rccm_verify.errors import ConfigError, InputError
-from rccm_verify.quadrotor import Quadrotor
-from rccm_verify.system import (
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.systems.base import (
     ControlAffineSystem,
     StateError,
     SystemParamsError,
@@ -116,7 +116,7 @@ def test_default_xdot_is_the_control_affine_sum() -> None:
 
 def test_default_field_terms_defer_to_forward_mode() -> None:
     """No closed form by default: system_terms then uses the generic jvp path, bit for bit."""
-    from rccm_verify.system_terms import _jvp_field_terms, system_terms
+    from rccm_verify.conditions.terms import _jvp_field_terms, system_terms
 
     toy = PlaneToy()
     x = torch.cat((torch.randn(5, 2), torch.zeros(5, 1)), -1)

@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from rccm_verify.errors import InputError
-from rccm_verify.geometric import GeometricController
-from rccm_verify.planner import Hover
-from rccm_verify.quadrotor import Quadrotor, QuadrotorParams
-from rccm_verify.simulation import ConstantDisturbance, PlannedReference, simulate
-from rccm_verify.ude import UDE
+from rccm_verify.systems.quadrotor.geometric import GeometricController
+from rccm_verify.systems.quadrotor.planner import Hover
+from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
+from rccm_verify.systems.quadrotor.simulation import ConstantDisturbance, PlannedReference, simulate
+from rccm_verify.systems.quadrotor.ude import UDE
 
 MASS = 1.5
 W_CONST = (0.3, -0.2, 0.4, 0.0, 0.0, 0.0)  # f_d/m and no body-rate disturbance

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.provenance import sha256_file
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.io.provenance import sha256_file
 from tests.conftest import REFERENCE_FIXTURES, REPO_ROOT
 
 REPORTS = REPO_ROOT / "reports"
@@ -86,8 +86,8 @@ def test_shipped_gains_respect_the_hover_floor(name):
     """No certificate can beat the floor at hover (certify.gain.floor), recomputed here from the
     report's own rate and domain: a shipped alpha* below it would be a certifier defect."""
     from certify.gain.floor import floor_summary
-    from rccm_verify.domain import QuadrotorDomain
-    from rccm_verify.quadrotor import Quadrotor
+    from rccm_verify.systems.quadrotor.domain import QuadrotorDomain
+    from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 
     cert = _certificate(name)
     gain = cert["gain"]

@@ -8,9 +8,9 @@ import json
 import pytest
 import torch
 
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.domain import QuadrotorDomain
-from rccm_verify.provenance import sha256_file
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain
+from rccm_verify.io.provenance import sha256_file
 from tests.conftest import REPO_ROOT
 
 SHIPPED = ["quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_paper"]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from rccm_verify.box_domain import BoxDomain
-from rccm_verify.domain import QuadrotorDomain, default_domain
+from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.quadrotor.domain import QuadrotorDomain, default_domain
 from rccm_verify.errors import ConfigError
 from synthesis.cli import main
 from synthesis.config import TrainConfig

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from rccm_verify.domain import Samples
+from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import ConfigError
-from rccm_verify.lmi import assemble
-from rccm_verify.system import make_system
+from rccm_verify.conditions.lmi import assemble
+from rccm_verify.systems.base import make_system
 from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices, violation_score
 from synthesis.model import build_model

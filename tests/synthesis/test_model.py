@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from rccm_verify.system import make_system
+from rccm_verify.systems.base import make_system
 from synthesis.config import TrainConfig
 from synthesis.model import build_model, inverse_softplus, network_specs
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from rccm_verify.checkpoint import load_checkpoint
+from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import CheckpointError
 from synthesis.run_files import LEGACY_BEST, RunPaths, load_state
 from synthesis.train import train

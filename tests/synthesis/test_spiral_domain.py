@@ -57,7 +57,7 @@ def test_reference_satisfies_the_dynamics() -> None:
 
 
 def test_numerical_body_rates_match_the_planners_closed_form() -> None:
-    planner = pytest.importorskip("rccm_verify.planner")
+    planner = pytest.importorskip("rccm_verify.systems.quadrotor.planner")
     t = torch.from_numpy(T)
     plan = planner.plan(planner.Spiral()(t))
     ref = spiral_reference(T)

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from rccm_verify.checkpoint import load_checkpoint
-from rccm_verify.system import make_system
+from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.systems.base import make_system
 from synthesis.cli import main
 from synthesis.config import TrainConfig
 from synthesis.model import build_model
@@ -38,7 +38,7 @@ def test_stream_seeds_are_distinct_and_reproducible() -> None:
 
 def test_training_blocks_equal_the_full_jacobian_assembly() -> None:
     """batch_loss assembles with full_jacobian=False; the condition blocks must not change."""
-    from rccm_verify.lmi import assemble
+    from rccm_verify.conditions.lmi import assemble
     from synthesis.train import batch_loss
 
     cfg, system = _tiny(), make_system("quadrotor", {})
@@ -244,8 +244,8 @@ def test_c1_box_term_trains_c1_on_gridding_box_states(tmp_path: Path) -> None:
     """With `loss.c1_box_weight`, the step loss has a `C1_box` term (the hinge at box states,
     recomputed here from `c1_block` at the same seeded states), validation reports where C1 < 0
     on the box, and an interrupted run resumes to the same weights (states seeded per step)."""
-    from rccm_verify.lmi import c1_block
-    from rccm_verify.state_box import box_from_domain, sample_box_states
+    from rccm_verify.conditions.lmi import c1_block
+    from rccm_verify.systems.quadrotor.state_box import box_from_domain, sample_box_states
     from synthesis.losses import lpd_exact
     from synthesis.train import _BOX, _generator, batch_loss
 

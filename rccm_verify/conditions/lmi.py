@@ -29,7 +29,7 @@ from torch import Tensor
 from torch.func import jvp, vjp, vmap
 
 from rccm_verify.errors import InputError
-from rccm_verify.system_terms import SystemTerms, check_state_batch, system_terms
+from rccm_verify.conditions.terms import SystemTerms, check_state_batch, system_terms
 
 __all__ = [
     "RCCMBlocks", "SystemTerms", "system_terms", "assemble", "assemble_chunks", "c1_block"]

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import from_euler
+from rccm_verify.lie.so3 import from_euler
 
 __all__ = ["XI_NAMES", "XI_WEIGHTS", "StateBox", "error_angle_bound", "box_from_domain",
            "box_states", "sample_box_states"]

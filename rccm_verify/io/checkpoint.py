@@ -9,7 +9,7 @@ A checkpoint is one `torch.save`d dict of plain data and tensors, loadable with
     controller {k1: {spec, state_dict}, k2: {spec, state_dict}}
     scalars {alpha, mu, lam, m_low, m_up}, robust,
     domain (`{"kind", **domain.to_dict()}` or None; without kind: the system's registered
-    domain type, see `rccm_verify.domain_protocol`), config (resolved, plain), seed,
+    domain type, see `rccm_verify.systems.domain`), config (resolved, plain), seed,
     versions, git_commit, metrics_history [dict], provenance {}, extra {} (plain data/tensors)
 
 `save_checkpoint` writes atomically; `load_checkpoint` validates every entry and raises
@@ -30,14 +30,14 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from rccm_verify.atomic import atomic_path
+from rccm_verify.io.atomic import atomic_path
 from rccm_verify.config import dataclass_to_dict
-from rccm_verify.domain_protocol import Domain, domain_of_system, domain_to_dict
+from rccm_verify.systems.domain import Domain, domain_of_system, domain_to_dict
 from rccm_verify.errors import CheckpointError, UserError
 from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
-from rccm_verify.provenance import git_commit as _git_commit
-from rccm_verify.provenance import package_versions
-from rccm_verify.safe_load import safe_torch_load
+from rccm_verify.io.provenance import git_commit as _git_commit
+from rccm_verify.io.provenance import package_versions
+from rccm_verify.io.safe_load import safe_torch_load
 
 __all__ = [
     "FORMAT",
@@ -231,7 +231,7 @@ def _scalars(data: Mapping[str, Any]) -> dict[str, float]:
 
 
 def _system(data: Mapping[str, Any]) -> Any:
-    from rccm_verify.system import make_system
+    from rccm_verify.systems.base import make_system
 
     entry = _need(data, "system", Mapping)
     name = _need(entry, "name", str, "system")

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from rccm_verify.system import (
+from rccm_verify.systems.base import (
     ControlAffineSystem,
     StateError,
     SystemParamsError,
@@ -157,7 +157,7 @@ class LinearSystem(ControlAffineSystem):
 
     def equilibrium(self, domain: Any = None) -> tuple[Tensor, Tensor] | None:
         """The origin `x = 0 (n,)`, `u* = 0 (m,)` (an equilibrium of every linear system) with
-        zero error and `w = 0`; None if `domain` does not contain it (`rccm_verify.plant_hooks`).
+        zero error and `w = 0`; None if `domain` does not contain it (`rccm_verify.systems.hooks`).
         """
         x = torch.zeros(self.n, dtype=torch.float64)
         u = torch.zeros(self.m, dtype=torch.float64)

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
-from rccm_verify.so3 import attitude_error
+from rccm_verify.lie.so3 import attitude_error
 
 __all__ = ["GeometricGains", "heading_from_attitude", "geometric_control", "GeometricController"]
 

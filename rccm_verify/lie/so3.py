@@ -224,7 +224,7 @@ def rotation_defect(R: Tensor, tol: float = 1e-6) -> str:
     if ortho > tol:
         parts.append(f"|R^T R - I| = {ortho:.3g} > {tol:g}")
     return (", ".join(parts) + "; project it onto SO(3) first, e.g. with "
-            "rccm_verify.so3.project_to_rotation (the SVD M = U S V^T gives "
+            "rccm_verify.lie.so3.project_to_rotation (the SVD M = U S V^T gives "
             "U diag(1, 1, det(U V^T)) V^T)")
 
 

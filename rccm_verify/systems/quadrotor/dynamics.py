@@ -22,8 +22,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from rccm_verify.so3 import attitude_error, from_euler, hat, is_rotation, project_to_rotation
-from rccm_verify.system import (
+from rccm_verify.lie.so3 import attitude_error, from_euler, hat, is_rotation, project_to_rotation
+from rccm_verify.systems.base import (
     ControlAffineSystem,
     FieldTerms,
     StateError,
@@ -287,7 +287,7 @@ class Quadrotor(ControlAffineSystem):
         """Hover `x* = (p*, 0, Rz(yaw)) (15,)`, `u* = (g, 0, 0, 0) (4,)` with zero error and
         `w = 0`, placed in `domain` (`p*` at the centre of its reference position box, yaw the
         point of its yaw box nearest 0); None if the domain holds no such point or is not a
-        quadrotor domain. Without a domain: `p* = 0`, yaw 0 (`rccm_verify.plant_hooks`)."""
+        quadrotor domain. Without a domain: `p* = 0`, yaw 0 (`rccm_verify.systems.hooks`)."""
         f64 = torch.float64
         if domain is None:
             p, yaw = torch.zeros(3, dtype=f64), 0.0

@@ -6,7 +6,7 @@ a domain type); a class is known by its `kind`. Checkpoints store `{"kind": ...,
 (`domain_to_dict`) and restore it with `domain_from_dict`, which reads a table without `kind` as
 the system's registered type (checkpoints and TOML files written before kinds existed).
 
-This lives apart from `rccm_verify.system` (the system registry) so that the dynamics stay
+This lives apart from `rccm_verify.systems.base` (the system registry) so that the dynamics stay
 free of sampling code; like that registry, the shipped domain modules register themselves and
 are imported on first use.
 """
@@ -54,7 +54,7 @@ class Domain(Protocol):
         """`(B,) bool`: the rows lie in the domain, boxes widened by `tol`."""
 
     def input_boxes(self) -> tuple[Any, Any]:
-        """`(u* box, w box)`, each a `rccm_verify.domain.Box` (`low`/`high` tuples, `dim`): the
+        """`(u* box, w box)`, each a `rccm_verify.systems.quadrotor.domain.Box` (`low`/`high` tuples, `dim`): the
         box whose vertices the vertex-exact check visits."""
 
     def units(self) -> dict[str, str]:
@@ -70,7 +70,7 @@ class Domain(Protocol):
 
 # system name -> domain class (None: registered without a domain type); shipped ones lazily.
 _BY_SYSTEM: dict[str, type | None] = {}
-_BUILTIN_MODULES = {"quadrotor": "rccm_verify.domain", "linear": "rccm_verify.box_domain"}
+_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.domain", "linear": "rccm_verify.systems.box_domain"}
 
 
 def _load_builtins() -> None:
@@ -97,7 +97,7 @@ def registered_domain_kinds() -> tuple[str, ...]:
 def domain_type(system: str) -> type:
     """The domain class registered for system `system`; `ConfigError` for an unregistered
     system (listing the registered ones) or a system without a domain type."""
-    from rccm_verify.system import registered_systems
+    from rccm_verify.systems.base import registered_systems
 
     _load_builtins()
     if system not in registered_systems():

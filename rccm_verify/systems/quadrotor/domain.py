@@ -20,9 +20,9 @@ from typing import Any, ClassVar, Mapping
 import torch
 from torch import Tensor
 
-from rccm_verify.domain_protocol import Samples, register_domain, strip_kind
+from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
-from rccm_verify.so3 import from_euler, is_rotation, to_euler
+from rccm_verify.lie.so3 import from_euler, is_rotation, to_euler
 
 __all__ = ["Box", "QuadrotorDomain", "Samples", "default_domain"]
 

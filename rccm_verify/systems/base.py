@@ -121,7 +121,7 @@ class ControlAffineSystem(abc.ABC):
                     full_jacobian: bool = True) -> FieldTerms | None:
         """Optional analytic `FieldTerms` at `x (B, n)` (the `b_w` only when `robust`).
 
-        The default returns None: `rccm_verify.lmi.system_terms` then differentiates the fields
+        The default returns None: `rccm_verify.conditions.lmi.system_terms` then differentiates the fields
         and `S` by forward mode. Systems with closed forms override this (it is on the
         training path); an override must agree with that generic computation.
         """
@@ -178,7 +178,7 @@ Factory = Callable[[Mapping[str, Any]], ControlAffineSystem]
 _REGISTRY: dict[str, Factory] = {}
 # Systems shipped with the package register themselves on import; make_system imports them
 # on first use so that callers need not import the module first.
-_BUILTIN_MODULES = {"quadrotor": "rccm_verify.quadrotor"}
+_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.dynamics"}
 
 
 def register_system(name: str, factory: Factory) -> None:

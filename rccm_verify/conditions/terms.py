@@ -1,7 +1,7 @@
 """System-only terms of the RCCM conditions: the fields, their Jacobians and `S_v`, at states.
 
-Everything here is independent of the networks, so `rccm_verify.lmi.assemble` can take it once
-per set of points and reuse it. Conventions as in `rccm_verify.lmi`: batch first, `x (B, n)`,
+Everything here is independent of the networks, so `rccm_verify.conditions.lmi.assemble` can take it once
+per set of points and reuse it. Conventions as in `rccm_verify.conditions.lmi`: batch first, `x (B, n)`,
 intrinsic tangent coordinates through `S(x) (B, n, q)`; the fields are `v_0 = f`, `v_i = b_i`
 (columns of `B`) and, for the robust conditions, `v_{m+j} = b_wj` (columns of `B_w`). Closed
 forms come from `system.field_terms` where the system has them (the quadrotor), else from
@@ -17,7 +17,7 @@ from torch import Tensor
 from torch.func import jvp, vmap
 
 from rccm_verify.errors import InputError
-from rccm_verify.system import FieldTerms
+from rccm_verify.systems.base import FieldTerms
 
 __all__ = ["SystemTerms", "system_terms", "check_state_batch"]
 

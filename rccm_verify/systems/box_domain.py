@@ -12,8 +12,8 @@ from typing import Any, ClassVar, Mapping
 import torch
 from torch import Tensor
 
-from rccm_verify.domain import Box
-from rccm_verify.domain_protocol import Samples, register_domain, strip_kind
+from rccm_verify.systems.quadrotor.domain import Box
+from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
 
 __all__ = ["BoxDomain"]

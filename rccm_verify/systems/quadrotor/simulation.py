@@ -27,8 +27,8 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
-from rccm_verify.planner import FlatTrajectory, Reference, plan
-from rccm_verify.so3 import (
+from rccm_verify.systems.quadrotor.planner import FlatTrajectory, Reference, plan
+from rccm_verify.lie.so3 import (
     exp,
     from_euler,
     is_rotation,
@@ -37,7 +37,7 @@ from rccm_verify.so3 import (
     right_jacobian_inv,
     vee,
 )
-from rccm_verify.ude import UDE
+from rccm_verify.systems.quadrotor.ude import UDE
 
 __all__ = [
     "ControllerFn",

@@ -1,0 +1,2 @@
+"""Files: versioned checkpoints, atomic writes, the restricted loader and provenance.
+"""

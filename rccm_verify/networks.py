@@ -10,6 +10,9 @@ architectures load without code changes.
   `W >= (1/m_up) I` for every parameter value.
 - `Controller`: `u = K1(x, x*) tanh(K2(x, x*) eps(x, x*)) + u*` with `K1 (B, m, H)`,
   `K2 (B, H, q)`; `eps(x, x) = 0` gives `u(x, x, u*) = u*` exactly.
+
+The checks of specs and their fit live in `rccm_verify.network_validation`, the analytic
+derivatives through the hidden layers in `rccm_verify.layer_derivatives`.
 """
 
 from __future__ import annotations
@@ -22,7 +25,9 @@ import torch
 from torch import Tensor, nn
 from torch.func import jvp, vmap
 
-from rccm_verify.errors import ConfigError, InputError
+from rccm_verify.errors import InputError
+from rccm_verify.layer_derivatives import SLOPES, hidden_and_jvp, hidden_and_pullback
+from rccm_verify.network_validation import check_controller, check_metric, check_mlp_spec
 
 __all__ = [
     "ACTIVATIONS",
@@ -40,16 +45,6 @@ ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
     "relu": torch.relu,
     "softplus": nn.functional.softplus,
 }
-# Derivative of each activation from its input `a` and output `h` (forward-mode tangents).
-_SLOPES: dict[str, Callable[[Tensor, Tensor], Tensor]] = {
-    "tanh": lambda a, h: 1.0 - h * h,
-    "relu": lambda a, h: (a > 0).to(a.dtype),
-    "softplus": lambda a, h: torch.sigmoid(a),
-}
-
-
-def _positive_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value > 0
 
 
 @dataclass(frozen=True)
@@ -70,25 +65,7 @@ class MLPSpec:
     paired: bool = False
 
     def __post_init__(self) -> None:
-        idx = self.in_indices
-        if not isinstance(idx, tuple) or not idx:
-            raise ConfigError("in_indices: expected a non-empty list of state indices")
-        if any(not isinstance(i, int) or isinstance(i, bool) or i < 0 for i in idx):
-            raise ConfigError(f"in_indices: expected non-negative integers, got {list(idx)}")
-        if len(set(idx)) != len(idx):
-            raise ConfigError(f"in_indices: repeated index in {list(idx)}")
-        if not isinstance(self.hidden, tuple) or not all(_positive_int(h) for h in self.hidden):
-            raise ConfigError(f"hidden: expected positive layer widths, got {self.hidden!r}")
-        for name in ("out_rows", "out_cols"):
-            if not _positive_int(getattr(self, name)):
-                raise ConfigError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
-        for name in ("out_bias", "paired"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{name}: expected true or false, got {getattr(self, name)!r}")
-        if self.activation not in ACTIVATIONS:
-            raise ConfigError(
-                f"activation: unknown {self.activation!r} (allowed: {', '.join(ACTIVATIONS)})"
-            )
+        check_mlp_spec(self, ACTIVATIONS)
 
     @property
     def in_features(self) -> int:
@@ -146,6 +123,7 @@ class MLP(nn.Module):
             for i in range(last + 1)
         )
         self._act = ACTIVATIONS[spec.activation]
+        self._slope = SLOPES[spec.activation]
 
     def forward(self, z: Tensor) -> Tensor:
         """`(B, out_rows, out_cols)` at `z (B, in_features)`; `InputError` for another shape."""
@@ -165,32 +143,12 @@ class MLP(nn.Module):
         paired net differentiated in `x` only). With no hidden layer, `h = z` and `dh` is `dz`
         padded with zeros. Analytic forward mode: `da = dz W^T`, `dh = act'(a) da`.
         """
-        k = dz.shape[-1]
-        if not self.layers[:-1]:
-            return z, nn.functional.pad(dz, (0, z.shape[-1] - k))
-        h, dh = z, dz
-        for i, layer in enumerate(self.layers[:-1]):
-            a = layer(h)
-            weight = layer.weight[:, :k] if i == 0 else layer.weight
-            h = self._act(a)
-            dh = _SLOPES[self.spec.activation](a, h).unsqueeze(1) * (dh @ weight.T)
-        return h, dh
+        return hidden_and_jvp(self.layers[:-1], self._act, self._slope, z, dz)
 
     def hidden_and_pullback(self, z: Tensor) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
         """Last hidden activation `h (B, H)` and the map `g (B, r, H) -> g dh/dz (B, r, in)`
         (analytic reverse mode through the hidden layers; differentiable, no autograd.grad)."""
-        saved, h = [], z
-        for layer in self.layers[:-1]:
-            a = layer(h)
-            h = self._act(a)
-            saved.append((layer.weight, _SLOPES[self.spec.activation](a, h)))
-
-        def pullback(g: Tensor) -> Tensor:
-            for weight, slope in reversed(saved):
-                g = (g * slope.unsqueeze(1)) @ weight
-            return g
-
-        return h, pullback
+        return hidden_and_pullback(self.layers[:-1], self._act, self._slope, z)
 
     def forward_and_jvp(self, z: Tensor, dz: Tensor) -> tuple[Tensor, Tensor]:
         """`forward(z) (B, rows, cols)` and its tangents `(B, r, rows, cols)` along `dz (B, r, k)`
@@ -209,18 +167,7 @@ class DualMetric(nn.Module):
 
     def __init__(self, spec: MLPSpec, q: int, m_up: float) -> None:
         super().__init__()
-        if not _positive_int(q):
-            raise ConfigError(f"q: expected a positive integer, got {q!r}")
-        if (spec.out_rows, spec.out_cols) != (q, q):
-            raise ConfigError(
-                f"metric: Theta must be {q} x {q}, spec gives {spec.out_rows} x {spec.out_cols}"
-            )
-        if spec.paired:
-            raise ConfigError("metric: the metric network cannot be paired (it depends on x only)")
-        m_up = float(m_up)
-        if not (0.0 < m_up < float("inf")):
-            raise ConfigError(f"m_up: expected a positive finite number, got {m_up!r}")
-        self.spec, self.q, self.m_up = spec, q, m_up
+        self.spec, self.q, self.m_up = spec, q, check_metric(spec, q, m_up)
         self.theta = MLP(spec)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -257,18 +204,7 @@ class Controller(nn.Module):
 
     def __init__(self, spec_k1: MLPSpec, spec_k2: MLPSpec, system: _HasEps) -> None:
         super().__init__()
-        m, q, n = system.m, system.q, system.n
-        if spec_k1.out_rows != m:
-            raise ConfigError(f"controller: K1 must have m = {m} rows, spec gives {spec_k1.out_rows}")
-        if spec_k2.out_cols != q:
-            raise ConfigError(f"controller: K2 must have q = {q} columns, spec gives {spec_k2.out_cols}")
-        if spec_k1.out_cols != spec_k2.out_rows:
-            raise ConfigError(
-                f"controller: K1 columns ({spec_k1.out_cols}) must equal K2 rows ({spec_k2.out_rows})"
-            )
-        for name, spec in (("k1", spec_k1), ("k2", spec_k2)):
-            if max(spec.in_indices) >= n:
-                raise ConfigError(f"controller: {name} in_indices exceed the state dimension {n}")
+        check_controller(spec_k1, spec_k2, system.n, system.q, system.m)
         self.system = system
         self.k1 = MLP(spec_k1)
         self.k2 = MLP(spec_k2)

@@ -13,7 +13,9 @@ A checkpoint is one `torch.save`d dict of plain data and tensors, loadable with
     versions, git_commit, metrics_history [dict], provenance {}, extra {} (plain data/tensors)
 
 `save_checkpoint` writes atomically; `load_checkpoint` validates every entry and raises
-`CheckpointError` with one line naming the problem, never a traceback from inside torch.
+`CheckpointError` with one line naming the problem, never a traceback from inside torch. The
+network entries are written and read by `rccm_verify.io.checkpoint_networks`, plain data is
+copied and looked up by `rccm_verify.io.plain_data`.
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch import Tensor, nn
 
 from rccm_verify.io.atomic import atomic_path
 from rccm_verify.config import dataclass_to_dict
 from rccm_verify.systems.domain import Domain, domain_of_system, domain_to_dict
 from rccm_verify.errors import CheckpointError, UserError
-from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
+from rccm_verify.io.checkpoint_networks import networks_from_dict, networks_to_dict
+from rccm_verify.io.plain_data import need, plain_copy
+from rccm_verify.networks import Controller, DualMetric
 from rccm_verify.io.provenance import git_commit as _git_commit
 from rccm_verify.io.provenance import package_versions
 from rccm_verify.io.safe_load import safe_torch_load
@@ -82,32 +85,6 @@ class Checkpoint:
     path: Path | None
 
 
-def _plain(value: Any, where: str, *, tensors: bool = False) -> Any:
-    """Deep copy of plain data (dict with str keys, list, tuple, str, int, float, bool, None);
-    0-d tensors and numpy scalars become Python numbers; other tensors only if `tensors`."""
-    if value is None or isinstance(value, (str, bool, int, float)):
-        return value
-    if isinstance(value, Mapping):
-        bad = [k for k in value if not isinstance(k, str)]
-        if bad:
-            raise CheckpointError(f"{where}: keys must be strings, got {bad[0]!r}")
-        return {k: _plain(v, f"{where}.{k}", tensors=tensors) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v, f"{where}[{i}]", tensors=tensors) for i, v in enumerate(value)]
-    if isinstance(value, Tensor):
-        if tensors:
-            return value.detach().cpu().clone()
-        if value.numel() == 1 and value.ndim == 0:
-            return value.item()
-    if type(value).__module__ == "numpy" and hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
-        return value.item()
-    raise CheckpointError(f"{where}: cannot store a {type(value).__name__} (plain data only)")
-
-
-def _state(module: nn.Module) -> dict[str, Tensor]:
-    return {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
-
-
 def checkpoint_to_dict(
     *,
     system: Any,
@@ -140,21 +117,19 @@ def checkpoint_to_dict(
     data = {
         "format": FORMAT,
         "version": VERSION,
-        "system": {"name": system.name, "params": _plain(system.params_dict(), "system.params")},
-        "metric": {"spec": metric.spec.to_dict(), "q": metric.q, "m_up": metric.m_up,
-                   "state_dict": _state(metric.theta)},
-        "controller": {name: {"spec": net.spec.to_dict(), "state_dict": _state(net)}
-                       for name, net in (("k1", controller.k1), ("k2", controller.k2))},
-        "scalars": _plain(dict(scalars), "scalars"),
+        "system": {"name": system.name,
+                   "params": plain_copy(system.params_dict(), "system.params")},
+        **networks_to_dict(metric, controller),
+        "scalars": plain_copy(dict(scalars), "scalars"),
         "robust": robust,
-        "domain": None if domain is None else _plain(domain_to_dict(domain), "domain"),
-        "config": _plain(config, "config"),
+        "domain": None if domain is None else plain_copy(domain_to_dict(domain), "domain"),
+        "config": plain_copy(config, "config"),
         "seed": seed,
-        "versions": _plain(package_versions() if versions is None else versions, "versions"),
+        "versions": plain_copy(package_versions() if versions is None else versions, "versions"),
         "git_commit": _git_commit() if git_commit is None else git_commit,
-        "metrics_history": _plain(list(metrics_history), "metrics_history"),
-        "provenance": _plain(provenance or {}, "provenance"),
-        "extra": _plain(extra or {}, "extra", tensors=True),
+        "metrics_history": plain_copy(list(metrics_history), "metrics_history"),
+        "provenance": plain_copy(provenance or {}, "provenance"),
+        "extra": plain_copy(extra or {}, "extra", tensors=True),
     }
     checkpoint_from_dict(data, dtype=torch.float64, source="refusing to save")  # what load would refuse
     return data
@@ -168,60 +143,12 @@ def save_checkpoint(path: str | os.PathLike[str], **fields: Any) -> dict[str, An
     return data
 
 
-def _join(where: str, key: str) -> str:
-    return f"{where}.{key}" if where else key
-
-
-def _need(data: Any, key: str, kind: type | tuple[type, ...], where: str = "") -> Any:
-    """`data[key]` checked to be of `kind`; `where` is the dotted path of `data`."""
-    if not isinstance(data, Mapping):
-        raise CheckpointError(f"'{where}' must be a table, got {type(data).__name__}")
-    if key not in data:
-        raise CheckpointError(f"missing key '{_join(where, key)}'")
-    value = data[key]
-    numeric = kind in (int, float, (int, float))
-    if not isinstance(value, kind) or (numeric and isinstance(value, bool)):
-        names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-        raise CheckpointError(f"'{_join(where, key)}' must be {names}, got {type(value).__name__}")
-    return value
-
-
-def _build_mlp(entry: Any, where: str, dtype: torch.dtype) -> tuple[MLPSpec, dict[str, Tensor]]:
-    """Spec and validated state dict (cast to `dtype`) of one network entry at path `where`."""
-    spec_data = _need(entry, "spec", Mapping, where)
-    state = _need(entry, "state_dict", Mapping, where)
-    try:
-        spec = MLPSpec.from_dict(spec_data, where=f"{where}.spec")
-    except UserError as exc:
-        raise CheckpointError(f"invalid network spec: {exc}") from None
-    expected = MLP(spec).state_dict()
-    for key in state:
-        if key not in expected:
-            raise CheckpointError(f"{where}.state_dict: unexpected key '{key}' for its spec")
-    tensors = {}
-    for key, ref in expected.items():
-        label = f"{where}.state_dict.{key}"
-        if key not in state:
-            raise CheckpointError(f"{label}: missing")
-        value = state[key]
-        if not isinstance(value, Tensor) or not value.is_floating_point():
-            raise CheckpointError(f"{label}: expected a floating-point tensor")
-        if value.shape != ref.shape:
-            raise CheckpointError(
-                f"{label}: shape {tuple(value.shape)} does not match the spec's {tuple(ref.shape)}"
-            )
-        if not torch.isfinite(value).all():
-            raise CheckpointError(f"{label}: contains NaN or inf")
-        tensors[key] = value.to(dtype)
-    return spec, tensors
-
-
 def _scalars(data: Mapping[str, Any]) -> dict[str, float]:
-    scalars = _need(data, "scalars", Mapping)
+    scalars = need(data, "scalars", Mapping)
     unknown = [k for k in scalars if k not in SCALARS]
     if unknown:
         raise CheckpointError(f"unknown key 'scalars.{unknown[0]}'")
-    out = {k: float(_need(scalars, k, (int, float), "scalars")) for k in SCALARS}
+    out = {k: float(need(scalars, k, (int, float), "scalars")) for k in SCALARS}
     bad = [k for k, v in out.items() if not (math.isfinite(v) and v > 0)]
     if bad:
         raise CheckpointError(f"scalars.{bad[0]} must be positive and finite, got {out[bad[0]]}")
@@ -233,9 +160,9 @@ def _scalars(data: Mapping[str, Any]) -> dict[str, float]:
 def _system(data: Mapping[str, Any]) -> Any:
     from rccm_verify.systems.base import make_system
 
-    entry = _need(data, "system", Mapping)
-    name = _need(entry, "name", str, "system")
-    params = _need(entry, "params", Mapping, "system")
+    entry = need(data, "system", Mapping)
+    name = need(entry, "name", str, "system")
+    params = need(entry, "params", Mapping, "system")
     try:
         return make_system(name, dict(params))
     except (UserError, ValueError, KeyError, TypeError) as exc:
@@ -250,36 +177,6 @@ def _domain(entry: Any, system: Any) -> Domain | None:
         return domain_of_system(entry, system)
     except UserError as exc:
         raise CheckpointError(f"invalid domain: {exc}") from None
-
-
-def _networks(data: Mapping[str, Any], system: Any, m_up: float, dtype: torch.dtype,
-              trainable: bool) -> tuple[DualMetric, Controller]:
-    entry = _need(data, "metric", Mapping)
-    q = _need(entry, "q", int, "metric")
-    stored_m_up = float(_need(entry, "m_up", (int, float), "metric"))
-    if q != system.q or stored_m_up != m_up:
-        raise CheckpointError(f"metric: q = {q}, m_up = {stored_m_up} disagree with the system "
-                              f"(q = {system.q}) or the scalars (m_up = {m_up})")
-    ctrl = _need(data, "controller", Mapping)
-    spec_w, state_w = _build_mlp(entry, "metric", dtype)
-    spec_1, state_1 = _build_mlp(_need(ctrl, "k1", Mapping, "controller"), "controller.k1", dtype)
-    spec_2, state_2 = _build_mlp(_need(ctrl, "k2", Mapping, "controller"), "controller.k2", dtype)
-    try:
-        metric = DualMetric(spec_w, q, m_up)
-        controller = Controller(spec_1, spec_2, system)
-    except UserError as exc:
-        raise CheckpointError(f"networks do not fit the system: {exc}") from None
-    # Cast before copying the weights in: a module built in the default dtype (float32) would
-    # round float64-stored weights on `load_state_dict`, and the certificate would describe a
-    # network other than the stored one.
-    metric.to(dtype)
-    controller.to(dtype)
-    metric.theta.load_state_dict(state_w)
-    controller.k1.load_state_dict(state_1)
-    controller.k2.load_state_dict(state_2)
-    for module in (metric, controller):
-        module.eval().requires_grad_(trainable)
-    return metric, controller
 
 
 def _parse(data: Any, dtype: torch.dtype, trainable: bool) -> dict[str, Any]:
@@ -298,9 +195,9 @@ def _parse(data: Any, dtype: torch.dtype, trainable: bool) -> dict[str, Any]:
         raise CheckpointError(f"unknown key '{unknown[0]}'")
     system = _system(data)
     scalars = _scalars(data)
-    metric, controller = _networks(data, system, scalars["m_up"], dtype, trainable)
+    metric, controller = networks_from_dict(data, system, scalars["m_up"], dtype, trainable)
     domain = _domain(data.get("domain"), system)
-    history = _need(data, "metrics_history", list)
+    history = need(data, "metrics_history", list)
     if not all(isinstance(h, Mapping) for h in history):
         raise CheckpointError("metrics_history must be a list of tables")
     extra = data.get("extra") or {}
@@ -308,11 +205,11 @@ def _parse(data: Any, dtype: torch.dtype, trainable: bool) -> dict[str, Any]:
         raise CheckpointError(f"'extra' must be a table, got {type(extra).__name__}")
     return dict(
         system=system, metric=metric, controller=controller, **scalars,
-        robust=_need(data, "robust", bool), domain=domain,
-        config=dict(_need(data, "config", Mapping)), seed=_need(data, "seed", int),
-        versions=dict(_need(data, "versions", Mapping)),
-        git_commit=_need(data, "git_commit", str), metrics_history=list(history),
-        provenance=dict(_need(data, "provenance", Mapping)), extra=dict(extra),
+        robust=need(data, "robust", bool), domain=domain,
+        config=dict(need(data, "config", Mapping)), seed=need(data, "seed", int),
+        versions=dict(need(data, "versions", Mapping)),
+        git_commit=need(data, "git_commit", str), metrics_history=list(history),
+        provenance=dict(need(data, "provenance", Mapping)), extra=dict(extra),
     )
 
 

@@ -15,7 +15,8 @@ Per point: `[[Ccm', M' E_w], [E_w^T M', -mu I]] <= 0`, `[[2 lam M', Ccal^T], [Cc
 and `alpha >= mu`; each LMI is congruence-scaled (sign-preserving) so that its metric or
 contraction block is the identity, which keeps Clarabel accurate on ill-conditioned points.
 The problem is solved on an active set of at most a few hundred points; every
-point is then checked by eigenvalues (`check_gain`) and violators are added. The reported
+point is then checked by eigenvalues (`check_gain`) and violators are added (the active set and
+these checks: `certify.gain.sdp_active_set`, which also holds `BOUNDS_RTOL`). The reported
 `(mu, alpha)` are the tightest values for the returned metric over all points, recomputed by
 eigenvalues and checked, never taken from the solver's status.
 """
@@ -31,28 +32,21 @@ from typing import Any
 
 import cvxpy as cp
 import numpy as np
-import torch
 
-from certify.gain.closed_form import (
-    FLOAT64_EIG_RTOL,
-    GainCheck,
-    GainResult,
-    check_gain,
-    closed_form_gain,
-    corrected_blocks,
-    fixed_metric_gain,
-)
+from certify.gain.closed_form import FLOAT64_EIG_RTOL, GainCheck, GainResult, closed_form_gain
 from certify.gain.problem import GainProblem
+from certify.gain.sdp_active_set import (
+    SdpData,
+    bounds_violation,
+    check_at_all_points,
+    first_active,
+    metric_eigs,
+    tight_gain,
+    violators,
+)
 from rccm_verify.errors import InputError
 
-__all__ = ["BOUNDS_RTOL", "SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"]
-
-# Relative tolerance on the requested metric bounds m_low, m_up (rich family). Unlike the sign
-# of R1/R2 these are not knife-edge decisions: a bound missed by 1e-7 relative changes a tube
-# radius by 1e-7 relative. Clarabel meets its LMIs to ~1e-8, so 1e-7 accepts its answers and
-# nothing more; the attained extremes are reported as `m_low_attained`/`m_up_attained` anyway.
-BOUNDS_RTOL = 1e-7
-
+__all__ = ["SdpStatus", "SdpResult", "scaling_sdp", "rich_sdp"]
 
 class SdpStatus(enum.Enum):
     """Status of the last solver call, mapped from cvxpy's strings; `hint` explains it."""
@@ -115,23 +109,6 @@ class SdpResult:
     check: GainCheck | None
 
 
-@dataclass(frozen=True)
-class _Data:
-    problem: GainProblem
-    Ccm: torch.Tensor
-    M: torch.Tensor
-    E_w: torch.Tensor
-    Ccal: torch.Tensor
-    lam: float
-    Acal: torch.Tensor | None
-    m_low: float | None
-    m_up: float | None
-    scale_bounds: bool
-    cf: GainResult  # closed form: picks the first active points and the variable scales
-    cs: float  # variable scale of c (and N, t)
-    as_: float  # variable scale of mu and alpha
-
-
 # The congruence-scaled LMIs are small and dense, so Clarabel's chordal decomposition only
 # splits off tiny cones; with it on, the reference model's pool stalls at "AlmostSolved".
 _DEFAULT_OPTS = {"chordal_decomposition_enable": False}
@@ -149,7 +126,7 @@ def _sym(X: Any) -> Any:
     return 0.5 * (X + X.T)
 
 
-def _solve_active(d: _Data, idx: np.ndarray, solver_opts: dict) -> tuple[SdpStatus, dict, str]:
+def _solve_active(d: SdpData, idx: np.ndarray, solver_opts: dict) -> tuple[SdpStatus, dict, str]:
     """Build and solve the SDP on points `idx`; values in the original (unscaled) units."""
     q, p, l = d.M.shape[1], d.E_w.shape[2], d.Ccal.shape[1]
     rich = d.Acal is not None
@@ -209,69 +186,6 @@ def _solve_active(d: _Data, idx: np.ndarray, solver_opts: dict) -> tuple[SdpStat
     return status, vals, f"solver status {prob.status}"
 
 
-def _tight(d: _Data, vals: dict, idx: np.ndarray | None) -> tuple[float, float]:
-    """Tightest (mu, alpha) for the metric in `vals` over points `idx` (all when None)."""
-    sel = slice(None) if idx is None else torch.as_tensor(idx)
-    Acal = None if d.Acal is None else d.Acal[sel]
-    Cp, Mp = corrected_blocks(d.Ccm[sel], d.M[sel], d.lam, vals["c"], vals["N"], Acal)
-    return fixed_metric_gain(Cp, Mp, d.E_w[sel], d.Ccal[sel], d.lam)
-
-
-def _metric_eigs(d: _Data, vals: dict) -> torch.Tensor:
-    """`(N, q)` eigenvalues of the returned metric M' at every point."""
-    _, Mp = corrected_blocks(d.Ccm, d.M, d.lam, vals["c"], vals["N"], d.Acal)
-    return torch.linalg.eigvalsh(Mp)
-
-
-def _bounds_violation(d: _Data, vals: dict) -> torch.Tensor:
-    """Per point `(N,)` relative violation of the metric bounds beyond BOUNDS_RTOL (<= 0: ok)."""
-    if d.Acal is None or (d.m_low is None and d.m_up is None):
-        return torch.zeros(d.M.shape[0], dtype=torch.float64)
-    ev, t = _metric_eigs(d, vals), vals["t"]
-    scale = ev.abs().max(dim=1).values.clamp(min=1e-300)
-    v = torch.full_like(scale, -math.inf)
-    if d.m_low is not None:
-        v = torch.maximum(v, (t * d.m_low - ev[:, 0]) / scale)
-    if d.m_up is not None:
-        v = torch.maximum(v, (ev[:, -1] - t * d.m_up) / scale)
-    return v - BOUNDS_RTOL
-
-
-def _check_all(d: _Data, vals: dict, mu: float, alpha: float, rtol: float) -> GainCheck | None:
-    if not (math.isfinite(mu) and math.isfinite(alpha) and alpha > 0.0):
-        return None
-    return check_gain(d.problem, vals["c"], mu, alpha, vals["N"], rtol=rtol)
-
-
-def _violators(d: _Data, vals: dict, idx: np.ndarray, rtol: float) -> np.ndarray:
-    """Points outside `idx` that fail at the tight gain of the active set, worst first."""
-    mu, alpha = _tight(d, vals, idx)
-    if not math.isfinite(alpha):  # solver slop at an active point: judge by the solver's values
-        mu, alpha = vals["mu"] * (1 + 1e-6), max(vals["alpha"], vals["mu"]) * (1 + 1e-6)
-    chk = _check_all(d, vals, mu, max(alpha, 1e-300), rtol)
-    if chk is None:
-        return np.zeros(0, dtype=np.int64)
-    score = torch.maximum(chk.max_eig_r1 / chk.tol_r1, -chk.min_eig_r2 / chk.tol_r2)
-    score = torch.where(chk.ok, torch.full_like(score, -math.inf), score)
-    bv = _bounds_violation(d, vals)
-    score = torch.where(bv > 0, torch.full_like(score, math.inf), score)
-    score[torch.as_tensor(idx, dtype=torch.long)] = -math.inf
-    order = torch.argsort(score, descending=True)
-    return order[score[order] > -math.inf].numpy()
-
-
-def _initial_active(d: _Data, k: int, max_active: int) -> np.ndarray:
-    """Worst points of the closed form: the top-k of mu0, alpha0 and lambda_max(Ccm), taken in
-    turn (worst first) and capped at `max_active`."""
-    g = d.cf
-    k = min(k, d.M.shape[0])
-    mu0 = torch.nan_to_num(g.mu0, nan=-math.inf)
-    tops = [torch.topk(v, k).indices for v in (mu0, g.alpha0, g.ccm_max_eig)]
-    order = torch.stack(tops, dim=1).flatten().tolist()  # interleaved: 1st of each, 2nd, ...
-    picked = list(dict.fromkeys(order))[: max(max_active, 1)]
-    return np.sort(np.asarray(picked, dtype=np.int64))
-
-
 def _scales(g: GainResult) -> tuple[float, float]:
     """Variable scales from the closed form on the passing points (a preconditioner only)."""
     if math.isfinite(g.c_star) and g.c_star > 0 and g.alpha_star > 0:
@@ -280,19 +194,10 @@ def _scales(g: GainResult) -> tuple[float, float]:
     return 1.0, a if a > 0 else 1.0
 
 
-def _first_active(d: _Data, k_init: int, max_active: int, initial: Any) -> np.ndarray:
-    if initial is None:
-        return _initial_active(d, k_init, max_active)
-    idx = np.unique(np.asarray(initial, dtype=np.int64).ravel())
-    if idx.size == 0 or idx[0] < 0 or idx[-1] >= d.M.shape[0]:
-        raise InputError(f"initial active points must be indices in [0, {d.M.shape[0]})")
-    return idx
-
-
-def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
+def _run(d: SdpData, k_init: int, k_add: int, max_active: int, max_iter: int,
          rtol: float, solver_opts: dict, initial: Any = None) -> SdpResult:
     t0 = time.perf_counter()
-    idx = _first_active(d, k_init, max_active, initial)
+    idx = first_active(d, k_init, max_active, initial)
     status, vals, msg, it, converged = SdpStatus.FAILED, {}, "not run", 0, False
     while it < max_iter:
         it += 1
@@ -300,7 +205,7 @@ def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
         if not new_vals:  # keep the previous metric (if any): it is still checked below
             break
         vals = new_vals
-        new = _violators(d, vals, idx, rtol)
+        new = violators(d, vals, idx, rtol)
         if new.size == 0:
             converged = True
             break
@@ -316,10 +221,10 @@ def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
         return SdpResult(status, False, False, math.nan, None, None, math.nan, math.nan,
                          math.inf, math.inf, math.nan, math.nan, idx, it, d.M.shape[0], elapsed,
                          msg, None)
-    mu, alpha = _tight(d, vals, None)
-    chk = _check_all(d, vals, mu, alpha, rtol)
-    bounds_ok = bool((_bounds_violation(d, vals) <= 0).all())
-    ev = _metric_eigs(d, vals)
+    mu, alpha = tight_gain(d, vals, None)
+    chk = check_at_all_points(d, vals, mu, alpha, rtol)
+    bounds_ok = bool((bounds_violation(d, vals) <= 0).all())
+    ev = metric_eigs(d, vals)
     verified = chk is not None and chk.all_ok and bounds_ok
     n_failed = d.M.shape[0] if chk is None else chk.n_failed
     return SdpResult(status, verified, converged, vals["c"], vals["N"], vals["t"],
@@ -328,7 +233,7 @@ def _run(d: _Data, k_init: int, k_add: int, max_active: int, max_iter: int,
 
 
 def _prepare(problem: GainProblem, rich: bool, m_low: float | None, m_up: float | None,
-             scale_bounds: bool) -> _Data:
+             scale_bounds: bool) -> SdpData:
     if not isinstance(problem, GainProblem):
         raise InputError(f"the SDP needs a GainProblem, got {type(problem).__name__}")
     Acal = problem.Acal if rich else None
@@ -339,7 +244,7 @@ def _prepare(problem: GainProblem, rich: bool, m_low: float | None, m_up: float 
         raise InputError(f"m_low={m_low} exceeds m_up={m_up}")
     cf = closed_form_gain(problem)
     cs, as_ = _scales(cf)
-    return _Data(problem, problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam, Acal,
+    return SdpData(problem, problem.Ccm, problem.M, problem.E_w, problem.Ccal, problem.lam, Acal,
                  m_low, m_up, scale_bounds, cf, cs, as_)
 
 

@@ -11,7 +11,8 @@ import pytest
 
 from certify.gain.problem import GainProblem
 from certify.gain.closed_form import closed_form_gain
-from certify.gain.sdp import BOUNDS_RTOL, SdpStatus, rich_sdp, scaling_sdp
+from certify.gain.sdp import SdpStatus, rich_sdp, scaling_sdp
+from certify.gain.sdp_active_set import BOUNDS_RTOL
 from rccm_verify.errors import InputError
 from tests.certify.gain_problems import Problem, brute_force_gain, full_r1_r2_ok, random_problem
 

@@ -5,7 +5,9 @@ Each function returns a list of problems (one line each; empty when consistent).
 what follows from the recorded numbers alone (the verdict ladder, the closed form, the scenario
 bound, the disturbance bound, fractions against counts); they never load a network. Floats that
 the writer copies from one number are compared exactly; floats recomputed here by the same
-formula get `REL_TOL` (a few roundings of float64); `certify.gain.scenario.eps` gets `EPS_RTOL`.
+formula get `REL_TOL` (a few roundings of float64, `certify.verification.recorded_numbers`);
+`certify.gain.scenario.eps` gets `EPS_RTOL`. The parts of `gain_problems` live in
+`certify.verification.gain_consistency`.
 """
 
 from __future__ import annotations
@@ -15,36 +17,26 @@ from typing import Any, Callable
 
 import numpy as np
 
+from certify.verification.gain_consistency import (
+    certified_gain_problems,
+    closed_form_problems,
+    floor_problems,
+    methods_problems,
+)
+from certify.verification.recorded_numbers import REL_TOL, close, finite_number, violation_stages
 from certify.verification.schema_checks import CLAIMS_CCM, CLAIMS_GAIN, schema_problems
-from certify.gain.stage import METHODS_RTOL
 from certify.pipeline import METRIC_BOUND_RTOL
 from certify.run_config import CertifyConfig
 from certify.gain.scenario import eps as scenario_eps
-from certify.report.schema import certificate_domain
-from certify.tube.bound import disturbance_bound
 from certify.verdict import strength_shortfalls
 from rccm_verify.errors import ConfigError
 
-__all__ = ["REL_TOL", "EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
+__all__ = ["EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
            "gain_problems", "fraction_problems", "scenario_problems", "strength_problems",
            "consistency_problems", "data_problems"]
 
-REL_TOL = 1e-12  # a float recomputed here by the writer's formula: a few float64 roundings
 EPS_RTOL = 1e-9  # scenario eps: a bisection to 1e-14 relative, recomputed from (N, d, ...)
 _CORE = ("Ccm", "metric_bounds", "R1", "R2")  # claims that must hold for CERTIFIED_ON_SAMPLES
-
-
-def _close(a: float, b: float, rtol: float = REL_TOL) -> bool:
-    return abs(a - b) <= rtol * max(abs(a), abs(b))
-
-
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _stages(cert: dict[str, Any], claim: str) -> set[str]:
-    """Stages of the violations recorded against `claim`."""
-    return {v["stage"] for v in cert["violations"] if v["claim"] == claim}
 
 
 def verdict_problems(cert: dict[str, Any]) -> list[str]:
@@ -91,81 +83,6 @@ def claim_problems(cert: dict[str, Any]) -> list[str]:
     return out
 
 
-def _closed_form(g: dict[str, Any]) -> list[str]:
-    out = []
-    a, mu, c = g.get("alpha_star"), g.get("mu_star"), g.get("scale_c")
-    if _num(a) and _num(mu) and mu > a * (1 + REL_TOL):
-        out.append(f"mu* = {mu!r} exceeds alpha* = {a!r} (R2 needs alpha >= mu)")
-    u0, a0 = g.get("U0"), g.get("A0")
-    if g.get("status") == "optimal" and all(_num(v) for v in (a, c, u0, a0)):
-        if not _close(a, math.sqrt(u0 * a0)):
-            out.append(f"alpha* = {a!r} is not sqrt(U0 A0) = {math.sqrt(u0 * a0)!r}")
-        if not _close(c, math.sqrt(a0 / u0)):
-            out.append(f"c* = {c!r} is not sqrt(A0 / U0) = {math.sqrt(a0 / u0)!r}")
-    return out
-
-
-def _methods(cert: dict[str, Any], g: dict[str, Any]) -> list[str]:
-    a, s, agree = g.get("alpha_star"), g.get("alpha_sdp"), g.get("methods_agree")
-    if not (_num(a) and _num(s)):
-        return [] if agree is not True else ["methods_agree is true without both gains"]
-    rel = abs(a - s) / max(abs(a), abs(s), 1e-300)
-    out = []
-    recorded = g.get("closed_form_vs_sdp_rel_diff")
-    if not _num(recorded) or abs(recorded - rel) > 1e-9 * rel + 1e-300:
-        out.append(f"closed_form_vs_sdp_rel_diff {recorded!r} is not |alpha* - alpha_sdp| / "
-                   f"max = {rel!r}")
-    if agree is not (rel <= METHODS_RTOL):
-        out.append(f"methods_agree is {agree} but alpha* and alpha_sdp differ by {rel:.3g} "
-                   f"relative (threshold {METHODS_RTOL:g})")
-    if agree is True and abs(a - s) / abs(a) > METHODS_RTOL:
-        out.append(f"alpha* = {a!r} and alpha_sdp = {s!r} differ beyond {METHODS_RTOL:g}")
-    if agree is False and cert["verdict"] != "VIOLATED":
-        out.append("closed form and SDP disagree, yet the verdict is not VIOLATED")
-    return out
-
-
-def _floor(cert: dict[str, Any], g: dict[str, Any]) -> list[str]:
-    fl, a = g.get("floor"), g.get("alpha_star")
-    if not isinstance(fl, dict) or fl.get("applicable") is not True:
-        return []
-    af, consistent = fl.get("alpha_floor"), fl.get("consistent")
-    out = []
-    if fl.get("lambda") != g.get("lambda"):
-        out.append(f"the gain floor is at lambda {fl.get('lambda')!r}, the gain at "
-                   f"{g.get('lambda')!r}")
-    if _num(a) and _num(af):
-        rtol = fl.get("rtol") if _num(fl.get("rtol")) else 0.0
-        if consistent is True and a < af * (1 - rtol):
-            out.append(f"alpha* = {a!r} is below the gain floor {af!r} at hover, yet the floor "
-                       "is marked consistent")
-        if consistent is False and a >= af:
-            out.append(f"the floor is marked inconsistent but alpha* = {a!r} >= {af!r}")
-    if consistent is False and "floor" not in _stages(cert, "gain_floor"):
-        out.append("the floor is marked inconsistent but no gain_floor violation is recorded")
-    return out
-
-
-def _certified_gain(cert: dict[str, Any], g: dict[str, Any]) -> list[str]:
-    cg = cert["certified_gain"]
-    if cg is None:
-        return []
-    out = []
-    for key, src in (("alpha", "alpha_star"), ("mu", "mu_star"), ("c", "scale_c"),
-                     ("lambda", "lambda")):
-        if cg[key] != g.get(src):
-            out.append(f"certified_gain.{key} = {cg[key]!r} is not gain.{src} = {g.get(src)!r}")
-    if cg["metric"] != "c M":
-        out.append(f"certified_gain.metric is {cg['metric']!r}, not 'c M'")
-    wbar = disturbance_bound(certificate_domain(cert))
-    if not _close(cg["wbar"], wbar):
-        out.append(f"certified_gain.wbar = {cg['wbar']!r} is not max ||w||_2 over the domain's w "
-                   f"box = {wbar!r}")
-    if not _close(cg["radius"], cg["alpha"] * cg["wbar"]):
-        out.append(f"certified_gain.radius = {cg['radius']!r} is not alpha * wbar")
-    return out
-
-
 def gain_problems(cert: dict[str, Any]) -> list[str]:
     """Closed form, SDP agreement, gain floor, lambda search and `certified_gain`."""
     g = cert["gain"]
@@ -179,11 +96,12 @@ def gain_problems(cert: dict[str, Any]) -> list[str]:
         if cert["verdict"] != "VIOLATED":
             out.append("no rate certifies (lambda_search.feasible false) yet the verdict is "
                        f"{cert['verdict']}")
-    return out + _closed_form(g) + _methods(cert, g) + _floor(cert, g) + _certified_gain(cert, g)
+    return (out + closed_form_problems(g) + methods_problems(cert, g) + floor_problems(cert, g)
+            + certified_gain_problems(cert, g))
 
 
 def _fraction(name: str, frac: Any, n: int) -> list[str]:
-    if not _num(frac) or not 0.0 <= frac <= 1.0 or abs(frac * n - round(frac * n)) > 1e-6:
+    if not finite_number(frac) or not 0.0 <= frac <= 1.0 or abs(frac * n - round(frac * n)) > 1e-6:
         return [f"{name} = {frac!r} is not a count out of {n}"]
     return []
 
@@ -196,7 +114,7 @@ def fraction_problems(cert: dict[str, Any]) -> list[str]:
     out += _fraction("points.ccm_fraction_ok", frac, n)
     if (frac == 1.0) != (worst < 0):
         out.append(f"points.ccm_fraction_ok = {frac!r} contradicts worst_ccm_eig = {worst!r}")
-    if (worst >= 0) != ("points" in _stages(cert, "Ccm")):
+    if (worst >= 0) != ("points" in violation_stages(cert, "Ccm")):
         out.append(f"worst_ccm_eig = {worst!r} but a Ccm violation at the points is "
                    f"{'not ' if worst >= 0 else ''}recorded")
     mb = p["metric_bounds"]
@@ -206,7 +124,7 @@ def fraction_problems(cert: dict[str, Any]) -> list[str]:
     if (mb["fraction_ok"] == 1.0) != inside:
         out.append(f"metric_bounds.fraction_ok = {mb['fraction_ok']!r} contradicts the extreme "
                    f"eigenvalues of W [{mb['min_eig_W']!r}, {mb['max_eig_W']!r}]")
-    if (mb["fraction_ok"] < 1.0) != ("points" in _stages(cert, "metric_bounds")):
+    if (mb["fraction_ok"] < 1.0) != ("points" in violation_stages(cert, "metric_bounds")):
         out.append("metric_bounds.fraction_ok and the recorded metric_bounds violations disagree")
     for key in ("r1_fraction_ok", "r2_fraction_ok"):
         v = p.get(key)
@@ -220,9 +138,9 @@ def fraction_problems(cert: dict[str, Any]) -> list[str]:
     vx = cert.get("vertices")
     if isinstance(vx, dict):
         vf, vw = vx.get("ccm_fraction_ok"), vx.get("worst_ccm_eig")
-        if _num(vf) and _num(vw) and (vf == 1.0) != (vw < 0):
+        if finite_number(vf) and finite_number(vw) and (vf == 1.0) != (vw < 0):
             out.append(f"vertices.ccm_fraction_ok = {vf!r} contradicts worst_ccm_eig = {vw!r}")
-        if _num(vw) and (vw >= 0) != ("vertices" in _stages(cert, "Ccm")):
+        if finite_number(vw) and (vw >= 0) != ("vertices" in violation_stages(cert, "Ccm")):
             out.append("vertices.worst_ccm_eig and the recorded Ccm vertex violations disagree")
     if verdict != "VIOLATED" and (frac != 1.0 or mb["fraction_ok"] != 1.0):
         out.append(f"a {verdict} certificate with pass fractions below 1")
@@ -245,7 +163,7 @@ def scenario_problems(cert: dict[str, Any]) -> list[str]:
         e = scenario_eps(sc["N"], sc["d"], sc["confidence"], sc["n_hypotheses"])
     except Exception as exc:  # InputError from bad (N, d, confidence): report, do not raise
         return out + [f"scenario bound cannot be recomputed: {exc}"]
-    if not _num(sc["eps"]) or not _close(sc["eps"], e, EPS_RTOL):
+    if not finite_number(sc["eps"]) or not close(sc["eps"], e, EPS_RTOL):
         out.append(f"scenario.eps = {sc['eps']!r} but (N, d, confidence, n_hypotheses) give {e!r}")
     return out
 
@@ -262,7 +180,8 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
     mg = cert.get("metric_grid")
     by_weights = isinstance(mg, dict) and str(mg.get("method", "")).startswith("global bound")
     out = []
-    if by_weights and not (_num(mg.get("global_bound")) and _num(mg.get("threshold"))
+    if by_weights and not (finite_number(mg.get("global_bound"))
+                           and finite_number(mg.get("threshold"))
                            and mg["global_bound"] <= mg["threshold"]):
         out.append("metric_grid says the weights prove the metric bound, but its global_bound "
                    "does not lie below its threshold")
@@ -271,7 +190,7 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
         out.append("settings.grid is on but the certificate has no metric_grid")
     eps = cert["scenario"]["eps"]
     weak = strength_shortfalls(config, bool(cert["checkpoint"]["robust"]),
-                               eps if _num(eps) else math.inf,
+                               eps if finite_number(eps) else math.inf,
                                metric_grid_needed=not (by_weights or not_applicable))
     return out + [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
 
@@ -292,7 +211,7 @@ def consistency_problems(cert: Any) -> list[str]:
 
 
 def _same(a: float | None, b: float) -> bool:
-    return a is not None and (a == b or _close(a, b))
+    return a is not None and (a == b or close(a, b))
 
 
 def data_problems(cert: dict[str, Any], arrays: dict[str, np.ndarray]) -> list[str]:
@@ -321,9 +240,9 @@ def data_problems(cert: dict[str, Any], arrays: dict[str, np.ndarray]) -> list[s
         out.append("points.worst_ccm_index is not the argmax of ccm_max_eig")
     g = cert["gain"]
     mu0 = a["mu0"][np.isfinite(a["mu0"])]
-    if _num(g.get("U0")) and mu0.size and g["U0"] < mu0.max() * (1 - REL_TOL):
+    if finite_number(g.get("U0")) and mu0.size and g["U0"] < mu0.max() * (1 - REL_TOL):
         out.append(f"gain.U0 = {g['U0']!r} is below the largest mu0 {mu0.max()!r} of the npz")
-    if _num(g.get("A0")) and g["A0"] < a["alpha0"].max() * (1 - REL_TOL):
+    if finite_number(g.get("A0")) and g["A0"] < a["alpha0"].max() * (1 - REL_TOL):
         out.append(f"gain.A0 = {g['A0']!r} is below the largest alpha0 of the npz")
     wp = cert["worst_points"]
     top = np.sort(ccm)[::-1][: len(wp)]

@@ -7,7 +7,8 @@ training set is drawn once and reshuffled every epoch; the last partial batch is
 StepLR (x `lr_gamma` every `lr_step_epochs` epochs). After every epoch the validation set is
 evaluated with exact eigenvalues (loss terms and the fraction of points meeting each condition),
 and `metrics.jsonl`, `last.pt`, `NAME.pt` (best on validation) and `state.pt` are written (see
-`synthesis.run_files`). Ctrl-C stops after the current step and saves a resumable state.
+`synthesis.run_files`). Ctrl-C stops after the current step and saves a resumable state
+(`synthesis.run_control` defers it and checks a resumed run's config).
 Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the training rows get
 `(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points
 overwrite random training rows (the training set is then kept in `state.pt` for resuming).
@@ -19,13 +20,10 @@ where C1 < 0 (`C1_box`, outside the per-point `all`).
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -33,7 +31,6 @@ from torch import Tensor
 from tqdm import tqdm
 
 from rccm_verify.systems.quadrotor.domain import Samples
-from rccm_verify.errors import ConfigError, UserError
 from rccm_verify.conditions.lmi import RCCMBlocks, assemble, c1_block
 from rccm_verify.systems.quadrotor.state_box import box_from_domain, sample_box_states
 from rccm_verify.systems.base import make_system
@@ -41,9 +38,8 @@ from synthesis.config import TrainConfig
 from synthesis.hard_examples import mine_hard, snap_to_vertices
 from synthesis.losses import LossTerms, ccm_loss, rccm_loss
 from synthesis.model import RCCMModel, build_model
-from synthesis.run_files import (
-    RunPaths, load_state, save_model, save_state, write_config, write_metrics,
-)
+from synthesis.run_control import deferred_sigint, prepare_run
+from synthesis.run_files import RunPaths, save_model, save_state, write_config, write_metrics
 from synthesis.validation import condition_holds
 
 __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_loss",
@@ -51,7 +47,6 @@ __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_
 
 TRAIN_DTYPE = torch.float32
 _INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE, _BOX, _BOX_VAL = range(9)  # seed streams
-_MAY_CHANGE_ON_RESUME = ("optim.epochs", "runtime.device")
 
 
 def stream_seed(seed: int, *keys: int) -> int:
@@ -151,53 +146,6 @@ def _score(cfg: TrainConfig, val: dict[str, Any], epoch: int) -> list[float]:
     return [val["loss"]["total"]]
 
 
-@contextlib.contextmanager
-def _deferred_sigint() -> Iterator[Callable[[], bool]]:
-    """While active, a first Ctrl-C only sets a flag (checked between steps); a second one
-    interrupts at once. Outside the main thread signals cannot be caught: a no-op there."""
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
-    hit = {"flag": False}
-
-    def handler(signum: int, frame: Any) -> None:
-        if hit["flag"]:
-            raise KeyboardInterrupt
-        hit["flag"] = True
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield lambda: hit["flag"]
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _config_differences(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
-    keys = sorted(set(a) | set(b))
-    out = []
-    for k in keys:
-        path = f"{prefix}{k}"
-        if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
-            out += _config_differences(a[k], b[k], path + ".")
-        elif a.get(k) != b.get(k) and path not in _MAY_CHANGE_ON_RESUME:
-            out.append(path)
-    return out
-
-
-def _prepare_run(cfg: TrainConfig, paths: RunPaths, resume: bool) -> dict[str, Any] | None:
-    if cfg.runtime.device == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("runtime.device = 'cuda' but no CUDA device is available")
-    if not resume:
-        if any(p.exists() for p in (paths.state, paths.best, paths.last, paths.metrics)):
-            raise UserError(f"{paths.root} already holds a run; pass --resume or another --out")
-        return None
-    state = load_state(paths.state)
-    diff = _config_differences(state["config"], cfg.to_dict())
-    if diff:
-        raise ConfigError(f"config differs from the run being resumed at {diff[0]!r}")
-    return state
-
-
 def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progress: bool = True,
           on_step: Callable[[int, int], None] | None = None) -> TrainResult:
     """Train per `cfg` into `out_dir` (or continue the run there with `resume`).
@@ -207,7 +155,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progre
     re-raises; `train(..., resume=True)` continues bit-for-bit where it stopped.
     """
     paths = RunPaths(Path(out_dir))
-    state = _prepare_run(cfg, paths, resume)
+    state = prepare_run(cfg, paths, resume)
     torch.set_num_threads(cfg.runtime.threads)
     device = cfg.runtime.device
     system = make_system(cfg.system.name, cfg.system.params)
@@ -235,7 +183,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progre
                    train_set=kept, **run)
 
     try:
-        with _deferred_sigint() as interrupted:
+        with deferred_sigint() as interrupted:
             while run["epoch"] < cfg.optim.epochs:
                 _train_epoch(cfg, model, system, optimizer, train_set, run, progress, on_step,
                              interrupted)

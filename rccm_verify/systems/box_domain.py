@@ -7,11 +7,13 @@ the disturbance `w`, all in R^d; sampling is uniform in the boxes, `x = x* + err
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from functools import partial
 from typing import Any, ClassVar, Mapping
 
 import torch
 from torch import Tensor
 
+from rccm_verify.systems.chart import DomainChart
 from rccm_verify.systems.quadrotor.domain import Box
 from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
@@ -70,6 +72,15 @@ class BoxDomain:
         """`(u_star (m,), w (p,))`: the boxes of the vertex-exact check."""
         return self.u_star, self.w
 
+    def chart(self) -> DomainChart:
+        """The state part as a chart: `theta = [x_star, err] (B, 2 n)` in their boxes, mapped to
+        `(x* + err, x*)` as `sample` maps its uniforms (bit for bit)."""
+        n = self.x_star.dim
+        names = tuple(f"{name}[{i}]" for name in ("x_star", "err") for i in range(n))
+        lower = torch.tensor(self.x_star.low + self.err.low, dtype=torch.float64)
+        upper = torch.tensor(self.x_star.high + self.err.high, dtype=torch.float64)
+        return DomainChart(names, lower, upper, partial(_chart_states, n), _chart_coords)
+
     def units(self) -> dict[str, str]:
         """`{field: unit}`: those of the system's state, input and disturbance."""
         return {"x_star": "units of x", "err": "units of x", "u_star": "units of u",
@@ -85,6 +96,17 @@ class BoxDomain:
         from rccm_verify.config import dataclass_from_dict
 
         return dataclass_from_dict(cls, strip_kind(data, cls.kind, where), where=where)
+
+
+def _chart_states(n: int, theta: Tensor) -> tuple[Tensor, Tensor]:
+    """`(x* + err, x*) (B, n)` at chart coordinates `theta = [x*, err] (B, 2 n)`."""
+    x_star, err = theta[:, :n], theta[:, n:]
+    return x_star + err, x_star
+
+
+def _chart_coords(x: Tensor, x_star: Tensor) -> Tensor:
+    """Chart coordinates `[x*, x - x*] (B, 2 n)` of states `x, x_star (B, n)`."""
+    return torch.cat([x_star, x - x_star], dim=1)
 
 
 register_domain("linear", BoxDomain)

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import partial
 from typing import Any, ClassVar, Mapping
 
 import torch
 from torch import Tensor
 
+from rccm_verify.systems.chart import DomainChart
 from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.lie.so3 import from_euler, is_rotation, to_euler
@@ -199,6 +201,16 @@ class QuadrotorDomain:
         """`(u_star (4,), w (6,))`: the boxes of the vertex-exact check."""
         return self.u_star, self.w
 
+    def chart(self) -> DomainChart:
+        """The state part as a chart: `theta = [ref_pos, ref_vel, ref_rpy, err_pos, err_vel,
+        err_rpy] (B, 18)` in their boxes, mapped as `sample` maps its uniforms (bit for bit)."""
+        names = tuple(f"{name}[{i}]" for name in _STATE_FIELDS for i in range(3))
+        boxes = [getattr(self, name) for name in _STATE_FIELDS]
+        lower = torch.tensor([v for b in boxes for v in b.low], dtype=torch.float64)
+        upper = torch.tensor([v for b in boxes for v in b.high], dtype=torch.float64)
+        boxes_rpy = (self.ref_rpy, self.err_rpy)
+        return DomainChart(names, lower, upper, _chart_states, partial(_chart_coords, boxes_rpy))
+
     def to_dict(self) -> dict[str, dict[str, list[float]]]:
         """`{field: {"low": [...], "high": [...]}}`, the form `from_dict` reads."""
         return {name: box.to_dict() for name, box in self.boxes().items()}
@@ -211,6 +223,43 @@ class QuadrotorDomain:
 
         return dataclass_from_dict(cls, strip_kind(data, cls.kind, where), where=where)
 
+
+
+_STATE_FIELDS = ("ref_pos", "ref_vel", "ref_rpy", "err_pos", "err_vel", "err_rpy")
+
+
+def _chart_states(theta: Tensor) -> tuple[Tensor, Tensor]:
+    """`(x, x_star) (B, 15)` at chart coordinates `theta (B, 18)`: the operations of `sample`."""
+    n = theta.shape[0]
+    ref_pos, ref_vel, ref_rpy, err_pos, err_vel, err_rpy = theta.split(3, dim=1)
+    r_star = from_euler(ref_rpy)
+    rot = r_star @ from_euler(err_rpy)
+    x_star = torch.cat([ref_pos, ref_vel, r_star.reshape(n, 9)], dim=1)
+    x = torch.cat([ref_pos + err_pos, ref_vel + err_vel, rot.reshape(n, 9)], dim=1)
+    return x, x_star
+
+
+def _chart_coords(rpy_boxes: tuple[Box, Box], x: Tensor, x_star: Tensor) -> Tensor:
+    """Chart coordinates `(B, 18)` of states `x, x_star (B, 15)`: positions and velocities read
+    off, Euler angles of `R*` and `R*^T R` as the triple (of the two, each shifted by 2 pi) that
+    `rpy_boxes` hold, else the primary one."""
+    n = x.shape[0]
+    r_star, rot = x_star[:, 6:15].reshape(n, 3, 3), x[:, 6:15].reshape(n, 3, 3)
+    angles = [_euler_into_box(to_euler(r), box)
+              for r, box in zip((r_star, r_star.transpose(-1, -2) @ rot), rpy_boxes)]
+    return torch.cat([x_star[:, 0:3], x_star[:, 3:6], angles[0], x[:, 0:3] - x_star[:, 0:3],
+                      x[:, 3:6] - x_star[:, 3:6], angles[1]], dim=1)
+
+
+def _euler_into_box(rpy: Tensor, box: Box, tol: float = 1e-9) -> Tensor:
+    """The Euler triple of `rpy (B, 3)`'s rotation, shifted by multiples of 2 pi, in `box` where
+    one of the two triples fits (see `_euler_in_box`); the primary triple elsewhere."""
+    low, _ = box.tensors(rpy.dtype, rpy.device)
+    roll, pitch, yaw = rpy.unbind(-1)
+    alt = torch.stack([roll + math.pi, math.pi - pitch, yaw + math.pi], dim=-1)
+    shifted = [t + _TWO_PI * torch.ceil((low - tol - t) / _TWO_PI) for t in (rpy, alt)]
+    fits = [box.contains_angles(t, tol).all(-1, keepdim=True) for t in (rpy, alt)]
+    return torch.where(fits[0], shifted[0], torch.where(fits[1], shifted[1], rpy))
 
 
 def _euler_in_box(rpy: Tensor, box: Box, tol: float) -> Tensor:

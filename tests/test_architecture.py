@@ -4,7 +4,8 @@ the solvers: read from the source (every `import`, also inside functions), not f
 `rccm_verify` (the core) imports neither `synthesis` nor `certify`; `certify` never imports
 `synthesis` and `synthesis` never imports `certify`. Among the modules of the three packages
 the import graph has no cycle. cvxpy is imported only by `certify.gain.sdp` and `certify.gain.sdp_floor`,
-CasADi only by `certify.tube.geodesic` (the README says so).
+CasADi only by `certify.tube.geodesic` (the README says so); dask and distributed only by
+`certify.executor.dask_backend`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rccm_verify", "synthesis", "certify")
 SOLVER_MODULES = {"cvxpy": {"certify.gain.sdp", "certify.gain.sdp_floor"}, "casadi": {"certify.tube.geodesic"}}
+# The optional distributed backend: dask and distributed only in the executor's dask module.
+DASK_MODULES = {"dask": {"certify.executor.dask_backend"},
+                "distributed": {"certify.executor.dask_backend"}}
 
 
 def _module_name(path: Path) -> str:
@@ -111,3 +115,10 @@ def test_only_the_named_modules_import_each_solver(solver):
     users = {_module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")
              if any(m == solver or m.startswith(solver + ".") for m in _imports(p))}
     assert users == SOLVER_MODULES[solver]
+
+
+@pytest.mark.parametrize("package", sorted(DASK_MODULES))
+def test_only_the_dask_backend_imports_dask(package):
+    users = {_module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")
+             if any(m == package or m.startswith(package + ".") for m in _imports(p))}
+    assert users == DASK_MODULES[package]

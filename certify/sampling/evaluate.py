@@ -23,12 +23,17 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from certify.executor.base import Executor
+from certify.executor.payload import CheckpointPayload, checkpoint_payload
+from certify.executor.serial import SerialExecutor
 from rccm_verify.io.checkpoint import Checkpoint
 from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import InputError
 from rccm_verify.conditions.lmi import assemble
 
 __all__ = [
+    "MIN_UNIT_POINTS",
+    "POINT_KEYS",
     "PointData",
     "VertexData",
     "VertexWorst",
@@ -78,20 +83,25 @@ def _blocks(ckpt: Checkpoint, x: Tensor, x_star: Tensor, u_star: Tensor, w: Tens
                     lam, 1.0, 1.0, robust=ckpt.robust)
 
 
-def evaluate_points(ckpt: Checkpoint, samples: Samples, lam: float, *, chunk: int = 2048,
-                    progress: bool = True, desc: str = "points: assembly") -> PointData:
-    """Assemble the blocks at every sample (float64, no grad) and keep what certification needs.
+POINT_KEYS = (  # the per-point blocks PointData keeps
+    "Ccm", "M", "Acal", "E_w", "Ccal", "C1", "C1_W", "W_eig", "c2_fro", "c3_fro")
+MIN_UNIT_POINTS = 1000  # smallest work unit handed to an executor (points)
 
-    `desc` labels the progress bar (the stage: the points or the design sample)."""
-    n = samples.x.shape[0]
-    parts: dict[str, list[Tensor]] = {k: [] for k in (
-        "Ccm", "M", "Acal", "E_w", "Ccal", "C1", "C1_W", "W_eig", "c2_fro", "c3_fro")}
-    with torch.no_grad(), tqdm(total=n, desc=desc, unit="pt", disable=not progress) as bar:
-        for start in range(0, n, chunk):
-            sl = slice(start, min(start + chunk, n))
-            blk = _blocks(ckpt, samples.x[sl], samples.x_star[sl], samples.u_star[sl],
-                          samples.w[sl], lam)
-            E_perp = ckpt.system.E_perp(samples.x[sl])
+
+def _point_unit(shared: tuple[Checkpoint | CheckpointPayload, float, int],
+                unit: tuple[Tensor, ...]) -> dict[str, Tensor]:
+    """The kept blocks at one unit of points `(x, x_star, u_star, w)` (each `(b, .)`),
+    assembled `chunk` points at a time; `shared = (checkpoint or its payload, lam, chunk)`. A
+    pure top-level function, so an executor may run it in another process."""
+    source, lam, chunk = shared
+    ckpt = source.rebuild() if isinstance(source, CheckpointPayload) else source
+    x_all, xs_all, us_all, w_all = unit
+    parts: dict[str, list[Tensor]] = {k: [] for k in POINT_KEYS}
+    with torch.no_grad():
+        for start in range(0, x_all.shape[0], chunk):
+            sl = slice(start, start + chunk)
+            blk = _blocks(ckpt, x_all[sl], xs_all[sl], us_all[sl], w_all[sl], lam)
+            E_perp = ckpt.system.E_perp(x_all[sl])
             parts["Ccm"].append(blk.Ccm)
             parts["M"].append(blk.M)
             parts["Acal"].append(blk.Acal)
@@ -102,8 +112,35 @@ def evaluate_points(ckpt: Checkpoint, samples: Samples, lam: float, *, chunk: in
             parts["W_eig"].append(torch.linalg.eigvalsh(blk.W))
             parts["c2_fro"].append(torch.linalg.matrix_norm(blk.C2))
             parts["c3_fro"].append(torch.linalg.matrix_norm(blk.C3))
-            bar.update(sl.stop - sl.start)
-    data = {k: torch.cat(v) for k, v in parts.items()}
+    return {k: torch.cat(v) for k, v in parts.items()}
+
+
+def evaluate_points(ckpt: Checkpoint, samples: Samples, lam: float, *, chunk: int = 2048,
+                    progress: bool = True, desc: str = "points: assembly",
+                    executor: Executor | None = None) -> PointData:
+    """Assemble the blocks at every sample (float64, no grad) and keep what certification needs.
+
+    `desc` labels the progress bar (the stage: the points or the design sample). The points
+    are cut into work units of `chunk * ceil(1000 / chunk)` points, each assembled `chunk`
+    points at a time (the same batches whatever runs them), and mapped by `executor`
+    (`certify.executor`; default: serially in this process). Every backend gives the same
+    bits: the checkpoint travels to workers as its plain dict (`certify.executor.payload`),
+    the units as copies."""
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise InputError(f"chunk must be a positive integer, got {chunk!r}")
+    n = samples.x.shape[0]
+    unit = chunk * -(-MIN_UNIT_POINTS // chunk)
+    fields = (samples.x, samples.x_star, samples.u_star, samples.w)
+    units = [tuple(t[s:s + unit].clone() for t in fields) for s in range(0, n, unit)]
+    runner = executor if executor is not None else SerialExecutor()
+    source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
+    with tqdm(total=n, desc=desc, unit="pt", disable=not progress) as bar:
+        sizes = iter([len(u[0]) for u in units])
+        results = runner.map(_point_unit, units, shared=(source, float(lam), chunk),
+                             on_done=lambda: bar.update(next(sizes)))
+    if not results:
+        results = [_point_unit((ckpt, float(lam), chunk), tuple(t[:0] for t in fields))]
+    data = {k: torch.cat([r[k] for r in results]) for k in POINT_KEYS}
     return PointData(samples=samples, lam=float(lam), **data)
 
 

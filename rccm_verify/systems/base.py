@@ -178,7 +178,8 @@ Factory = Callable[[Mapping[str, Any]], ControlAffineSystem]
 _REGISTRY: dict[str, Factory] = {}
 # Systems shipped with the package register themselves on import; make_system imports them
 # on first use so that callers need not import the module first.
-_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.dynamics"}
+_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.dynamics",
+                    "pvtol": "rccm_verify.systems.pvtol.dynamics"}
 
 
 def register_system(name: str, factory: Factory) -> None:

@@ -70,7 +70,9 @@ class Domain(Protocol):
 
 # system name -> domain class (None: registered without a domain type); shipped ones lazily.
 _BY_SYSTEM: dict[str, type | None] = {}
-_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.domain", "linear": "rccm_verify.systems.box_domain"}
+_BUILTIN_MODULES = {"quadrotor": "rccm_verify.systems.quadrotor.domain",
+                    "linear": "rccm_verify.systems.box_domain",
+                    "pvtol": "rccm_verify.systems.pvtol.domain"}
 
 
 def _load_builtins() -> None:

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from rccm_verify.systems.box_domain import BoxDomain
+from rccm_verify.systems.pvtol.domain import default_domain as pvtol_default_domain
 from rccm_verify.systems.quadrotor.domain import Box, default_domain
 from rccm_verify.networks import MLPSpec, QuadrotorSpecs, default_quadrotor_specs
 
@@ -47,12 +48,28 @@ def _linear_domain() -> BoxDomain:
     return BoxDomain(x_star=sym(1.0, 1.0), err=sym(0.5, 0.5), u_star=sym(1.0), w=sym(0.2))
 
 
+def _pvtol_specs(hidden: int, system: Any) -> QuadrotorSpecs:
+    """Metric `(6, 6)` and controller nets `K1 (2, 12)`, `K2 (12, 6)` on `(v_x, R00, R10)`."""
+    idx, width = (2, 4, 6), 2 * system.q
+    return QuadrotorSpecs(
+        metric=MLPSpec(idx, (hidden,), system.q, system.q),
+        k1=MLPSpec(idx, (hidden,), system.m, width, paired=True),
+        k2=MLPSpec(idx, (hidden,), width, system.q, paired=True),
+    )
+
+
 EXAMPLES: dict[str, SystemExample] = {
     # Double integrator with a force disturbance, output (position, 0.1 u): the shipped config.
     "linear": SystemExample(
         params={"A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]], "Bw": [[0.0], [1.0]],
                 "C": [[1.0, 0.0], [0.0, 0.0]], "D": [[0.0], [0.1]]},
         domain=_linear_domain,
+    ),
+    # Default parameters (the published peer's) and its domain; nets on (v_x, R00, R10), the
+    # embedded form of the peer's (v_x, phi) inputs.
+    "pvtol": SystemExample(
+        domain=pvtol_default_domain,
+        specs=_pvtol_specs,
     ),
     # Default parameters; the reference implementation's domain; nets on x[3:15] (translation
     # invariance, as trained).

@@ -55,11 +55,11 @@ def test_imported_reference_checkpoints_load_with_and_without_kind(reference_fix
 
 @pytest.mark.parametrize(("edit", "needle"), [
     (lambda d: d["domain"].update(kind="disc"),
-     r"unknown domain kind 'disc' \(registered: box, quadrotor\)"),
+     r"unknown domain kind 'disc' \(registered: box, pvtol, quadrotor\)"),
     (lambda d: d["domain"].update(kind="box"),
      "a 'box' domain does not fit system 'quadrotor'"),
     (lambda d: d["system"].update(name="glider"),
-     r"unknown system 'glider' \(known: linear, quadrotor\)"),
+     r"unknown system 'glider' \(known: linear, pvtol, quadrotor\)"),
 ])
 def test_bad_checkpoint_domain_or_system_is_one_line(ckpt_path, tmp_path, capsys, edit,
                                                      needle) -> None:
@@ -107,4 +107,4 @@ def test_domain_file_of_unknown_kind_lists_the_registered_kinds(ckpt_path, tmp_p
                                                                 capsys) -> None:
     path = _domain_file(tmp_path / "dom.toml", "disc")
     assert main(["run", str(ckpt_path), "--domain", path, "--out", str(tmp_path / "o")]) == 2
-    assert "unknown domain kind 'disc' (registered: box, quadrotor)" in _one_line_error(capsys)
+    assert "unknown domain kind 'disc' (registered: box, pvtol, quadrotor)" in _one_line_error(capsys)

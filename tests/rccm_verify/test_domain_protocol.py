@@ -111,7 +111,7 @@ def test_box_domain_samples_match_the_uniform_draw() -> None:
 def test_registry_maps_each_system_to_its_domain_type() -> None:
     assert domain_type("quadrotor") is QuadrotorDomain
     assert domain_type("linear") is BoxDomain
-    assert registered_domain_kinds() == ("box", "quadrotor")
+    assert registered_domain_kinds() == ("box", "pvtol", "quadrotor")
     assert domain_type_of_kind("box") is BoxDomain
     register_domain("quadrotor", QuadrotorDomain)  # the same class again is a no-op
     with pytest.raises(ValueError, match="already has domain type"):
@@ -120,10 +120,10 @@ def test_registry_maps_each_system_to_its_domain_type() -> None:
 
 def test_registry_errors_list_the_registered_names(monkeypatch) -> None:
     with pytest.raises(ConfigError, match=r"unknown system 'glider' \(registered: linear, "
-                                          r"quadrotor\)"):
+                                          r"pvtol, quadrotor\)"):
         domain_type("glider")
     with pytest.raises(ConfigError, match=r"unknown domain kind 'disc' \(registered: box, "
-                                          r"quadrotor\)"):
+                                          r"pvtol, quadrotor\)"):
         domain_from_dict({"kind": "disc"}, system="quadrotor")
     with pytest.raises(ConfigError, match="a 'box' domain does not fit system 'quadrotor' "
                                           r"\(its domain kind is 'quadrotor'\)"):

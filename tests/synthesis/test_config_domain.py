@@ -35,9 +35,9 @@ def test_linear_system_reads_a_box_domain() -> None:
     ({"system": LINEAR}, "system 'linear' needs a [domain] table of kind 'box'"),
     ({"system": LINEAR, "domain": {"kind": "quadrotor"}},
      "a 'quadrotor' domain does not fit system 'linear'"),
-    ({"domain": {"kind": "disc"}}, "unknown domain kind 'disc' (registered: box, quadrotor)"),
+    ({"domain": {"kind": "disc"}}, "unknown domain kind 'disc' (registered: box, pvtol, quadrotor)"),
     ({"system": {"name": "glider"}, "domain": {}},
-     "unknown system 'glider' (registered: linear, quadrotor)"),
+     "unknown system 'glider' (registered: linear, pvtol, quadrotor)"),
 ])
 def test_bad_domain_or_system_raises_config_error(data: dict, needle: str) -> None:
     with pytest.raises(ConfigError) as info:
@@ -51,4 +51,4 @@ def test_train_cli_config_naming_an_unknown_kind_exits_2(tmp_path, capsys) -> No
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err
-    assert "unknown domain kind 'disc' (registered: box, quadrotor)" in err
+    assert "unknown domain kind 'disc' (registered: box, pvtol, quadrotor)" in err

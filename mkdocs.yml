@@ -27,6 +27,7 @@ nav:
       - rccm_verify: api/rccm_verify.md
       - synthesis: api/synthesis.md
       - certify: api/certify.md
+      - studies: api/studies.md
 
 # Every broken reference is a warning, so that --strict fails on it: a missing page or file, an
 # absolute link, a link mkdocs cannot resolve, a missing anchor, a page left out of the nav.
@@ -45,6 +46,7 @@ watch:
   - rccm_verify
   - synthesis
   - certify
+  - studies
 
 markdown_extensions:
   - toc:

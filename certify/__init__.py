@@ -27,9 +27,7 @@ _PUBLIC = {
     "certify.tube.geodesic_types": ("GeodesicResult", "GeodesicStatus", "GeodesicOptions"),
     "certify.tube.bound": ("TubeBound", "tube_bound", "beta_offset", "bound_curve",
                      "disturbance_bound"),
-    "certify.simulate": ("run_case_study", "CaseStudyResult", "CaseSummary", "UDE_VARIANTS"),
-    "certify.sim_reference": ("ReferenceUDE", "ReferenceSpiral"),
-    "certify.reference_import": ("import_reference", "load_reference_file"),
+    "certify.plugins": ("case_study_for", "importer_for", "importer_formats"),
     "certify.report.render": ("render_report", "ReportPaths"),
     "certify.sampling.points": ("evaluate_user_points",),
 }

@@ -26,7 +26,7 @@ from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
 from certify.verdict import StageEvidence, VerdictReport, decide
 from rccm_verify.io.checkpoint import Checkpoint
-from rccm_verify.systems.quadrotor.domain import QuadrotorDomain, Samples
+from rccm_verify.systems.domain import Domain, Samples
 from rccm_verify.errors import InputError
 from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
 from rccm_verify.io.provenance import git_commit
@@ -60,7 +60,7 @@ class CertifyResult:
 
     config: CertifyConfig
     ckpt: Checkpoint
-    domain: QuadrotorDomain
+    domain: Domain
     samples: Samples
     points: PointData
     vertices: VertexData | None
@@ -158,7 +158,7 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
 
 
 def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
-                   domain: QuadrotorDomain) -> tuple[float, Any]:
+                   domain: Domain) -> tuple[float, Any]:
     """Choose lambda on a design sample drawn with another seed, independent of the points."""
     n = min(config.lambda_design_points, config.points)
     gen = torch.Generator().manual_seed(config.seed + DESIGN_SEED_OFFSET)
@@ -191,7 +191,7 @@ def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
 
 
 def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
-                       domain: QuadrotorDomain | None = None,
+                       domain: Domain | None = None,
                        ccm_path: str | None = None) -> CertifyResult:
     """Run every stage of the certification of `ckpt` (float64) and return the result.
 
@@ -266,27 +266,12 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     return result
 
 
-def _run_simulation(result: CertifyResult, ccm_path: str | None) -> None:
-    from certify.simulate import run_case_study
-
-    from certify.tube.bound import disturbance_bound
-
-    beta = None if result.tube is None else result.tube["default"]["beta"]
-    study = run_case_study(result.ckpt, ccm_path, alpha_star=result.gain.closed.alpha_star,
-                           alpha_source="certificate (closed form)", beta=beta,
-                           wbar=disturbance_bound(result.domain))
-    result.simulation = study.summary_dict()
-    arrays = {"sim_t": study.t, "sim_radius": np.float64(study.radius)}
-    if study.bound is not None:
-        arrays["sim_bound"] = study.bound
-    for name, run in study.cases.items():
-        arrays[f"sim_{name}_dev"] = run.z_err_norm[0].cpu().numpy()
-        if run.in_domain is not None:
-            arrays[f"sim_{name}_in_domain"] = run.in_domain[0].cpu().numpy()
-    result.simulation_arrays = arrays
+def _run_simulation(result: CertifyResult, study: Any, ccm_path: str | None) -> None:
+    """The case study registered for the checkpoint's system (`certify.plugins`)."""
+    result.simulation, result.simulation_arrays = study.run(result, ccm_path)
 
 
-def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDomain, lam: float,
+def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: float,
                   timings: dict[str, float]) -> tuple[Any, Any, float | None]:
     """C1 and metric-bound gridding over the domain's state box: `(c1, metric, global_bound)`;
     the metric grid runs only when the weight-only bound does not already prove the bound."""
@@ -295,14 +280,16 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
     from certify.gridding.run import grid_c1, grid_metric_upper
 
     t0 = time.perf_counter()
-    c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, time_budget_s=config.grid_time_s,
-                 seed=config.seed, progress=config.progress, desc="[4/5] grid: C1")
+    c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, max_cells=config.grid_cells,
+                 time_budget_s=config.grid_time_s, seed=config.seed,
+                 progress=config.progress, desc="[4/5] grid: C1")
     timings["c1_grid"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bound = metric_saturation_bound(ckpt.metric)
     metric = None
     if not bound <= 1.0 / ckpt.m_low:
         metric = grid_metric_upper(ckpt.metric, ckpt.m_low, domain,
+                                   max_cells=config.metric_grid_cells,
                                    time_budget_s=config.metric_grid_time_s, seed=config.seed,
                                    progress=config.progress,
                                    desc="[5/5] grid: metric bound")
@@ -312,22 +299,26 @@ def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: QuadrotorDoma
 
 def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> None:
     """Tube and simulation (each optional, each timed), only with a certified gain: a VIOLATED
-    certificate has no gain to draw a tube with."""
+    certificate has no gain to draw a tube with. A plant without the tube's hooks, or without a
+    registered case study, has the stage "not applicable"."""
+    from certify.plugins import case_study_for
     from certify.tube import stage as tube_stage
     config, ckpt, timings = result.config, result.ckpt, result.timings
-    reason = tube_stage.not_applicable_reason(ckpt.system)
-    if reason is not None:  # no manifold/benchmark hook: tube and simulation are quadrotor-only
-        for stage, wanted in (("tube", config.tube), ("simulation", config.simulate)):
-            if wanted:
-                result.not_applicable[stage] = reason
-        return
+    tube_reason = tube_stage.not_applicable_reason(ckpt.system, result.domain)
+    study = case_study_for(ckpt.system.name) if config.simulate else None
+    if config.tube and tube_reason is not None:
+        result.not_applicable["tube"] = tube_reason
+    if config.simulate and study is None:
+        result.not_applicable["simulation"] = (f"no case study is registered for system "
+                                               f"{ckpt.system.name!r} (entry points "
+                                               "rccm_verify.case_studies)")
     if not (result.report.gain_certified and np.isfinite(result.gain.closed.alpha_star)):
         return
-    if config.tube:
+    if config.tube and tube_reason is None:
         t0 = time.perf_counter()
         result.tube = tube_stage.run_tube_stage(result)
         timings["tube"] = time.perf_counter() - t0
-    if config.simulate:
+    if study is not None:
         t0 = time.perf_counter()
-        _run_simulation(result, ccm_path)
+        _run_simulation(result, study, ccm_path)
         timings["simulation"] = time.perf_counter() - t0

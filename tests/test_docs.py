@@ -25,7 +25,7 @@ from typing import Any
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("rccm_verify", "synthesis", "certify")
+PACKAGES = ("rccm_verify", "synthesis", "certify", "studies")
 API_PAGES = ROOT / "docs" / "api"
 
 

@@ -46,8 +46,14 @@ _HEX = re.compile(r"(?<![0-9A-Za-z_#])(?<!0x)([0-9a-f]{7,12}|[0-9a-f]{40})(?![0-
 _LITERAL = re.compile(r"\"[^\"\n]*\"|(?<![A-Za-z0-9])'[^'\n]*'")
 
 
+# Hex-looking words that are names: the import format of the public reference implementation of
+# the CDC 2026 paper (`certify import cdc2026-rccm`).
+NAMES = frozenset({"cdc" + "2026"})
+
+
 def _commit_like(token: str) -> bool:
-    return any(c.isdigit() for c in token) and any(c in "abcdef" for c in token)
+    return (token not in NAMES and any(c.isdigit() for c in token)
+            and any(c in "abcdef" for c in token))
 
 
 def history_hits(line: str, suffix: str = ".md") -> list[str]:
@@ -133,6 +139,7 @@ def test_matcher_flags_planted_history(line: str) -> None:
     ("the cutting-plane loop adds violators each " + _ROUND, ".md"),
     ("python -m synthesis train --config quick.toml --out runs/quick", ".md"),
     ("the shipped model's session of training", ".md"),
+    ("python -m certify import " + "cdc" + "2026-rccm FILE --out CKPT", ".md"),
 ])
 def test_matcher_passes_ordinary_text(line: str, suffix: str) -> None:
     assert history_hits(line, suffix) == []

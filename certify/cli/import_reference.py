@@ -1,7 +1,9 @@
-"""`python -m certify import-reference FILE --out CKPT.pt [--kind rccm|ccm]`.
+"""`python -m certify import-reference FILE --out CKPT.pt [--kind rccm|ccm]`: the importer of
+the public reference implementation's files (formats `cdc2026-rccm` and `cdc2026-ccm` of
+`certify import`) with the kind read from the file when `--kind` is not given.
 
-Without `--kind` the kind is read from the file (`certify.reference_import.infer_kind`); a
-`--kind rccm` for a plain CCM file is refused, a `--kind ccm` for a robust file only warned about.
+A `--kind rccm` for a plain CCM file is refused, a `--kind ccm` for a robust file only warned
+about (the importer, registered through `certify.plugins`, decides).
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from certify.reference_import import import_reference
+from certify.plugins import importer_for
 
 __all__ = ["add_arguments", "main"]
 
@@ -25,7 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Convert the reference checkpoint `args.file` into our format at `args.out`; return 0."""
-    prov = import_reference(args.file, args.out, kind=args.kind)
+    fmt = "cdc2026-ccm" if args.kind == "ccm" else "cdc2026-rccm"
+    importer = importer_for(fmt)
+    prov = importer.run_inferring(args.file, args.out) if args.kind is None else \
+        importer.run(args.file, args.out)
     inferred = prov["kind_inferred"]
     if args.kind is not None and inferred not in (None, args.kind):
         print(f"warning: {args.file} is a robust model (its alpha and mu were trained); "

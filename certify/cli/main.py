@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from rccm_verify.cli_help import HelpFormatter, package_version
+from certify.plugins import commands as plugin_commands
 from rccm_verify.errors import UserError
 
 __all__ = ["main"]
@@ -20,7 +21,7 @@ _COMMANDS = {
     "run": ("run", "certify a checkpoint: gain, scenario bound, gridding, tube, report"),
     "points": ("points", "evaluate the conditions at user-given points"),
     "tube": ("tube", "geodesic energy and tracking tube for one initial condition"),
-    "simulate": ("simulate", "closed-loop simulation of the case study"),
+    "import": ("import_checkpoint", "convert a checkpoint of another format (see --help)"),
     "import-reference": ("import_reference", "convert a checkpoint of the public reference code"),
     "report": ("report", "re-render the Markdown/HTML report from DIR/certificate.json"),
     "verify": ("verify", "check a certificate against its checkpoint, recomputing points"),
@@ -32,8 +33,8 @@ _DESCRIPTION = (
     "of the quadrotor on SO(3): sample its domain, check every condition in float64, compute "
     "the certified L-infinity gain, grid the conditions over the state box and write an HTML, "
     "Markdown and JSON report. The other commands evaluate given points, compute one tracking "
-    "tube, simulate the closed loop, convert checkpoints of the published reference code and "
-    "re-render a report."
+    "tube, convert checkpoints of other formats and re-render a report. Case studies add "
+    "their own commands (the quadrotor spiral study: simulate)."
 )
 # `run` exits with the verdict; `verify` with agreement; the verbs that read a certificate
 # refuse (1) one that fails its checks or is VIOLATED.
@@ -83,8 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
                                      epilog=epilog, formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (module_name, help_text) in _COMMANDS.items():
-        module = importlib.import_module(f"certify.cli.{module_name}")
+    modules = {name: (importlib.import_module(f"certify.cli.{module_name}"), help_text)
+               for name, (module_name, help_text) in _COMMANDS.items()}
+    for name, module in plugin_commands().items():
+        if name not in modules:
+            modules[name] = (module, getattr(module, "HELP", name))
+    for name, (module, help_text) in modules.items():
         command = sub.add_parser(
             name, help=help_text, description=getattr(module, "DESCRIPTION", help_text),
             epilog=_epilog(name),

@@ -1,8 +1,9 @@
 """Plain types and input checks of the geodesic solver (no CasADi here): options, status enum,
 result record, metric resolution and endpoint validation.
 
-Shapes: states `(B, 15)` = `[p, v, vec(R) row-major]`; intrinsic dimension q = 9. The rotation
-rows of the intrinsic velocity carry `s_rot = sqrt(2)` ("unit" tangent basis) or `1` ("paper").
+Shapes: states `(B, n)` and intrinsic dimension q as the plant's manifold description says
+(`rccm_verify.systems.manifold`: Euclidean and rotation-group factors, each group factor with the
+scale between the body angular velocity and its intrinsic rows).
 """
 
 from __future__ import annotations
@@ -17,19 +18,18 @@ import torch
 
 from rccm_verify.errors import InputError
 from rccm_verify.lie.so3 import is_rotation, rotation_defect
+from rccm_verify.systems.hooks import manifold_of
+from rccm_verify.systems.manifold import Manifold
 
 __all__ = [
     "GeodesicStatus",
     "GeodesicOptions",
     "GeodesicResult",
     "MetricSpec",
-    "rotation_scale",
     "resolve_metric",
     "validate_pairs",
 ]
 
-Q = 9
-N_STATE = 15
 _ROTATION_TOL = 1e-6  # same tolerance as the core's state checks (design.md)
 
 
@@ -61,15 +61,6 @@ _HINTS = {
         "IPOPT failed or did not improve; the straight path's energy (an upper bound) is used"
     ),
 }
-
-
-def rotation_scale(tangent_scale: str) -> float:
-    """`s_rot`: factor between the body angular velocity and the intrinsic rotation rows."""
-    if tangent_scale == "unit":
-        return math.sqrt(2.0)
-    if tangent_scale == "paper":
-        return 1.0
-    raise InputError(f"tangent_scale must be 'unit' or 'paper', got {tangent_scale!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,8 +153,9 @@ class MetricSpec:
     m_up: float
 
     @classmethod
-    def from_metric(cls, metric: Any) -> "MetricSpec":
-        """Copy the weights of a tanh `DualMetric` (its `.theta.layers` and `.spec`) to float64.
+    def from_metric(cls, metric: Any, q: int) -> "MetricSpec":
+        """Copy the weights of a tanh `DualMetric` (its `.theta.layers` and `.spec`) to float64;
+        the network must output `q x q` values.
 
         Raises `InputError` for another network, activation, output size or non-finite weights."""
         theta = getattr(metric, "theta", None)
@@ -182,19 +174,20 @@ class MetricSpec:
             )
             for layer in linears
         )
-        q = int(getattr(metric, "q", Q))
-        if layers[-1][0].shape[0] != q * q or q != Q:
-            raise InputError(f"metric network must output {Q}x{Q} values, got q={q}")
+        got = int(getattr(metric, "q", q))
+        if layers[-1][0].shape[0] != q * q or got != q:
+            raise InputError(f"metric network must output {q}x{q} values (the manifold's "
+                             f"dimension), got q={got}")
         for weight, bias in layers:
             if not np.isfinite(weight).all() or (bias is not None and not np.isfinite(bias).all()):
                 raise InputError("metric network has non-finite weights")
         return cls(tuple(int(i) for i in spec.in_indices), layers, q, float(metric.m_up))
 
 
-def _symmetric_matrix(value: Any, name: str, definite: bool) -> np.ndarray:
+def _symmetric_matrix(value: Any, name: str, definite: bool, q: int) -> np.ndarray:
     M = np.asarray(value.detach().cpu() if isinstance(value, torch.Tensor) else value, float)
-    if M.shape != (Q, Q) or not np.isfinite(M).all():
-        raise InputError(f"{name} must be a finite {Q}x{Q} matrix, got shape {M.shape}")
+    if M.shape != (q, q) or not np.isfinite(M).all():
+        raise InputError(f"{name} must be a finite {q}x{q} matrix, got shape {M.shape}")
     scale = max(1.0, float(np.abs(M).max()))
     if np.abs(M - M.T).max() > 1e-10 * scale:
         raise InputError(f"{name} is not symmetric")
@@ -206,30 +199,59 @@ def _symmetric_matrix(value: Any, name: str, definite: bool) -> np.ndarray:
     return M
 
 
-def resolve_metric(source: Any, scale_c: float, N_corr: Any, tangent_scale: str | None
-                   ) -> tuple[Any, float, float, np.ndarray | None]:
-    """`(metric, s_rot, c, N)`: metric is a constant `M (9, 9)` array or a DualMetric-like module."""
+def resolve_metric(source: Any, scale_c: float, N_corr: Any, manifold: Manifold | None
+                   ) -> tuple[Any, Manifold, float, np.ndarray | None]:
+    """`(metric, manifold, c, N)`: metric is a constant `M (q, q)` array or a DualMetric-like
+    module. A checkpoint (`.metric`, `.system`) brings its system's manifold; a bare metric needs
+    `manifold`; both given must agree."""
     if not (isinstance(scale_c, (int, float)) and math.isfinite(scale_c) and scale_c >= 0):
         raise InputError(f"scale_c must be a finite number >= 0, got {scale_c!r}")
-    N = None if N_corr is None else _symmetric_matrix(N_corr, "N_corr", definite=False)
-    if scale_c == 0 and N is None:
-        raise InputError("scale_c = 0 needs a correction N_corr, or the metric vanishes")
     system = getattr(source, "system", None)
     if system is not None and hasattr(source, "metric"):
-        stored = system.params.tangent_scale
-        if tangent_scale is not None and tangent_scale != stored:
-            raise InputError(f"tangent_scale {tangent_scale!r} conflicts with the checkpoint's "
-                             f"{stored!r}")
-        tangent_scale, source = stored, source.metric
-    s_rot = rotation_scale("unit" if tangent_scale is None else tangent_scale)
+        own = manifold_of(system)
+        if own is None:
+            raise InputError(f"system {type(system).__name__} has no manifold description "
+                             "(hook `manifold()`): no geodesic can be computed")
+        if manifold is not None and manifold != own:
+            raise InputError(f"manifold {manifold.describe()} conflicts with the checkpoint's "
+                             f"{own.describe()} (or its tangent scale)")
+        manifold, source = own, source.metric
+    if manifold is None:
+        raise InputError("a bare metric needs `manifold=` (rccm_verify.systems.manifold)")
+    q = manifold.q
+    N = None if N_corr is None else _symmetric_matrix(N_corr, "N_corr", definite=False, q=q)
+    if scale_c == 0 and N is None:
+        raise InputError("scale_c = 0 needs a correction N_corr, or the metric vanishes")
     if isinstance(source, (np.ndarray, torch.Tensor)):
-        return _symmetric_matrix(source, "constant metric M", definite=True), s_rot, scale_c, N
-    MetricSpec.from_metric(source)  # validates the layout early, with a clear message
-    return source, s_rot, float(scale_c), N
+        return _symmetric_matrix(source, "constant metric M", True, q), manifold, scale_c, N
+    MetricSpec.from_metric(source, q)  # validates the layout early, with a clear message
+    return source, manifold, float(scale_c), N
 
 
-def validate_pairs(x0: Any, x0star: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Both as float64 `(B, 15)`; `InputError` for shapes, NaN/inf or non-rotation blocks."""
+def _rotation_rows(arr: np.ndarray, factor: Any) -> np.ndarray:
+    """`(B,) bool`: the factor's entries of each row form a rotation (within `_ROTATION_TOL`)."""
+    k = factor.matrix_size
+    R = arr[:, list(factor.state)].reshape(-1, k, k)
+    if k == 3:
+        return is_rotation(torch.from_numpy(R), _ROTATION_TOL).numpy()
+    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(k)).max(axis=(1, 2)) <= _ROTATION_TOL
+    return orth & (np.abs(np.linalg.det(R) - 1.0) <= _ROTATION_TOL)
+
+
+def _rotation_message(name: str, arr: np.ndarray, factor: Any, rows: list[int]) -> str:
+    k = factor.matrix_size
+    where = f"entries {factor.state[0]}..{factor.state[-1]}"
+    if k == 3:
+        why = rotation_defect(torch.from_numpy(arr[rows[0], list(factor.state)].reshape(3, 3)),
+                              _ROTATION_TOL)
+    else:
+        why = "R^T R != I or det R != 1"
+    return f"{name}: vec(R) ({where}) is not a rotation in row(s) {rows}: row {rows[0]}: {why}"
+
+
+def validate_pairs(x0: Any, x0star: Any, manifold: Manifold) -> tuple[np.ndarray, np.ndarray]:
+    """Both as float64 `(B, n)`; `InputError` for shapes, NaN/inf or non-rotation blocks."""
+    n = manifold.n
     out = []
     for value, name in ((x0, "x0"), (x0star, "x0star")):
         try:
@@ -238,18 +260,16 @@ def validate_pairs(x0: Any, x0star: Any) -> tuple[np.ndarray, np.ndarray]:
         except (TypeError, ValueError) as exc:
             raise InputError(f"{name} is not numeric: {exc}") from None
         arr = arr.reshape(1, -1) if arr.ndim == 1 else arr
-        if arr.ndim != 2 or arr.shape[1] != N_STATE:
-            raise InputError(f"{name} must have shape (15,) or (B, 15), got {np.shape(value)}")
+        if arr.ndim != 2 or arr.shape[1] != n:
+            raise InputError(f"{name} must have shape ({n},) or (B, {n}), got {np.shape(value)}")
         bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
         if bad.size:
             raise InputError(f"{name} has NaN/inf entries in row(s) {bad[:10].tolist()}")
-        ok = is_rotation(torch.from_numpy(arr[:, 6:].reshape(-1, 3, 3)), _ROTATION_TOL).numpy()
-        if not ok.all():
-            rows = np.flatnonzero(~ok)[:10].tolist()
-            why = rotation_defect(torch.from_numpy(arr[rows[0], 6:].reshape(3, 3)),
-                                  _ROTATION_TOL)
-            raise InputError(f"{name}: vec(R) (entries 6..14) is not a rotation in row(s) "
-                             f"{rows}: row {rows[0]}: {why}")
+        for factor in manifold.groups:
+            ok = _rotation_rows(arr, factor)
+            if not ok.all():
+                rows = np.flatnonzero(~ok)[:10].tolist()
+                raise InputError(_rotation_message(name, arr, factor, rows))
         out.append(arr)
     if out[0].shape != out[1].shape:
         raise InputError(f"x0 and x0star differ in shape: {out[0].shape} vs {out[1].shape}")

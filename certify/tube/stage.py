@@ -2,8 +2,9 @@
 
 `||z(t) - z*(t)||^2 <= alpha^2 ||w - w*||_inf^2 + beta e^(-2 lambda t)`,
 `beta = 2 alpha lambda E(x(0), x*(0))`, with E the geodesic energy under the certificate's
-metric `c* M`. The benchmark initial condition is the case study's start on the spiral; the
-random ones are fresh samples of the domain (state and reference pairs).
+metric `c* M`. The default pair is the plant's benchmark start (hook `benchmark(domain)`, e.g.
+the quadrotor's spiral start); the random ones are fresh samples of the domain (state and
+reference pairs). The geodesics run on the plant's manifold (hook `manifold()`).
 """
 
 from __future__ import annotations
@@ -14,29 +15,29 @@ import numpy as np
 import torch
 
 from certify.tube.geodesic import geodesic_energy
-from certify.simulate import REFERENCE_X0
 from certify.tube.bound import disturbance_bound, domain_predicate, tube_bound
-from rccm_verify.systems.quadrotor.planner import Spiral, plan
-from rccm_verify.systems.quadrotor.dynamics import Quadrotor
+from rccm_verify.systems.hooks import benchmark_of, tube_not_applicable_reason
 
 __all__ = ["benchmark_pair", "run_tube_stage", "not_applicable_reason"]
-
-NOT_APPLICABLE_REASON = ("the geodesic tube and the simulation are defined for the quadrotor "
-                         "only (R^6 x SO(3) geodesics, the spiral benchmark)")
 
 TUBE_RANDOM_SEED_OFFSET = 1  # random starts use the certification seed + 1
 
 
-def not_applicable_reason(system: Any) -> str | None:
-    """Why the tube stage (and the simulation) does not apply to `system`, or None for the
-    quadrotor: no system provides a manifold or benchmark hook yet."""
-    return None if isinstance(system, Quadrotor) else NOT_APPLICABLE_REASON
+def not_applicable_reason(system: Any, domain: Any = None) -> str | None:
+    """Why the tube stage does not apply to `system` (a missing manifold or benchmark hook, or
+    no benchmark start in `domain`), or None when it does."""
+    reason = tube_not_applicable_reason(system)
+    if reason is None and domain is not None and benchmark_of(system, domain) is None:
+        reason = "the system's benchmark hook names no start in this domain"
+    return reason
 
 
-def benchmark_pair() -> tuple[np.ndarray, np.ndarray]:
-    """`(x0, x0*)` of the case study: the reference implementation's start and the spiral at 0."""
-    ref = plan(Spiral()(torch.zeros(1, dtype=torch.float64)))
-    return np.asarray(REFERENCE_X0, dtype=np.float64), ref.x_star[0].numpy()
+def benchmark_pair(system: Any, domain: Any) -> tuple[np.ndarray, np.ndarray]:
+    """`(x0, x0*) (n,)` of the plant's benchmark start in `domain` (float64)."""
+    bench = benchmark_of(system, domain)
+    if bench is None:
+        raise ValueError(not_applicable_reason(system, domain) or "no benchmark start")
+    return bench.x0.copy(), bench.x0_star.copy()
 
 
 def _record(res: Any, alpha: float, lam: float) -> dict[str, Any]:
@@ -54,7 +55,7 @@ def run_tube_stage(result: Any) -> dict[str, Any]:
     cfg, ckpt, gain = result.config, result.ckpt, result.gain
     alpha, lam, c = gain.closed.alpha_star, gain.lam, gain.closed.c_star
     wbar = disturbance_bound(result.domain)
-    x0, x0s = benchmark_pair()
+    x0, x0s = benchmark_pair(ckpt.system, result.domain)
     default = geodesic_energy(ckpt, x0, x0s, scale_c=c,
                               in_domain=domain_predicate(result.domain, x0s))[0]
     record = _record(default, alpha, lam)

@@ -7,21 +7,68 @@ is "not applicable" for it, never a failure).
 - `gridding_chart`: a class attribute, True when certify's gridding of C1 and of the metric
   bound has a chart of the system's state box (`certify.gridding.box`; today the quadrotor's
   `(v, roll, pitch, yaw)` box).
+- `manifold() -> Manifold`: the product of Euclidean and rotation-group factors the state
+  embeds (`rccm_verify.systems.manifold`), read by the geodesic solver of the tube stage.
+- `benchmark(domain) -> Benchmark | None`: the plant's benchmark start `(x0, x0*)`, the default
+  pair of the tube stage (None: the domain holds none).
 
 The functions here are the only readers of the hooks, so that every stage asks in one way.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
 from torch import Tensor
 
-__all__ = ["HasEquilibrium", "equilibrium", "has_equilibrium_hook", "has_gridding_chart",
-           "NO_CHART_REASON", "NO_EQUILIBRIUM_REASON"]
+from rccm_verify.errors import InputError
+from rccm_verify.systems.manifold import Manifold
+
+__all__ = ["HasEquilibrium", "HasManifold", "HasBenchmark", "Benchmark", "equilibrium",
+           "has_equilibrium_hook", "has_gridding_chart", "manifold_of", "benchmark_of",
+           "tube_not_applicable_reason", "NO_CHART_REASON", "NO_EQUILIBRIUM_REASON"]
 
 NO_CHART_REASON = "the system has no gridding chart (certify.gridding.box charts the quadrotor only)"
 NO_EQUILIBRIUM_REASON = "the system provides no equilibrium hook"
+NO_MANIFOLD_REASON = "the system provides no manifold description (hook `manifold()`)"
+NO_BENCHMARK_REASON = "the system provides no benchmark start (hook `benchmark(domain)`)"
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    """A benchmark start: the state `x0 (n,)` and the reference `x0_star (n,)` at t = 0
+    (float64), with a short name for reports."""
+
+    name: str
+    x0: np.ndarray
+    x0_star: np.ndarray
+
+    def __post_init__(self) -> None:
+        x0 = np.asarray(self.x0, dtype=np.float64).reshape(-1)
+        x0s = np.asarray(self.x0_star, dtype=np.float64).reshape(-1)
+        if x0.shape != x0s.shape or not (np.isfinite(x0).all() and np.isfinite(x0s).all()):
+            raise InputError(f"benchmark {self.name!r}: x0 and x0_star must be finite vectors "
+                             f"of one length, got {x0.shape} and {x0s.shape}")
+        object.__setattr__(self, "x0", x0)
+        object.__setattr__(self, "x0_star", x0s)
+
+
+@runtime_checkable
+class HasManifold(Protocol):
+    """A system that describes the manifold its state embeds."""
+
+    def manifold(self) -> Manifold:
+        """The product manifold (`rccm_verify.systems.manifold.Manifold`)."""
+
+
+@runtime_checkable
+class HasBenchmark(Protocol):
+    """A system that names a benchmark start for a domain."""
+
+    def benchmark(self, domain: Any) -> Benchmark | None:
+        """The benchmark `(x0, x0*)` inside `domain`, or None if it holds none."""
 
 
 @runtime_checkable
@@ -45,3 +92,22 @@ def equilibrium(system: Any, domain: Any) -> tuple[Tensor, Tensor] | None:
 def has_gridding_chart(system: Any) -> bool:
     """True when `system.gridding_chart` is True (absent: False)."""
     return getattr(system, "gridding_chart", False) is True
+
+
+def manifold_of(system: Any) -> Manifold | None:
+    """`system.manifold()`, or None when the system has no such hook."""
+    return system.manifold() if isinstance(system, HasManifold) else None
+
+
+def benchmark_of(system: Any, domain: Any) -> Benchmark | None:
+    """`system.benchmark(domain)`, or None when the system has no such hook."""
+    return system.benchmark(domain) if isinstance(system, HasBenchmark) else None
+
+
+def tube_not_applicable_reason(system: Any) -> str | None:
+    """Why the tube stage does not apply to `system` (a missing hook), or None when it does."""
+    if not isinstance(system, HasManifold):
+        return NO_MANIFOLD_REASON
+    if not isinstance(system, HasBenchmark):
+        return NO_BENCHMARK_REASON
+    return None

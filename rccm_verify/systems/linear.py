@@ -12,8 +12,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
+
+from rccm_verify.systems.hooks import Benchmark
+from rccm_verify.systems.manifold import euclidean_manifold, Manifold
 
 from rccm_verify.systems.base import (
     ControlAffineSystem,
@@ -168,6 +172,20 @@ class LinearSystem(ControlAffineSystem):
             if not bool(inside[0]):
                 return None
         return x, u
+
+    def manifold(self) -> Manifold:
+        """R^n with `v = xdot` (`rccm_verify.systems.hooks`)."""
+        return euclidean_manifold(self.n)
+
+    def benchmark(self, domain: Any = None) -> Benchmark | None:
+        """The reference at the centre of the domain's `x_star` box and the start at the upper
+        corner of its error box; None without a box domain (`rccm_verify.systems.hooks`)."""
+        if not (hasattr(domain, "x_star") and hasattr(domain, "err")):
+            return None
+        lo, hi = (np.asarray(v, dtype=np.float64) for v in (domain.x_star.low, domain.x_star.high))
+        x_star = 0.5 * (lo + hi)
+        return Benchmark("domain centre, error at its upper corner",
+                         x_star + np.asarray(domain.err.high, dtype=np.float64), x_star)
 
     def params_dict(self) -> dict[str, Any]:
         """`{"A", "B", "Bw", "C", "D"}` as nested lists of floats."""

@@ -11,12 +11,11 @@ it stays in the w box are recorded under `provenance.disturbance`), and with an 
 `sqrt(alpha*^2 wbar^2 + beta exp(-2 lambda t))`. Domain flags are those of the RCCM checkpoint's
 domain at `(x, x*, u*, w - w*)`. Times "after 3 s" include `t = 3`. `ude_variant="reference"`
 replaces the UDE case's estimator and re-planned rates by the public reference implementation's
-(`certify.sim_reference`, which explains the differences); the default is the principled one.
+(`studies.quadrotor_spiral.reference_emulation`, which explains the differences); the default is the principled one.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,9 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from certify.sim_reference import ReferenceSpiral, ReferenceUDE
+from studies.quadrotor_spiral.reference_emulation import ReferenceSpiral, ReferenceUDE
 from certify.tube.bound import disturbance_bound
-from rccm_verify.io.atomic import write_text_atomic, write_with_atomic
 from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
 from rccm_verify.systems.quadrotor.geometric import GeometricController
@@ -42,6 +40,7 @@ from rccm_verify.systems.quadrotor.simulation import (
     perturb,
     simulate,
 )
+from rccm_verify.systems.quadrotor.benchmark import REFERENCE_X0
 from rccm_verify.systems.quadrotor.ude import UDE
 
 __all__ = [
@@ -55,22 +54,14 @@ __all__ = [
     "initial_state",
     "summarize",
     "run_case_study",
-    "format_table",
-    "write_outputs",
 ]
 
 CASES = ("rccm", "rccm_ude", "geometric", "ccm")
 UDE_VARIANTS = ("principled", "reference")
-# The public reference implementation's seed-0 start on the spiral benchmark.
-REFERENCE_X0 = (
-    0.3863079741, 3.2131033879, 0.5524491868, 0.5703016352, 0.1193267318, 2.8436908762,
-    0.9994058032, -0.0163160997, 0.0303615765, 0.0266893223, 0.9237259548, -0.3821230699,
-    -0.0218110182, 0.3827063435, 0.9236125455,
-)
 # Half-widths of the box of random initial errors drawn by `--seed`: position (m), velocity
 # (m/s), Euler angles of R_e = R*^T R (rad).
 ERROR_BOX = {"pos": 0.75, "vel": 0.2, "rpy": 0.1}
-SHIPPED_CCM = Path(__file__).resolve().parents[1] / "checkpoints" / "quadrotor_ccm.pt"
+SHIPPED_CCM = Path(__file__).resolve().parents[2] / "checkpoints" / "quadrotor_ccm.pt"
 
 
 @dataclass(frozen=True)
@@ -281,62 +272,3 @@ def _signal_check(w: torch.Tensor, domain: Any) -> dict[str, Any]:
     inside = None if domain is None else bool(domain.w.contains(w).all())
     return {"signal_max_norm": float(torch.linalg.vector_norm(w, dim=-1).max()),
             "inside_w_box": inside}
-
-
-def format_table(result: CaseStudyResult) -> str:
-    """Plain-text table of the summaries (one line per case)."""
-    head = (f"alpha* = {result.alpha_star:.4g} ({result.alpha_source}), wbar = {result.wbar:.4f}, "
-            f"tube radius alpha* wbar = {result.radius:.4f}")
-    signal = result.provenance.get("disturbance")
-    if signal:
-        head += f"; injected max ||w(t_k)|| = {signal['signal_max_norm']:.4f}"
-        if signal["inside_w_box"] is False:
-            head += " (OUTSIDE the domain's w box: the tube does not apply)"
-    cols = (f"{'case':<10} {'max':>8} {'max t>=3':>9} {'max t>=7':>9} {'in tube s':>10} "
-            f"{'out dom s':>10}")
-    lines = [head, cols, "-" * len(cols)]
-    for name, s in result.summaries.items():
-        out = "n/a" if s.time_outside_domain_s is None else f"{s.time_outside_domain_s:.2f}"
-        after = ["n/a" if v is None else f"{v:.4f}"
-                 for v in (s.max_dev_after_3s, s.max_dev_after_7s)]
-        lines.append(f"{name:<10} {s.max_dev:>8.4f} {after[0]:>9} {after[1]:>9} "
-                     f"{s.time_in_tube_s:>10.2f} {out:>10}")
-    return "\n".join(lines)
-
-
-def _arrays(result: CaseStudyResult) -> dict[str, np.ndarray]:
-    """The `sim.npz` content: `t`, tube scalars and per case `<case>_<record>` (batch row 0)."""
-    out = {"t": result.t, "alpha_star": np.float64(result.alpha_star),
-           "wbar": np.float64(result.wbar), "radius": np.float64(result.radius)}
-    if result.bound is not None:
-        out["bound"] = result.bound
-    for name, run in result.cases.items():
-        records = {"x": run.x, "x_star": run.x_star, "u": run.u, "u_star": run.u_star,
-                   "w": run.w, "w_star": run.w_star, "z_err": run.z_err,
-                   "z_err_norm": run.z_err_norm, "in_domain": run.in_domain,
-                   "f_hat": run.f_hat, "f_err": run.f_err}
-        for key, value in records.items():
-            if value is not None:
-                out[f"{name}_{key}"] = value[0].cpu().numpy()
-    return out
-
-
-def write_outputs(
-    result: CaseStudyResult, out_dir: str | Path, *, figures: bool = True
-) -> list[Path]:
-    """Write `sim.npz`, `summary.json` and (optionally) `figures/*.png|svg` atomically."""
-    out = Path(out_dir)
-    arrays = _arrays(result)
-
-    def save_npz(tmp: Path) -> None:
-        with open(tmp, "wb") as handle:  # a handle: np.savez would append ".npz" to a name
-            np.savez_compressed(handle, **arrays)
-
-    written = [out / "sim.npz", out / "summary.json"]
-    write_with_atomic(written[0], save_npz)
-    write_text_atomic(written[1], json.dumps(result.summary_dict(), indent=2) + "\n")
-    if figures:
-        from certify.sim_figures import write_figures
-
-        written += write_figures(result, out / "figures")
-    return written

@@ -1,6 +1,7 @@
 """`python -m certify simulate CKPT [--ccm CKPT] [--out DIR] [--seed S | --x0 X0] [--alpha A |
 --certificate CERT] ...`: run the case study, print the table, write sim.npz, summary.json and
-figures. Only parses arguments; the work is `certify.simulate.run_case_study`.
+figures. Only parses arguments; the work is `studies.quadrotor_spiral.case_study.run_case_study`.
+The verb reaches `python -m certify` as a plug-in command (`certify.plugins`).
 
 With `--certificate` (checked by `certify.verification.verify.certificate_for_use`: digests, consistency, the
 checkpoint's SHA-256; VIOLATED refused, INCOMPLETE warned) the tube is drawn with the
@@ -18,12 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from certify.simulate import format_table, run_case_study, write_outputs
+from studies.quadrotor_spiral.case_study import run_case_study
+from studies.quadrotor_spiral.outputs import format_table, write_outputs
 from certify.verification.verify import CertificateRejected, certificate_for_use
 from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.errors import InputError
 
-__all__ = ["add_arguments", "main", "parse_x0", "gain_from_certificate"]
+__all__ = ["HELP", "add_arguments", "main", "parse_x0", "gain_from_certificate"]
+
+HELP = "closed-loop simulation of the quadrotor spiral case study"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inject only the force disturbance (as the reference code's plant)")
     parser.add_argument("--ude-variant", choices=("principled", "reference"), default="principled",
                         help="UDE case: our estimator and planner (default) or an emulation of "
-                             "the reference code's (for the cross-check, see certify/sim_reference)")
+                             "the reference code's (for the cross-check, see studies/quadrotor_spiral/reference_emulation.py)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 

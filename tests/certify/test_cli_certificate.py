@@ -15,7 +15,7 @@ import torch
 from certify.cli.main import main
 from certify.gain.closed_form import check_gain
 from certify.gain.problem import GainProblem
-from certify.simulate import run_case_study
+from studies.quadrotor_spiral.case_study import run_case_study
 from certify.tube.bound import disturbance_bound
 from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.conditions.lmi import assemble

@@ -145,7 +145,7 @@ def test_system_certifies_verifies_and_renders(name: str, tmp_path: Path) -> Non
     assert cert["checkpoint"]["system"] == name
 
     gridded = has_gridding_chart(ckpt.system)
-    tubed = not_applicable_reason(ckpt.system) is None
+    tubed = not_applicable_reason(ckpt.system, ckpt.domain) is None
     for stage, applies in (("c1_grid", gridded), ("metric_grid", gridded), ("tube", tubed)):
         block = cert[stage]
         if stage == "tube" and applies and cert["certified_gain"] is None:

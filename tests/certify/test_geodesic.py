@@ -15,13 +15,13 @@ from scipy.spatial.transform import Rotation
 from certify.tube.chebyshev import (
     cgl_nodes, clenshaw_curtis_weights, differentiation_matrix, interpolation_matrix,
 )
-from certify.tube.geodesic import (
-    GeodesicSolver, geodesic_energy, metric_to_casadi, so3_exp_sx, so3_jr_sx, so3_log_sx,
-    state_and_velocity,
-)
+from certify.tube.casadi_lie import so3_exp_sx, so3_jr_sx, so3_log_sx
+from certify.tube import geodesic as geo
+from certify.tube.geodesic import metric_to_casadi, state_and_velocity
 from certify.tube.geodesic_types import GeodesicOptions, GeodesicStatus
 from rccm_verify.errors import InputError
 from rccm_verify.networks import DualMetric, MLPSpec
+from rccm_verify.systems.manifold import euclidean_manifold
 from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
 
 # float64 tolerances. Closed forms: IPOPT starts at the exact optimum (or converges to tol 1e-8
@@ -30,6 +30,25 @@ from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
 TOL_CLOSED = 1e-8
 TOL_ROUND = 1e-12
 S_ROT = {"unit": np.sqrt(2.0), "paper": 1.0}
+
+
+def quad_manifold(tangent_scale: str = "unit"):
+    """The quadrotor's R^6 x SO(3) with the rotation rows of the given tangent basis."""
+    return Quadrotor(QuadrotorParams(tangent_scale=tangent_scale)).manifold()
+
+
+def geodesic_energy(source, *args, tangent_scale=None, **kwargs):
+    """`geo.geodesic_energy` on the quadrotor's manifold (tangent basis default "unit") for a
+    bare metric; a checkpoint brings its own (a given `tangent_scale` then has to agree)."""
+    if tangent_scale is not None or not hasattr(source, "system"):
+        kwargs.setdefault("manifold", quad_manifold(tangent_scale or "unit"))
+    return geo.geodesic_energy(source, *args, **kwargs)
+
+
+def GeodesicSolver(source, **kwargs):  # noqa: N802 - stands in for the class
+    """`geo.GeodesicSolver` on the quadrotor's "unit" manifold."""
+    kwargs.setdefault("manifold", quad_manifold())
+    return geo.GeodesicSolver(source, **kwargs)
 
 
 def random_state(rng: np.random.Generator, angle: float = 1.0, scale: float = 1.0) -> np.ndarray:
@@ -136,7 +155,7 @@ def test_exp_and_jr_gradients_finite_at_zero():
 # ---------------------------------------------------------------- metric export and convention
 def test_metric_export_equals_torch():
     metric = small_metric(hidden=(32, 24), gain=2.0)
-    W_fn = metric_to_casadi(metric)
+    W_fn = metric_to_casadi(metric, 15, 9)
     rng = np.random.default_rng(4)
     X = np.stack([random_state(rng, angle=a) for a in rng.uniform(0, 3, 20)])
     W_torch = metric(torch.from_numpy(X)).detach().numpy()
@@ -149,7 +168,7 @@ def test_intrinsic_velocity_matches_finite_difference_of_path(tangent_scale):
     """d x(s)/ds (central difference of the path) equals S(x) v with the quadrotor's basis."""
     rng = np.random.default_rng(5)
     q, dq, r0 = ca.SX.sym("q", 9), ca.SX.sym("dq", 9), ca.SX.sym("r0", 9)
-    x_sym, v_sym = state_and_velocity(q, dq, r0, S_ROT[tangent_scale])
+    x_sym, v_sym = state_and_velocity(q, dq, r0, quad_manifold(tangent_scale))
     fn = ca.Function("xv", [q, dq, r0], [x_sym, v_sym])
     coeffs = rng.normal(size=(9, 4))  # a cubic path q(s) with phi(0) = 0
 
@@ -316,10 +335,10 @@ def test_structured_hessian_equals_casadi_autodiff(learned):
     metric, pairs = learned
     solver = GeodesicSolver(metric, options=GeodesicOptions(degree=4))
     a, b = pairs[2]
-    phi1 = np.asarray(solver._log_rel(a[6:], b[6:])).reshape(3)
-    params = np.r_[a[:6], b[:6], phi1, a[6:]]
+    first, last = solver._endpoints(a, b)
+    params = np.r_[first, last, a[6:]]
     z = ca.MX.sym("z", 27)
-    p = ca.MX.sym("p", 24)
+    p = ca.MX.sym("p", 27)
     H_ad = ca.Function("H", [z, p], [ca.hessian(solver._objective(z, p), z)[0]])
     zval = np.random.default_rng(10).normal(size=27) * 0.3
     ours = np.asarray(solver._hess_lag(zval, params, 1.0, np.zeros(0)))
@@ -399,7 +418,8 @@ def test_bad_inputs_raise_input_error():
         ((np.eye(9), a, b), {"N_corr": np.triu(np.ones((9, 9)))}, "symmetric"),
         ((np.eye(9), a, b), {"N_corr": -np.eye(9)}, "semidefinite"),
         ((np.diag([1.0] * 8 + [-1.0]), a, b), {}, "positive definite"),
-        ((np.eye(9), a, b), {"tangent_scale": "wrong"}, "tangent_scale"),
+        ((np.eye(9), a, b), {"manifold": euclidean_manifold(9)}, r"shape \(9,\)"),
+        ((np.eye(9), a, b), {"manifold": None}, "needs `manifold="),
         ((object(), a, b), {}, "DualMetric"),
     ]
     for args, kwargs, text in cases:
@@ -411,7 +431,7 @@ def test_bad_inputs_raise_input_error():
 
 def test_checkpoint_tangent_scale_is_used_and_conflicts_rejected(learned):
     metric, pairs = learned
-    ckpt = SimpleNamespace(metric=metric, system=SimpleNamespace(params=SimpleNamespace(tangent_scale="paper")))
+    ckpt = SimpleNamespace(metric=metric, system=Quadrotor(QuadrotorParams(tangent_scale="paper")))
     a, b = pairs[0]
     via_ckpt = geodesic_energy(ckpt, a, b)[0]
     direct = geodesic_energy(metric, a, b, tangent_scale="paper")[0]

@@ -16,7 +16,7 @@ from certify.report.certificate import build_certificate
 from certify.gain.problem import GainProblem
 from certify.gain.closed_form import check_gain
 from certify.pipeline import certify_checkpoint
-from certify.reference_import import import_reference
+from studies.quadrotor_spiral.reference_import import import_reference
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
 from rccm_verify.io.checkpoint import load_checkpoint

@@ -126,7 +126,7 @@ def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
     spend no time outside the checkpoint's domain, judged on (x, x*, u*) and on the residual
     disturbance w - w* (with the UDE, f_d - f_hat dips below zero while the estimate lags);
     the shipped report records the same."""
-    from certify.simulate import run_case_study
+    from studies.quadrotor_spiral.case_study import run_case_study
 
     res = run_case_study(load_checkpoint(REPO_ROOT / SHIPPED["quadrotor_rccm"]))
     for case in ("rccm", "rccm_ude"):

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from certify.cli.main import main
-from certify.reference_import import import_reference, infer_kind, load_reference_file
+from studies.quadrotor_spiral.reference_import import import_reference, infer_kind, load_reference_file
 from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import CheckpointError
 from rccm_verify.conditions.lmi import assemble

@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from certify.sim_reference import ReferenceSpiral, ReferenceUDE
+from studies.quadrotor_spiral.reference_emulation import ReferenceSpiral, ReferenceUDE
 from rccm_verify.errors import InputError
 from rccm_verify.systems.quadrotor.geometric import GeometricController
 from rccm_verify.systems.quadrotor.planner import Hover, Spiral, plan

@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from certify.cli.main import main as cli_main
-from certify.sim_figures import FIGURES
-from certify.simulate import CASES, ERROR_BOX, REFERENCE_X0, SHIPPED_CCM, initial_state, run_case_study
+from studies.quadrotor_spiral.figures import FIGURES
+from rccm_verify.systems.quadrotor.benchmark import REFERENCE_X0
+from studies.quadrotor_spiral.case_study import CASES, ERROR_BOX, SHIPPED_CCM, initial_state, run_case_study
 from rccm_verify.errors import InputError
 from rccm_verify.systems.quadrotor.planner import Hover, Spiral, plan
 from rccm_verify.lie.so3 import is_rotation, to_euler
@@ -187,13 +188,13 @@ def published_study(tmp_path_factory):
     The reference implementation's plant ignores the body-rate disturbance (its attitude is
     integrated from the commanded rates only): with omega_d acting, the geometric case differs by
     0.047 and RCCM/CCM by up to 2e-3; without it all three agree to < 1e-3. The UDE case uses
-    the emulation of the reference's estimator and re-planned rates (`certify.sim_reference`);
+    the emulation of the reference's estimator and re-planned rates (`studies.quadrotor_spiral.reference_emulation`);
     the cases without UDE do not depend on it."""
     from tests.conftest import REFERENCE_FIXTURES
 
     if not REFERENCE_FIXTURES.is_dir():
         pytest.skip(f"needs the published checkpoints in {REFERENCE_FIXTURES}")
-    importer = pytest.importorskip("certify.reference_import", reason="needs the importer")
+    importer = pytest.importorskip("studies.quadrotor_spiral.reference_import", reason="needs the importer")
     base = tmp_path_factory.mktemp("published")
     rccm, ccm = base / "rccm.pt", base / "ccm.pt"
     importer.import_reference(REFERENCE_FIXTURES / "rccm_model_best.pth.tar", rccm, kind="rccm")
@@ -216,7 +217,7 @@ def test_cross_check_ude_against_the_published_run(published_study) -> None:
     agrees to 1e-3 like the other cases (published values are rounded to 1e-4; the rest is the
     plant integrator: the reference's quaternion RK4 against our Lie-group RK4). With our
     principled estimator and planner the maxima are 0.885 / 0.387 / 0.060 instead (see the
-    table in `certify.sim_reference`)."""
+    table in `studies.quadrotor_spiral.reference_emulation`)."""
     s = published_study.summaries["rccm_ude"]
     ours = (s.max_dev, s.max_dev_after_3s, s.max_dev_after_7s)
     assert np.allclose(ours, PUBLISHED["rccm_ude"], atol=1e-3, rtol=0), ours

@@ -22,6 +22,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from rccm_verify.systems.hooks import Benchmark
+from rccm_verify.systems.manifold import Manifold
 from rccm_verify.lie.so3 import attitude_error, from_euler, hat, is_rotation, project_to_rotation
 from rccm_verify.systems.base import (
     ControlAffineSystem,
@@ -306,6 +308,19 @@ class Quadrotor(ControlAffineSystem):
             if not bool(inside[0]):
                 return None
         return x, u
+
+    def manifold(self) -> Manifold:
+        """R^6 x SO(3) with the rotation rows scaled by `s_rot` (`rccm_verify.systems.hooks`)."""
+        from rccm_verify.systems.quadrotor.benchmark import quadrotor_manifold
+
+        return quadrotor_manifold(self.s_rot)
+
+    def benchmark(self, domain: Any = None) -> Benchmark:
+        """The spiral benchmark start, whatever the domain (the tube stage records whether it
+        lies inside; `rccm_verify.systems.quadrotor.benchmark`)."""
+        from rccm_verify.systems.quadrotor.benchmark import spiral_benchmark
+
+        return spiral_benchmark()
 
     def params_dict(self) -> dict[str, Any]:
         """`{"mass", "gravity", "Q", "Rw", "tangent_scale"}` with lists for the weights."""

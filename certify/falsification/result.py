@@ -40,7 +40,8 @@ class ConditionResult:
     tolerance, in the domain; largest first); `n_starts`, `steps`, `evaluations` (rows x steps)
     the work done; `first_violation_step` the first ascent step whose best kernel value was
     positive (None: never); `max_affine_gap` the largest difference between the direct and the
-    vertex-reconstructed kernel value (rounding when the blocks are affine in `(u*, w)`)."""
+    vertex-reconstructed kernel value, relative to `1 + |value|` (rounding, about 1e-15, when
+    the blocks are affine in `(u*, w)`)."""
 
     condition: str
     worst: FoundPoint

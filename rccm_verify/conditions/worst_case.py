@@ -215,12 +215,12 @@ def objective(problem: WorstCaseProblem, theta: Tensor, *,
     """`(value (B,), signs (B, m+p), affine_gap (B,))` at chart coordinates `theta (B, d)`:
     the worst vertex's objective (by default its state part, the one to climb: see
     `condition_values`), differentiable in `theta` (gradient at that vertex); the gap is
-    `|value - value of the affine reconstruction|` (rounding only, when the blocks are affine
-    in the inputs)."""
+    `|value - value of the affine reconstruction| / (1 + |value|)` (rounding only, when the
+    blocks are affine in the inputs)."""
     x, x_star = problem.chart.to_states(theta)
     vv = vertex_values(problem, x.detach(), x_star.detach(), state_part=state_part)
     value = problem.values_at(x, x_star, vv.signs.to(x), state_part=state_part)
-    return value, vv.signs, (value.detach() - vv.value).abs()
+    return value, vv.signs, (value.detach() - vv.value).abs() / (1 + value.detach().abs())
 
 
 @dataclass(frozen=True)
@@ -244,33 +244,28 @@ def _value_and_grad(fn: Callable[[Tensor], Tensor], theta: Tensor) -> tuple[Tens
 
 
 def projected_ascent(fn: Callable[[Tensor], Tensor], theta0: Tensor, lower: Tensor,
-                     upper: Tensor, *, steps: int, step_size: float, method: str = "sign",
-                     grow: float = 1.2, shrink: float = 0.5,
-                     min_step: float = 1e-4) -> AscentResult:
+                     upper: Tensor, *, steps: int, step_size: float, grow: float = 1.2,
+                     shrink: float = 0.5, min_step: float = 1e-4) -> AscentResult:
     """Maximise the batched `fn(theta (B, d)) -> (B,)` over the box `[lower, upper] (d,)` from
-    `theta0 (B, d)` by projected steps `step * (upper - lower) * direction`, `step` starting at
-    `step_size` per row; `direction` is `sign(grad)` (`method="sign"`) or Adam's normalised
-    moment ratio (`"adam"`, betas 0.9, 0.999). Rows with `step < min_step` stop moving."""
+    `theta0 (B, d)` by projected steps `step * (upper - lower) * sign(grad)`, `step` starting
+    at `step_size` per row; rows with `step < min_step` stop moving.
+
+    Sign steps rather than Adam: on the shipped quadrotor checkpoint from 32 random starts, sign
+    steps of 0.2 reached its known lambda_max(Ccm) = 0.50 class from both seeds tried within 8
+    steps, Adam (same acceptance rule) from one of the two; on a concave quadratic Adam's stale
+    moment ratio stalled short of the maximiser once the acceptance rule shrank its steps."""
     if steps < 0 or not step_size > 0 or not (0 < shrink < 1 <= grow):
         raise InputError(f"need steps >= 0, step_size > 0, 0 < shrink < 1 <= grow; got "
                          f"{steps}, {step_size}, {shrink}, {grow}")
-    if method not in ("sign", "adam"):
-        raise InputError(f"ascent method must be 'sign' or 'adam', got {method!r}")
     lo, hi = lower.to(theta0), upper.to(theta0)
     width = hi - lo
     theta = torch.minimum(torch.maximum(theta0.detach(), lo), hi)
     value, grad = _value_and_grad(fn, theta)
     step = torch.full_like(value, float(step_size))
-    m1, m2 = torch.zeros_like(theta), torch.zeros_like(theta)
     trace = [value.max()]
-    for t in range(1, steps + 1):
+    for _ in range(steps):
         active = step >= min_step
-        if method == "adam":
-            m1, m2 = 0.9 * m1 + 0.1 * grad, 0.999 * m2 + 0.001 * grad.square()
-            direction = (m1 / (1 - 0.9 ** t)) / ((m2 / (1 - 0.999 ** t)).sqrt() + 1e-12)
-        else:
-            direction = grad.sign()
-        trial = theta + (step * active)[:, None] * width * direction
+        trial = theta + (step * active)[:, None] * width * grad.sign()
         trial = torch.minimum(torch.maximum(trial, lo), hi)
         t_value, t_grad = _value_and_grad(fn, trial)
         up = active & (t_value > value)

@@ -41,7 +41,12 @@ class Samples(NamedTuple):
 
 @runtime_checkable
 class Domain(Protocol):
-    """What the certifier and the trainer ask of a sampling domain (see `QuadrotorDomain`)."""
+    """What the certifier and the trainer ask of a sampling domain (see `QuadrotorDomain`).
+
+    Optional, and so not a member here (a runtime check would demand it): `chart() ->
+    rccm_verify.systems.chart.DomainChart`, a box of coordinates mapped differentiably onto
+    exactly the domain's states, which the falsifier (`certify.falsification`) climbs in.
+    `QuadrotorDomain` and `BoxDomain` have one."""
 
     kind: str
 

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from rccm_verify.systems.chart import DomainChart
+from rccm_verify.systems.chart_structure import ChartStructure, EuclideanPart
 from rccm_verify.systems.quadrotor.domain import Box
 from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
@@ -79,7 +80,10 @@ class BoxDomain:
         names = tuple(f"{name}[{i}]" for name in ("x_star", "err") for i in range(n))
         lower = torch.tensor(self.x_star.low + self.err.low, dtype=torch.float64)
         upper = torch.tensor(self.x_star.high + self.err.high, dtype=torch.float64)
-        return DomainChart(names, lower, upper, partial(_chart_states, n), _chart_coords)
+        structure = ChartStructure(n, (EuclideanPart(tuple(range(n)), tuple(range(n)),
+                                                     tuple(range(n, 2 * n))),))
+        return DomainChart(names, lower, upper, partial(_chart_states, n), _chart_coords,
+                           structure)
 
     def units(self) -> dict[str, str]:
         """`{field: unit}`: those of the system's state, input and disturbance."""

@@ -5,6 +5,8 @@ A chart of a domain is a box `[lower, upper] (d,)` of named coordinates `theta` 
 states `(x, x*)` the domain holds (the `(u*, w)` part stays in `domain.input_boxes()`). The map
 is built from torch operations only, so it is differentiable by autograd: a falsifier can run
 projected gradient ascent in the box (projection = clamping) and stay inside the domain.
+A chart may also carry its `structure` (`rccm_verify.systems.chart_structure`): the declarative
+form of its map, from which a certifier encloses the states of a whole box of coordinates.
 
 The coordinates are the ones the domain samples uniformly (`domain.sample` scales one uniform
 draw onto its boxes in field order), so `to_states(from_unit(u))` reproduces the sample drawn
@@ -20,6 +22,7 @@ import torch
 from torch import Tensor
 
 from rccm_verify.errors import InputError
+from rccm_verify.systems.chart_structure import ChartStructure
 
 __all__ = ["DomainChart"]
 
@@ -33,13 +36,15 @@ class DomainChart:
     upper`) and the differentiable map `state_map(theta (B, d)) -> (x, x_star) (B, n)` onto the
     domain's states; call it through `to_states`, which checks shapes. `inverse_map(x, x_star)
     -> theta (B, d)`, when given, returns coordinates of states of the domain (a right inverse
-    on the image; `from_states` clamps them into the box)."""
+    on the image; `from_states` clamps them into the box). `structure`, when given, describes
+    `state_map` part by part (`structured_state_map(structure)` computes the same map)."""
 
     names: tuple[str, ...]
     lower: Tensor
     upper: Tensor
     state_map: StateMap
     inverse_map: InverseMap | None = None
+    structure: ChartStructure | None = None
 
     def __post_init__(self) -> None:
         d = len(self.names)
@@ -52,6 +57,13 @@ class DomainChart:
             i = int(torch.nonzero(self.lower > self.upper)[0])
             raise InputError(f"chart box is empty at {self.names[i]}: "
                              f"{float(self.lower[i])} > {float(self.upper[i])}")
+        if self.structure is not None:
+            if not isinstance(self.structure, ChartStructure):
+                raise InputError(f"chart structure must be a ChartStructure, "
+                                 f"got {type(self.structure).__name__}")
+            if self.structure.min_dim > d:
+                raise InputError(f"chart structure reads coordinate {self.structure.min_dim - 1}"
+                                 f" but the chart has {d} coordinates")
 
     @property
     def dim(self) -> int:

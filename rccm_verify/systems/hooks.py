@@ -11,6 +11,10 @@ is "not applicable" for it, never a failure).
   embeds (`rccm_verify.systems.manifold`), read by the geodesic solver of the tube stage.
 - `benchmark(domain) -> Benchmark | None`: the plant's benchmark start `(x0, x0*)`, the default
   pair of the tube stage (None: the domain holds none).
+- `domain.chart().structure -> ChartStructure | None`: the declarative form of the domain's
+  chart map (`rccm_verify.systems.chart_structure`), from which certify encloses the states of
+  whole cells of chart coordinates (`certify.gridding.chart_enclosure`); a hook of the domain
+  type, read by `chart_structure_of`.
 
 The functions here are the only readers of the hooks, so that every stage asks in one way.
 """
@@ -24,11 +28,13 @@ import numpy as np
 from torch import Tensor
 
 from rccm_verify.errors import InputError
+from rccm_verify.systems.chart_structure import ChartStructure
 from rccm_verify.systems.manifold import Manifold
 
 __all__ = ["HasEquilibrium", "HasManifold", "HasBenchmark", "Benchmark", "equilibrium",
            "has_equilibrium_hook", "has_gridding_chart", "manifold_of", "benchmark_of",
-           "tube_not_applicable_reason", "NO_CHART_REASON", "NO_EQUILIBRIUM_REASON"]
+           "tube_not_applicable_reason", "chart_structure_of", "NO_CHART_REASON",
+           "NO_EQUILIBRIUM_REASON"]
 
 NO_CHART_REASON = "the system has no gridding chart (certify.gridding.box charts the quadrotor only)"
 NO_EQUILIBRIUM_REASON = "the system provides no equilibrium hook"
@@ -111,3 +117,13 @@ def tube_not_applicable_reason(system: Any) -> str | None:
     if not isinstance(system, HasBenchmark):
         return NO_BENCHMARK_REASON
     return None
+
+
+def chart_structure_of(domain: Any) -> ChartStructure | None:
+    """`domain.chart().structure`, or None when the domain has no `chart()` or its chart no
+    structure."""
+    make_chart = getattr(domain, "chart", None)
+    if not callable(make_chart):
+        return None
+    structure = getattr(make_chart(), "structure", None)
+    return structure if isinstance(structure, ChartStructure) else None

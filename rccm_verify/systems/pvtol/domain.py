@@ -22,6 +22,7 @@ from torch import Tensor
 from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.lie import so2
 from rccm_verify.systems.chart import DomainChart
+from rccm_verify.systems.chart_structure import ChartStructure, EuclideanPart, RotationPart
 from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.systems.pvtol.dynamics import PVTOLParams, split_state, state_from
 from rccm_verify.systems.quadrotor.domain import Box
@@ -111,7 +112,22 @@ class PVTOLDomain:
         names = (tuple(f"{c}*" for c in CHART_NAMES) + tuple(f"e_{c}" for c in CHART_NAMES))
         lower = torch.tensor(self.ref.low + self.err.low, dtype=torch.float64)
         upper = torch.tensor(self.ref.high + self.err.high, dtype=torch.float64)
-        return DomainChart(names, lower, upper, self._chart_states, self._chart_coords)
+        return DomainChart(names, lower, upper, self._chart_states, self._chart_coords,
+                           self._chart_structure())
+
+    def _chart_structure(self) -> ChartStructure:
+        """`_chart_states` declared: `x* = (p, v, exp(phi), phi_dot)` of `ref`, `x` of
+        `clip(ref + err)` (per coordinate, in the `state` box when set)."""
+        def clip(cols: tuple[int, ...]) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+            if self.state is None:
+                return None
+            return tuple(self.state.low[i] for i in cols), tuple(self.state.high[i] for i in cols)
+
+        return ChartStructure(9, (
+            EuclideanPart((0, 1, 2, 3), (0, 1, 2, 3), (6, 7, 8, 9), clip((0, 1, 2, 3))),
+            RotationPart("SO2", (4, 5, 6, 7), (ANGLE,), (6 + ANGLE,), clip((ANGLE,))),
+            EuclideanPart((8,), (5,), (11,), clip((5,))),
+        ))
 
     def _chart_coords(self, x: Tensor, x_star: Tensor) -> Tensor:
         """`[ref, err] (B, 12)` of states of the domain, each angle the representative in its

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from rccm_verify.systems.chart import DomainChart
+from rccm_verify.systems.chart_structure import ChartStructure, EuclideanPart, RotationPart
 from rccm_verify.systems.domain import Samples, register_domain, strip_kind
 from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.lie.so3 import from_euler, is_rotation, to_euler
@@ -209,7 +210,8 @@ class QuadrotorDomain:
         lower = torch.tensor([v for b in boxes for v in b.low], dtype=torch.float64)
         upper = torch.tensor([v for b in boxes for v in b.high], dtype=torch.float64)
         boxes_rpy = (self.ref_rpy, self.err_rpy)
-        return DomainChart(names, lower, upper, _chart_states, partial(_chart_coords, boxes_rpy))
+        return DomainChart(names, lower, upper, _chart_states, partial(_chart_coords, boxes_rpy),
+                           _CHART_STRUCTURE)
 
     def to_dict(self) -> dict[str, dict[str, list[float]]]:
         """`{field: {"low": [...], "high": [...]}}`, the form `from_dict` reads."""
@@ -226,6 +228,12 @@ class QuadrotorDomain:
 
 
 _STATE_FIELDS = ("ref_pos", "ref_vel", "ref_rpy", "err_pos", "err_vel", "err_rpy")
+# `_chart_states` declared: p, v Euclidean (ref + err), R = from_euler(ref_rpy) from_euler(err_rpy)
+_CHART_STRUCTURE = ChartStructure(15, (
+    EuclideanPart(state=(0, 1, 2), ref=(0, 1, 2), err=(9, 10, 11)),
+    EuclideanPart(state=(3, 4, 5), ref=(3, 4, 5), err=(12, 13, 14)),
+    RotationPart("SO3", state=tuple(range(6, 15)), ref=(6, 7, 8), err=(15, 16, 17)),
+))
 
 
 def _chart_states(theta: Tensor) -> tuple[Tensor, Tensor]:

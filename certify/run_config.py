@@ -36,8 +36,12 @@ class CertifyConfig:
     sdp_max_active: int = 300  # largest active set of the cutting-plane SDP
     metric_correction: bool = True  # also try the richer family M' = c M + N by SDP
     grid: bool = True  # C1 and the metric upper bound over the whole state box by gridding
-    grid_time_s: float = 900.0  # C1 gridding budget (s): the shipped metric needs ~1e6 cells
-    metric_grid_time_s: float = 90.0  # time budget of the metric-bound gridding (seconds)
+    # A gridding run is defined by its cell budget (the same cells and numbers on any machine);
+    # the wall-time caps only stop a run early (then recorded as stopped_by "time").
+    grid_cells: int = 830_000  # C1 gridding cell budget (~900 s on 2 cores for the shipped metric)
+    metric_grid_cells: int = 250_000  # metric-bound gridding cell budget (~90 s on 2 cores)
+    grid_time_s: float = 3600.0  # wall-time cap of the C1 gridding (seconds)
+    metric_grid_time_s: float = 600.0  # wall-time cap of the metric-bound gridding (seconds)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the four-case closed-loop study and add it to the report
@@ -52,7 +56,7 @@ class CertifyConfig:
             raise ConfigError("lambda_design_points: lambda_mode = 'auto' needs at least 1")
 
 
-_POSITIVE_INT = ("points", "chunk", "sdp_max_active")
+_POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
                      "lambda_design_vertex_states")
 _SECONDS = ("grid_time_s", "metric_grid_time_s")

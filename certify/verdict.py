@@ -91,6 +91,8 @@ class StageEvidence:
     `metric_grid_in_domain` (metric-grid counterexamples with a witness in the domain; None
     when that grid did not run), `gain_check` (points where R1 or R2 fail at the gain; None when
     no gain was checked), and the flags below. `n_*` are the sizes the counts refer to.
+    `metric_grid_stopped_by`: why the metric gridding ended ("time": its wall-time cap cut it
+    short of its cell budget, a shortfall of strength).
     """
 
     robust: bool
@@ -112,6 +114,7 @@ class StageEvidence:
     alpha_star: float | None
     alpha_floor: float | None
     floor_consistent: bool | None
+    metric_grid_stopped_by: str | None = None  # GridResult.stopped_by; None: it did not run
 
 
 @dataclass(frozen=True)
@@ -217,12 +220,16 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
 
 
 def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float,
-                        metric_grid_needed: bool) -> list[str]:
+                        metric_grid_needed: bool, *,
+                        metric_grid_stopped_by: str | None = None) -> list[str]:
     """Each check a claim rests on that was skipped or ran below `CertifyConfig()`'s default.
 
     `metric_grid_needed`: False when the weight-only global bound already proves the metric
-    upper bound (then the metric gridding is not needed). The C1 gridding, the tube, the
-    simulation and the metric correction carry no claim and are not listed.
+    upper bound (then the metric gridding is not needed). The metric gridding's strength is
+    its cell budget `metric_grid_cells` (a run is defined by its cells, not by the clock);
+    `metric_grid_stopped_by = "time"` (its wall-time cap stopped it before the budget) is a
+    shortfall too. The C1 gridding, the tube, the simulation and the metric correction carry
+    no claim and are not listed.
     """
     ref = CertifyConfig()
     out = []
@@ -238,9 +245,13 @@ def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float
     if metric_grid_needed:
         if not config.grid:
             out.append("the metric-bound gridding was skipped (--no-grid)")
-        elif config.metric_grid_time_s < ref.metric_grid_time_s:
-            out.append(f"--metric-grid-time {config.metric_grid_time_s:g} s is below the "
-                       f"default {ref.metric_grid_time_s:g} s")
+        elif config.metric_grid_cells < ref.metric_grid_cells:
+            out.append(f"--metric-grid-cells {config.metric_grid_cells} is below the default "
+                       f"{ref.metric_grid_cells}")
+        elif metric_grid_stopped_by == "time":
+            out.append(f"the metric-bound gridding stopped at its wall-time cap "
+                       f"(--metric-grid-time {config.metric_grid_time_s:g} s) before its cell "
+                       f"budget of {config.metric_grid_cells}")
     limit = getattr(config, "max_scenario_eps", 1e-3)
     if not (math.isfinite(scenario_eps) and scenario_eps <= limit):
         out.append(f"the scenario eps {scenario_eps:.3g} exceeds the threshold {limit:g} "
@@ -282,7 +293,8 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
     """
     violations = _violations(ev)
     needed = metric_grid_needed and metric_grid_applicable
-    incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed)
+    incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed,
+                                     metric_grid_stopped_by=ev.metric_grid_stopped_by)
     warnings = domain_warnings(domain) + ([] if metric_grid_applicable else [NO_CHART_WARNING])
     if violations:
         verdict = Verdict.VIOLATED

@@ -36,7 +36,8 @@ class CellStatus(enum.IntEnum):
 
 
 class StopReason(enum.Enum):
-    """Why a gridding run ended."""
+    """Why a gridding run ended (`value` as older certificates wrote it; `stopped_by` the short
+    name: "complete", "cells", "time", "interrupted")."""
 
     COMPLETE = "complete"
     TIME_BUDGET = "time_budget"
@@ -54,6 +55,13 @@ class StopReason(enum.Enum):
             StopReason.INTERRUPTED: "stopped by Ctrl-C; partial result",
         }[self]
 
+    @property
+    def stopped_by(self) -> str:
+        """"complete" (every cell decided), "cells" (the cell budget, which defines the run,
+        ran out), "time" (the wall-time cap stopped it early) or "interrupted" (Ctrl-C)."""
+        return {StopReason.COMPLETE: "complete", StopReason.MAX_CELLS: "cells",
+                StopReason.TIME_BUDGET: "time", StopReason.INTERRUPTED: "interrupted"}[self]
+
 
 @dataclass(frozen=True)
 class GridResult:
@@ -66,7 +74,11 @@ class GridResult:
     "no witness found", not "outside").
     `lipschitz_*` are `bound / ||h||_w` over evaluated cells; `lipschitz_global` the fallback's;
     `interval_tighter_fraction`: share of cells where the local enclosure beat it. `stopped` says
-    why the run ended; `cells_per_second` counts cell evaluations over the wall time. `unread`:
+    why the run ended (`stopped_by` its short name); `max_cells` the cell budget it ran under:
+    with the same settings, every run that the wall-time cap does not stop evaluates the same
+    cells and gives the same numbers. `undecided_volume_fraction`: share of the box in
+    `UNCERTIFIED` leaves (evaluated without a decision, or never reached).
+    `cells_per_second` counts cell evaluations over the wall time. `unread`:
     the coordinates the condition does not depend on; they were not split, and every cell spans
     their whole range. `n_outside`, `outside_volume_fraction`: leaves proved free of the domain's
     states and not certified (`certify.gridding.outside`; only when gridding a domain),
@@ -108,6 +120,13 @@ class GridResult:
     outside_volume_fraction: float = 0.0
     outside_violated: int = 0
     outside_slack: float | None = None
+    max_cells: int = 0
+    undecided_volume_fraction: float = 0.0
+
+    @property
+    def stopped_by(self) -> str:
+        """Why the run ended, short: "complete", "cells", "time" or "interrupted"."""
+        return self.stopped.stopped_by
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready numbers (no per-cell arrays; non-finite numbers become None);
@@ -118,12 +137,13 @@ class GridResult:
                 "lipschitz_max", "lipschitz_global", "interval_tighter_fraction",
                 "max_centre_value", "max_certified_upper", "elapsed_s", "cells_per_second",
                 "stopped", "n_outside", "outside_volume_fraction", "outside_violated",
-                "outside_slack")
+                "outside_slack", "max_cells", "undecided_volume_fraction")
         def finite(v: Any) -> Any:
             return None if isinstance(v, float) and not math.isfinite(v) else v
 
         out = {k: finite(getattr(self, k)) for k in keys}
         out["stopped"] = self.stopped.value
+        out["stopped_by"] = self.stopped_by
         out["box"] = {"names": list(XI_NAMES), "low": list(self.box.low),
                       "high": list(self.box.high), "unread": list(self.unread)}
         out["counterexamples"] = int(self.counterexample_values.numel())

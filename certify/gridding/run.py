@@ -6,8 +6,11 @@ result types in `certify.gridding.result`, the queues and tally of cells in `cer
 this module runs the refinement. Cells whose bound does
 not certify them and that hold no provable counterexample at the centre get one random probe
 (seeded) and are halved along their longest side in the `w`-norm; cells are processed breadth
-first in vectorized batches until every cell is decided or a budget (time, cells, Ctrl-C) runs
-out. When the box is a domain's cover, `certify.gridding.outside` asks of each cell that does not
+first in vectorized batches until every cell is decided or the cell budget `max_cells` runs
+out. The run is defined by the cells: the queue order, the batches and the probes' random
+stream depend on the settings alone, never on the clock, so the same settings give the same
+cells and numbers on any machine. A wall-time cap (`time_budget_s`) or Ctrl-C only stops a run
+early, between batches (`GridResult.stopped_by` says "time" or "interrupted"). When the box is a domain's cover, `certify.gridding.outside` asks of each cell that does not
 certify whether it is free of the domain's states, where the conditions are not needed: such
 cells are refined only after every other cell is decided, a violation found in one is counted
 (`outside_violated`) but is no counterexample, and one left undecided is `OUTSIDE_DOMAIN`, not
@@ -137,12 +140,13 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=desc or f"grid: {cond.name}",
                                              disable=not progress, leave=False) as bar:
         while pending or pending_out:
-            if interrupted():
+            # The cell budget defines the run; the wall-time cap and Ctrl-C only stop it early.
+            if tally.evaluated >= max_cells:
+                stopped = StopReason.MAX_CELLS
+            elif interrupted():
                 stopped = StopReason.INTERRUPTED
             elif time.perf_counter() - start >= time_budget_s:
                 stopped = StopReason.TIME_BUDGET
-            elif tally.evaluated >= max_cells:
-                stopped = StopReason.MAX_CELLS
             if stopped is not StopReason.COMPLETE:
                 break
             queue = pending if pending else pending_out
@@ -161,7 +165,7 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
             bar.set_postfix(certified=f"{tally.certified_volume:.4f}")
     _leave_pending(tally, pending, pending_out, outside)
     result = _result(cond, box, tally, time.perf_counter() - start, stopped,
-                     None if outside is None else outside.slack)
+                     None if outside is None else outside.slack, max_cells)
     if domain is None:
         return result
     inside = domain_witness(domain, result.counterexample_states, gen)
@@ -169,13 +173,14 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
 
 
 def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
-            stopped: StopReason, outside_slack: float | None) -> GridResult:
+            stopped: StopReason, outside_slack: float | None, max_cells: int) -> GridResult:
     c, h, status, value, bound = (torch.cat(parts) for parts in zip(*tally.leaves))
     cex_xi = torch.cat([p for p, _ in tally.cex]) if tally.cex else torch.zeros(0, 6, dtype=_DT)
     cex_val = torch.cat([v for _, v in tally.cex]) if tally.cex else torch.zeros(0, dtype=_DT)
     R = iv.rotation_from_euler(cex_xi[:, 3:6]).reshape(-1, 9)
     states = torch.cat([torch.zeros_like(cex_xi[:, :3]), cex_xi[:, :3], R], dim=1)
-    bounds, lips = torch.cat(tally.bounds), torch.cat(tally.lips)
+    empty = torch.zeros(0, dtype=_DT)  # a run stopped before its first batch has none
+    bounds, lips = (torch.cat(parts) if parts else empty for parts in (tally.bounds, tally.lips))
     stat = lambda t, f: float(f(t)) if t.numel() else math.nan  # noqa: E731
     count = lambda s: int((status == s).sum())  # noqa: E731
     share = lambda s: float(tally.volume(h[status == s]).sum())  # noqa: E731
@@ -198,6 +203,7 @@ def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
         n_outside=count(CellStatus.OUTSIDE_DOMAIN),
         outside_volume_fraction=share(CellStatus.OUTSIDE_DOMAIN),
         outside_violated=tally.outside_violated, outside_slack=outside_slack,
+        max_cells=max_cells, undecided_volume_fraction=share(CellStatus.UNCERTIFIED),
     )
 
 
@@ -213,8 +219,8 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     """Certify `C1 < 0` on the whole `box` (`StateBox` or `QuadrotorDomain`) for the quadrotor.
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
-    decided, after `time_budget_s`, after `max_cells` cell evaluations, or at Ctrl-C (partial
-    result, `stopped` says which). `seed` drives the random probes of failing cells (and the
+    decided or after `max_cells` cell evaluations (the budget that defines the run), or early
+    at the wall-time cap `time_budget_s` or at Ctrl-C (partial result; `stopped` says which). `seed` drives the random probes of failing cells (and the
     domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
     domain and `outside_test`, cells proved free of its states (`certify.gridding.outside`) come
     last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN` leaf.

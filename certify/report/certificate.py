@@ -172,12 +172,14 @@ def _grid(gr: Any) -> dict[str, Any] | None:
         "outside_violated": s["outside_violated"], "outside_slack": s["outside_slack"],
         "cells": {"certified": s["n_certified"], "uncertified": s["n_uncertified"],
                   "counterexample": s["n_counterexample"], "outside": s["n_outside"],
-                  "evaluated": s["n_evaluated"]},
+                  "evaluated": s["n_evaluated"], "budget": s["max_cells"]},
+        "undecided_volume_fraction": s["undecided_volume_fraction"],
         "bound": {"tightest": s["bound_min"], "loosest": s["bound_max"]},
         "lipschitz": {"tightest": s["lipschitz_min"], "loosest": s["lipschitz_max"],
                       "global_fallback": s["lipschitz_global"]},
         "box": s["box"], "seconds": s["elapsed_s"], "cells_per_second": s["cells_per_second"],
-        "stopped": s["stopped"], "worst_counterexample": s["worst_counterexample"],
+        "stopped": s["stopped"], "stopped_by": s["stopped_by"],
+        "worst_counterexample": s["worst_counterexample"],
         "max_centre_value": s["max_centre_value"], "threshold": s["threshold"],
     }
 

@@ -91,7 +91,7 @@ def test_without_a_gain_the_gain_claims_are_not_checked():
     (CertifyConfig(vertex_states=100), "--vertex-states 100"),
     (CertifyConfig(sdp=False), "--no-sdp"),
     (CertifyConfig(grid=False), "--no-grid"),
-    (CertifyConfig(metric_grid_time_s=5.0), "--metric-grid-time 5"),
+    (CertifyConfig(metric_grid_cells=1000), "--metric-grid-cells 1000"),
 ])
 def test_a_skipped_or_weakened_check_is_incomplete_never_certified(config, words):
     rep = _decide(_evidence(), config)

@@ -41,6 +41,7 @@ _CERTIFICATE = "certificate.json"
 # CertifyConfig field -> the flag that sets it (errors name the flag the user typed).
 _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-states",
           "grid_time_s": "--grid-time", "metric_grid_time_s": "--metric-grid-time",
+          "grid_cells": "--grid-cells", "metric_grid_cells": "--metric-grid-cells",
           "max_scenario_eps": "--max-scenario-eps", "lambda_mode": "--lambda",
           "lambda_value": "--lambda", "vertices": "--no-vertices", "sdp": "--no-sdp",
           "grid": "--no-grid", "tube": "--no-tube", "progress": "--no-progress",
@@ -69,10 +70,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-vertices", action="store_true", help="skip the vertex check")
     parser.add_argument("--no-sdp", action="store_true", help="skip the SDP cross-checks")
     parser.add_argument("--no-grid", action="store_true", help="skip the C1/metric gridding")
+    parser.add_argument("--grid-cells", type=int, metavar="N",
+                        help=f"C1 gridding cell budget, which defines the run "
+                        f"(default {_D.grid_cells})")
+    parser.add_argument("--metric-grid-cells", type=int, metavar="N",
+                        help=f"metric-bound gridding cell budget (default {_D.metric_grid_cells})")
     parser.add_argument("--grid-time", type=float, metavar="SECONDS",
-                        help=f"C1 gridding budget (default {_D.grid_time_s:g})")
+                        help=f"wall-time cap of the C1 gridding; it only stops a run early "
+                        f"(default {_D.grid_time_s:g})")
     parser.add_argument("--metric-grid-time", type=float, metavar="SECONDS",
-                        help=f"metric-bound gridding budget (default {_D.metric_grid_time_s:g})")
+                        help=f"wall-time cap of the metric-bound gridding "
+                        f"(default {_D.metric_grid_time_s:g})")
     parser.add_argument("--max-scenario-eps", type=float, metavar="EPS",
                         help="largest scenario eps, in (0, 1), that still certifies; above it "
                         f"the verdict is INCOMPLETE (default {_D.max_scenario_eps:g})")
@@ -87,6 +95,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     over: dict[str, Any] = {"points": args.points, "seed": args.seed,
                             "vertex_states": args.vertex_states, "grid_time_s": args.grid_time,
                             "metric_grid_time_s": args.metric_grid_time,
+                            "grid_cells": args.grid_cells,
+                            "metric_grid_cells": args.metric_grid_cells,
                             "max_scenario_eps": args.max_scenario_eps}
     if args.lam is not None:
         if args.lam == "auto":

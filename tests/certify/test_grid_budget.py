@@ -20,6 +20,7 @@ from rccm_verify.errors import ConfigError
 from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.systems.quadrotor.dynamics import Quadrotor
 from tests.certify.small_checkpoint import small_checkpoint
+from tests.certify.test_cli_run import _error, ckpt_path, pipeline  # noqa: F401 (fixtures)
 from tests.certify.test_gridding import LAM, WIDE_BOX, _built_metric
 
 _CLOCK_FIELDS = ("elapsed_s", "cells_per_second")  # the only fields the clock may change
@@ -149,3 +150,16 @@ def test_decide_reads_a_metric_gridding_cut_short_by_its_cap():
     assert ok.verdict is Verdict.CERTIFIED_ON_SAMPLES
     cut = decide(_evidence(metric_grid_stopped_by="time"), full, 1e-4, True, default_domain())
     assert cut.verdict is Verdict.INCOMPLETE and "wall-time cap" in cut.incomplete[0]
+
+
+def test_cell_budget_flags_reach_the_config(tmp_path, capsys, ckpt_path, pipeline):  # noqa: F811
+    from certify.cli.main import main
+
+    assert main(["run", str(ckpt_path), "--out", str(tmp_path / "a"), "--grid-cells", "1234",
+                 "--metric-grid-cells", "567"]) == 2
+    assert "stand-in pipeline reached" in _error(capsys)
+    assert (pipeline[0].grid_cells, pipeline[0].metric_grid_cells) == (1234, 567)
+    assert pipeline[0].grid_time_s == CertifyConfig().grid_time_s  # the caps untouched
+    assert main(["run", str(ckpt_path), "--out", str(tmp_path / "b"),
+                 "--metric-grid-cells", "0"]) == 2
+    assert _error(capsys) == "error: --metric-grid-cells: expected a positive integer, got 0"

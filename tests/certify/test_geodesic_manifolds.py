@@ -90,10 +90,45 @@ def test_group_factor_checks_its_sizes():
 
 
 def test_every_shipped_plant_names_its_manifold():
-    """The quadrotor is R^6 x SO(3), the linear system R^n: both have the tube's hooks."""
+    """The quadrotor is R^6 x SO(3), the linear system R^n, the pvtol R^4 x SO(2) x R: all have
+    the tube's hooks."""
     quad = make_system("quadrotor", {})
     assert quad.manifold().describe() == "R^6 x SO(3)"
     assert tube_not_applicable_reason(quad) is None
     lin = make_system("linear", {"A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]],
                                  "Bw": [[0.0], [1.0]], "C": [[1.0, 0.0]], "D": [[0.0]]})
     assert lin.manifold().describe() == "R^2" and tube_not_applicable_reason(lin) is None
+    pvtol = make_system("pvtol", {})
+    assert pvtol.manifold().describe() == "R^5 x SO(2)"
+    assert tube_not_applicable_reason(pvtol) is None
+
+
+def test_pvtol_manifold_velocity_is_its_tangent_basis():
+    """d x(s)/ds of a path (central differences) equals S(x) v for the pvtol's manifold: the
+    description and the plant's tangent basis agree."""
+    import casadi as ca
+    import torch
+
+    from certify.tube.geodesic import anchor_size, state_and_velocity
+
+    system = make_system("pvtol", {})
+    mf = system.manifold()
+    zeta, dzeta = ca.SX.sym("z", mf.q), ca.SX.sym("dz", mf.q)
+    r0 = ca.SX.sym("r0", anchor_size(mf))
+    x_sym, v_sym = state_and_velocity(zeta, dzeta, r0, mf)
+    fn = ca.Function("xv", [zeta, dzeta, r0], [x_sym, v_sym])
+    rng = np.random.default_rng(3)
+    coeffs = rng.normal(size=(mf.q, 3))
+    R0 = _so2(0.7).reshape(-1)
+
+    def path(s: float) -> tuple[np.ndarray, np.ndarray]:
+        return coeffs @ np.array([s, s**2, s**3]), coeffs @ np.array([1.0, 2 * s, 3 * s**2])
+
+    h = 1e-6
+    for s in (0.2, 0.6):
+        z, dz = path(s)
+        x, v = (np.asarray(o, dtype=np.float64).reshape(-1) for o in fn(z, dz, R0))
+        fd = (np.asarray(fn(path(s + h)[0], dz, R0)[0]) - np.asarray(fn(path(s - h)[0], dz, R0)[0]))
+        fd = fd.reshape(-1) / (2 * h)
+        Sv = (system.S(torch.from_numpy(x)[None])[0] @ torch.from_numpy(v)).numpy()
+        assert np.abs(Sv - fd).max() < 1e-7  # O(h^2) truncation + eps/h rounding

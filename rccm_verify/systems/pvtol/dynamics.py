@@ -33,6 +33,8 @@ import torch
 from torch import Tensor
 
 from rccm_verify.lie import so2
+from rccm_verify.systems.hooks import Benchmark
+from rccm_verify.systems.manifold import EuclideanFactor, GroupFactor, Manifold
 from rccm_verify.systems.base import ControlAffineSystem, SystemParamsError, register_system
 
 __all__ = ["POS", "VEL", "ROT", "RATE", "OUTPUTS", "PVTOLParams", "PVTOL", "state_from",
@@ -230,6 +232,27 @@ class PVTOL(ControlAffineSystem):
             if not bool(inside[0]):
                 return None
         return x, u
+
+    def manifold(self) -> Manifold:
+        """R^4 x SO(2) x R: `(p, v)` and the rate Euclidean, `R` an SO(2) factor whose tangent
+        row is `dphi` (the basis is unscaled; `rccm_verify.systems.hooks`)."""
+        return Manifold(9, 6, (EuclideanFactor((0, 1, 2, 3, 8), (0, 1, 2, 3, 5)),
+                               GroupFactor("SO2", (4, 5, 6, 7), (4,), 1.0)))
+
+    def benchmark(self, domain: Any = None) -> Benchmark | None:
+        """The reference at the centre of the domain's reference box, the start at that
+        reference plus the upper corner of its error box (chart coordinates); None without a
+        pvtol domain (`rccm_verify.systems.hooks`)."""
+        if not (hasattr(domain, "ref") and hasattr(domain, "err")):
+            return None
+        from rccm_verify.systems.pvtol.domain import states_from_chart
+
+        lo, hi = domain.ref.tensors(torch.float64)
+        ref = 0.5 * (lo + hi)
+        start = ref + domain.err.tensors(torch.float64)[1]
+        x = states_from_chart(torch.stack([start, ref]))
+        return Benchmark("reference box centre, error at its upper corner",
+                         x[0].numpy(), x[1].numpy())
 
     def params_dict(self) -> dict[str, Any]:
         """`{"mass", "inertia", "gravity", "arm", "output"}`."""

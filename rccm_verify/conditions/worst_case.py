@@ -108,7 +108,7 @@ class WorstCaseProblem:
     mu: float = 1.0
     alpha: float = 1.0
     robust: bool = True
-    chunk: int = 32
+    chunk: int = 8
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "condition", Condition(self.condition))

@@ -123,6 +123,9 @@ def test_falsify_is_deterministic_and_confirms_every_counterexample(linear_ckpt)
     a = falsify(linear_ckpt, None, **gain, **kw)
     b = falsify(linear_ckpt, linear_ckpt.domain, **gain, **kw)
     assert a.to_dict() == b.to_dict()
+    worst = linear_ckpt.domain.sample(2, torch.Generator().manual_seed(9))
+    with_worst = falsify(linear_ckpt, None, **gain, **kw, worst_points=worst, conditions=("ccm",))
+    assert with_worst.condition("ccm").n_starts == 2 + a.condition("ccm").n_starts
     assert a.violated and a.condition("ccm").counterexamples and a.condition("r1").counterexamples
     for r in a.conditions:
         assert r.n_starts == 4 * 2 + 8 + 8 and r.evaluations == r.n_starts * 7

@@ -2,10 +2,11 @@
 the solvers: read from the source (every `import`, also inside functions), not from a list.
 
 `rccm_verify` (the core) imports neither `synthesis` nor `certify`; `certify` never imports
-`synthesis` and `synthesis` never imports `certify`. Among the modules of the three packages
+`synthesis` and `synthesis` never imports `certify`; nothing of the three imports `studies` (a
+case study reaches certify through entry points, `certify.plugins`). Among the modules of the three packages
 the import graph has no cycle. cvxpy is imported only by `certify.gain.sdp` and `certify.gain.sdp_floor`,
-CasADi only by `certify.tube.geodesic` (the README says so); dask and distributed only by
-`certify.executor.dask_backend`.
+CasADi only by `certify.tube.geodesic` and `certify.tube.casadi_lie` (the README says so); dask
+and distributed only by `certify.executor.dask_backend`.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("rccm_verify", "synthesis", "certify")
-SOLVER_MODULES = {"cvxpy": {"certify.gain.sdp", "certify.gain.sdp_floor"}, "casadi": {"certify.tube.geodesic"}}
+PACKAGES = ("rccm_verify", "synthesis", "certify", "studies")
+SOLVER_MODULES = {"cvxpy": {"certify.gain.sdp", "certify.gain.sdp_floor"}, "casadi": {"certify.tube.geodesic", "certify.tube.casadi_lie"}}
 # The optional distributed backend: dask and distributed only in the executor's dask module.
 DASK_MODULES = {"dask": {"certify.executor.dask_backend"},
                 "distributed": {"certify.executor.dask_backend"}}
@@ -62,9 +63,9 @@ def test_the_graph_is_read_from_the_tree():
 
 
 @pytest.mark.parametrize("importer, forbidden", [
-    ("rccm_verify", ("synthesis", "certify")),
-    ("certify", ("synthesis",)),
-    ("synthesis", ("certify",)),
+    ("rccm_verify", ("synthesis", "certify", "studies")),
+    ("certify", ("synthesis", "studies")),
+    ("synthesis", ("certify", "studies")),
 ])
 def test_dependency_direction(importer, forbidden):
     bad = [f"{mod} imports {dep}" for mod, deps in _graph().items()

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from certify.cli.main import main
-from certify.reference_import import import_reference, reference_domain
+from studies.quadrotor_spiral.reference_import import import_reference, reference_domain
 from rccm_verify.io.checkpoint import checkpoint_from_dict, load_checkpoint
 from rccm_verify.systems.quadrotor.domain import default_domain
 from rccm_verify.errors import CheckpointError

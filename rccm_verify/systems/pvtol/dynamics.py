@@ -245,12 +245,10 @@ class PVTOL(ControlAffineSystem):
         pvtol domain (`rccm_verify.systems.hooks`)."""
         if not (hasattr(domain, "ref") and hasattr(domain, "err")):
             return None
-        from rccm_verify.systems.pvtol.domain import states_from_chart
-
         lo, hi = domain.ref.tensors(torch.float64)
         ref = 0.5 * (lo + hi)
-        start = ref + domain.err.tensors(torch.float64)[1]
-        x = states_from_chart(torch.stack([start, ref]))
+        theta = torch.stack([ref + domain.err.tensors(torch.float64)[1], ref])  # (p, v, phi, rate)
+        x = state_from(theta[:, 0:2], theta[:, 2:4], so2.exp(theta[:, 4]), theta[:, 5])
         return Benchmark("reference box centre, error at its upper corner",
                          x[0].numpy(), x[1].numpy())
 

@@ -3,18 +3,18 @@
 The box is in `xi = (v, roll, pitch, yaw)` (`certify.gridding.box`, also from a `QuadrotorDomain`),
 the conditions and their rigorous bound over one cell are in `certify.gridding.conditions`, and the
 result types in `certify.gridding.result`, the queues and tally of cells in `certify.gridding.cells`;
-this module runs the refinement. Cells whose bound does
-not certify them and that hold no provable counterexample at the centre get one random probe
-(seeded) and are halved along their longest side in the `w`-norm; cells are processed breadth
-first in vectorized batches until every cell is decided or the cell budget `max_cells` runs
-out. The run is defined by the cells: the queue order, the batches and the probes' random
-stream depend on the settings alone, never on the clock, so the same settings give the same
-cells and numbers on any machine. A wall-time cap (`time_budget_s`) or Ctrl-C only stops a run
-early, between batches (`GridResult.stopped_by` says "time" or "interrupted"). When the box is a domain's cover, `certify.gridding.outside` asks of each cell that does not
-certify whether it is free of the domain's states, where the conditions are not needed: such
-cells are refined only after every other cell is decided, a violation found in one is counted
-(`outside_violated`) but is no counterexample, and one left undecided is `OUTSIDE_DOMAIN`, not
-`UNCERTIFIED`. Everything runs in float64 under `no_grad`.
+this module runs the refinement. Cells whose bound does not certify them and that hold no
+provable counterexample at the centre get one random probe (seeded) and are halved along their
+longest side in the `w`-norm; cells are processed breadth first in vectorized batches until
+every cell is decided or the cell budget `max_cells` runs out. The run is defined by the cells:
+the queue order, the batches and the probes' random stream depend on the settings alone, never
+on the clock, so the same settings give the same cells and numbers on any machine. A wall-time
+cap (`time_budget_s`) or Ctrl-C only stops a run early, between batches (`GridResult.stopped_by`
+says "time" or "interrupted"). When the box is a domain's cover, `certify.gridding.outside`
+asks of each cell that does not certify whether it is free of the domain's states, where the
+conditions are not needed: such cells are refined only after every other cell is decided, a
+violation found in one is counted (`outside_violated`) but is no counterexample, and one left
+undecided is `OUTSIDE_DOMAIN`, not `UNCERTIFIED`. Everything runs in float64 under `no_grad`.
 
 The public names of the gridding modules are re-exported here (`from certify.gridding.run import
 grid_c1, StateBox, ...`).
@@ -220,11 +220,11 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
     decided or after `max_cells` cell evaluations (the budget that defines the run), or early
-    at the wall-time cap `time_budget_s` or at Ctrl-C (partial result; `stopped` says which). `seed` drives the random probes of failing cells (and the
-    domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
-    domain and `outside_test`, cells proved free of its states (`certify.gridding.outside`) come
-    last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN` leaf.
-    `desc` labels the progress bar.
+    at the wall-time cap `time_budget_s` or at Ctrl-C (partial result; `stopped` says which).
+    `seed` drives the random probes of failing cells (and the domain-membership witnesses of
+    counterexamples when `box` is a domain). When `box` is a domain and `outside_test`, cells
+    proved free of its states (`certify.gridding.outside`) come last, and a violation in one or
+    its being undecided makes it an `OUTSIDE_DOMAIN` leaf. `desc` labels the progress bar.
     """
     if not has_gridding_chart(system):
         raise InputError(f"C1 gridding is not applicable to system "

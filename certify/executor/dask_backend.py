@@ -2,7 +2,8 @@
 imports dask; it is an optional dependency, `pip install -e '.[dask]'`).
 
 `DaskExecutor.local(workers)` starts a `LocalCluster` of worker processes (one thread each)
-whose scheduler, workers and everything else listen on 127.0.0.1 only, with no dashboard.
+whose scheduler, workers and their HTTP health endpoints listen on 127.0.0.1 only, with the
+dashboard disabled.
 `DaskExecutor.connect(address, timeout_s)` joins a running scheduler. `shared` data is
 scattered once to every worker instead of travelling with each unit. Each unit runs in one
 torch thread (`certify.executor.base.call_unit`).
@@ -50,9 +51,12 @@ class DaskExecutor:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise InputError(f"workers must be an integer >= 1, got {workers!r}")
         dist = _distributed()
+        # dashboard_address=None disables the dashboard; the scheduler still serves /health
+        # over HTTP, here on 127.0.0.1 at a free port (not 8787, which another cluster may hold).
         cluster = dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                     host=LOOPBACK, dashboard_address=None,
                                     worker_dashboard_address=None,
+                                    scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
                                     silence_logs=logging.ERROR)
         try:
             return cls(dist.Client(cluster), cluster)

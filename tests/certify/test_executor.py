@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from certify.executor import (ExecutorError, ExecutorSpec, ProcessExecutor, SerialExecutor,
+from certify.executor import (Executor, ExecutorError, ExecutorSpec, ProcessExecutor, SerialExecutor,
                               make_executor)
 from certify.executor.dask_backend import DASK_MISSING, DaskExecutor
 from certify.sampling.evaluate import POINT_KEYS, _blocks, evaluate_points
@@ -45,6 +45,10 @@ def _unused_loopback_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_every_backend_is_an_executor(executor):
+    assert isinstance(executor, Executor) and executor.workers >= 1
 
 
 def test_map_keeps_the_order_of_the_units(executor):
@@ -122,6 +126,21 @@ def test_shipped_checkpoint_points_are_bitwise_equal(processes, dask_local):
         got = evaluate_points(ckpt, samples, ckpt.lam, progress=False, executor=ex)
         for key in POINT_KEYS:
             assert torch.equal(getattr(got, key), getattr(ref, key)), (ex.name, key)
+
+
+def test_a_local_cluster_listens_on_loopback_only_without_dashboard(dask_local):
+    import urllib.error
+    import urllib.request
+
+    import psutil
+
+    me = psutil.Process()
+    listening = {(c.laddr.ip, c.laddr.port) for p in (me, *me.children(recursive=True))
+                 for c in p.net_connections("inet") if c.status == psutil.CONN_LISTEN}
+    assert listening and {ip for ip, _ in listening} == {"127.0.0.1"}
+    http = dask_local._client.scheduler_info()["services"]["dashboard"]  # health endpoint only
+    with pytest.raises(urllib.error.HTTPError, match="404"):
+        urllib.request.urlopen(f"http://127.0.0.1:{http}/status", timeout=5)
 
 
 def test_an_unreachable_scheduler_is_one_line_naming_it_within_the_timeout():

@@ -44,7 +44,7 @@ class CertifyConfig:
     metric_grid_time_s: float = 600.0  # wall-time cap of the metric-bound gridding (seconds)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
-    simulate: bool = False  # run the four-case closed-loop study and add it to the report
+    simulate: bool = False  # run the case study registered for the plant (certify.plugins)
     progress: bool = True  # tqdm progress bars
 
     def __post_init__(self) -> None:

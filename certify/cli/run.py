@@ -85,7 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="largest scenario eps, in (0, 1), that still certifies; above it "
                         f"the verdict is INCOMPLETE (default {_D.max_scenario_eps:g})")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
-    parser.add_argument("--simulate", action="store_true", help="add the four-case simulation")
+    parser.add_argument("--simulate", action="store_true",
+                        help="add the case study registered for the plant (the quadrotor: the "
+                        "four-case spiral simulation)")
     parser.add_argument("--ccm", metavar="CKPT",
                         help="CCM checkpoint for the simulation's CCM case")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")

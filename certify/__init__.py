@@ -10,7 +10,8 @@ import importlib
 from typing import Any
 
 _PUBLIC = {
-    "certify.pipeline": ("CertifyResult", "certify_checkpoint", "decide_verdict"),
+    "certify.pipeline": ("CertifyResult", "certify_checkpoint"),
+    "certify.evidence": ("decide_verdict", "stage_evidence"),
     "certify.run_config": ("CertifyConfig",),
     "certify.report.certificate": ("build_certificate", "write_certificate"),
     "certify.status": ("Verdict", "CheckKind"),

@@ -19,39 +19,27 @@ import torch
 
 from certify.sampling.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
 from certify.gridding.metric_bound import metric_saturation_bound
+from certify.evidence import PointChecks, decide_verdict
+from certify.falsification.stage import run_falsification
 from certify.gain.floor import floor_summary
 from certify.gain.stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
 from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
-from certify.verdict import StageEvidence, VerdictReport, decide
+from certify.verdict import VerdictReport
 from rccm_verify.io.checkpoint import Checkpoint
 from rccm_verify.systems.domain import Domain, Samples
 from rccm_verify.errors import InputError
 from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
 from rccm_verify.io.provenance import git_commit
 
-__all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "PointChecks", "CertifyResult", "certify_checkpoint", "decide_verdict",
-           "stage_evidence"]
+__all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "CertifyResult", "certify_checkpoint"]
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
 DESIGN_SEED_OFFSET = 2  # the lambda design sample uses the certification seed + 2
 # W >= I/m_up holds by construction; eigvalsh of a 9x9 symmetric matrix is accurate to about
 # 9 * 2.2e-16 * ||W||, so the bounds are checked with a relative slack of 1e-12 of the bound.
 METRIC_BOUND_RTOL = 1e-12
-
-
-@dataclass
-class PointChecks:
-    """Per-point conditions at the certificate's rate (random points only, `(N,)` each)."""
-
-    ccm_max_eig: torch.Tensor
-    c1_max_eig: torch.Tensor
-    w_min_eig: torch.Tensor
-    w_max_eig: torch.Tensor
-    metric_ok: torch.Tensor
-    lower: float
-    upper: float
 
 
 @dataclass
@@ -75,6 +63,8 @@ class CertifyResult:
     simulation_arrays: dict[str, Any] | None = None
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     gain_floor: dict[str, Any] | None = None  # certify.gain.floor.floor_summary at gain.lam
+    falsification: Any = None  # certify.falsification.FalsificationResult (None: not run)
+    backend: str = "serial"  # the executor that evaluated the points (same result for any)
     # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
     # this plant (`rccm_verify.systems.hooks`); such a stage is not applicable, not skipped
     not_applicable: dict[str, str] = field(default_factory=dict)
@@ -104,67 +94,14 @@ def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
                        w_min, w_max, ok, lower, upper)
 
 
-def stage_evidence(gain: GainStageResult, checks: PointChecks, robust: bool,
-                   floor: dict[str, Any] | None, metric_grid: Any = None) -> StageEvidence:
-    """Reduce the stage results to the counts the verdict reads (`certify.verdict`)."""
-    vw = gain.pool.vertex
-    chk = gain.check
-    n = checks.ccm_max_eig.numel()
-    grid_in = grid_worst = None
-    if metric_grid is not None:
-        inside = metric_grid.counterexample_in_domain
-        values = metric_grid.counterexample_values
-        mask = torch.ones_like(values, dtype=torch.bool) if inside is None else inside.bool()
-        grid_in = int(mask.sum())
-        grid_worst = float(values[mask].max()) if grid_in else None
-    search = gain.search
-    return StageEvidence(
-        robust=robust, n_points=n, ccm_points=int((checks.ccm_max_eig >= 0).sum()),
-        n_vertex_states=None if vw is None else int(vw.max_eig.numel()),
-        ccm_vertices=0 if vw is None else int((vw.max_eig >= 0).sum()),
-        metric_points=int((~checks.metric_ok).sum()),
-        metric_grid_ran=metric_grid is not None, metric_grid_in_domain=grid_in,
-        metric_grid_worst=grid_worst,
-        lambda_feasible=None if search is None else bool(search.feasible),
-        gain_finite=bool(np.isfinite(gain.closed.alpha_star)),
-        gain_all_points=bool(gain.closed.all_ccm_ok),
-        gain_check_failed=None if chk is None else chk.n_failed,
-        r1_failed=None if chk is None else int((~chk.r1_ok).sum()),
-        r2_failed=None if chk is None else int((~chk.r2_ok).sum()),
-        methods_agree=gain.methods_agree,
-        alpha_star=float(gain.closed.alpha_star) if np.isfinite(gain.closed.alpha_star) else None,
-        alpha_floor=None if not floor else floor.get("alpha_floor"),
-        floor_consistent=None if not floor else floor.get("consistent"))
-
-
-def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = True,
-                   floor: dict[str, Any] | None = None, *, config: CertifyConfig | None = None,
-                   metric_grid: Any = None, metric_grid_needed: bool = False,
-                   domain: Any = None, scenario_eps: float = 0.0,
-                   metric_grid_applicable: bool = True) -> VerdictReport:
-    """The verdict ladder (`certify.verdict.decide`) over one run's stage results.
-
-    For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
-    contraction block (points and vertices) and the metric bounds are claimed. `floor`: the
-    `certify.gain.floor.floor_summary` at the chosen rate; an alpha* below it cannot hold at the
-    domain's hover point, so it is a violation too. `metric_grid`: the metric-bound gridding,
-    whose in-domain counterexamples refute the metric bounds. `config` (default settings when
-    None) decides which checks ran below the default strength. `metric_grid_applicable=False`:
-    the plant has no gridding chart (not a skipped check; `certify.verdict.decide`).
-    """
-    ev = stage_evidence(gain, checks, robust, floor, metric_grid)
-    return decide(ev, config if config is not None else CertifyConfig(), scenario_eps,
-                  metric_grid_needed, domain, metric_grid_applicable=metric_grid_applicable)
-
-
 def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
-                   domain: Domain) -> tuple[float, Any]:
+                   domain: Domain, executor: Any = None) -> tuple[float, Any]:
     """Choose lambda on a design sample drawn with another seed, independent of the points."""
     n = min(config.lambda_design_points, config.points)
     gen = torch.Generator().manual_seed(config.seed + DESIGN_SEED_OFFSET)
     design = domain.sample(n, gen, torch.float64)
     pd = evaluate_points(ckpt, design, ckpt.lam, chunk=config.chunk, progress=config.progress,
-                         desc="[2/5] design sample: assembly")
+                         desc="[2/5] design sample: assembly", executor=executor)
     vd = None
     k = min(config.lambda_design_vertex_states, n) if config.vertices else 0
     if k > 0:
@@ -192,10 +129,12 @@ def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
 
 def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                        domain: Domain | None = None,
-                       ccm_path: str | None = None) -> CertifyResult:
+                       ccm_path: str | None = None, executor: Any = None) -> CertifyResult:
     """Run every stage of the certification of `ckpt` (float64) and return the result.
 
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
+    `executor` (`certify.executor`; default: this process) evaluates the points and the design
+    sample; every backend gives the same result.
     """
     commit = git_commit()
     if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
@@ -212,7 +151,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
 
     t0 = time.perf_counter()
     pd = evaluate_points(ckpt, samples, ckpt.lam, chunk=config.chunk, progress=config.progress,
-                         desc="[1/5] points: assembly")
+                         desc="[1/5] points: assembly", executor=executor)
     timings["assembly"] = time.perf_counter() - t0
     vd = None
     if config.vertices and config.vertex_states > 0:
@@ -226,7 +165,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     lam = config.lambda_value if config.lambda_value > 0 else ckpt.lam
     if config.lambda_mode == "auto":
         t0 = time.perf_counter()
-        lam, search = _design_lambda(ckpt, config, domain)
+        lam, search = _design_lambda(ckpt, config, domain, executor)
         timings["lambda_search"] = time.perf_counter() - t0
     gain = run_gain_stage(pd, vd, lam=lam, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
                           lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
@@ -253,15 +192,26 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     else:
         c1_grid = metric_grid = global_bound = None
         not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
+    falsification = None
+    if config.falsify:
+        t0 = time.perf_counter()
+        falsification, reason = run_falsification(ckpt, config, domain, samples, gain)
+        if reason is not None:
+            not_applicable["falsification"] = reason
+        timings["falsification"] = time.perf_counter() - t0
     scenario = _scenario(config, gain)
     needed = not (global_bound is not None and global_bound <= 1.0 / ckpt.m_low)
     report = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
                             metric_grid=metric_grid, metric_grid_needed=needed, domain=domain,
-                            scenario_eps=scenario["eps"], metric_grid_applicable=chart)
+                            scenario_eps=scenario["eps"], metric_grid_applicable=chart,
+                            falsification=falsification,
+                            falsifier_applicable=callable(getattr(domain, "chart", None)))
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, report,
                            scenario, c1_grid=c1_grid, metric_grid=metric_grid,
                            metric_global_bound=global_bound, timings=timings,
-                           gain_floor=floor, git_commit=commit, not_applicable=not_applicable)
+                           gain_floor=floor, git_commit=commit, not_applicable=not_applicable,
+                           falsification=falsification,
+                           backend=getattr(executor, "name", "serial"))
     _run_tube_and_simulation(result, ccm_path)
     return result
 

@@ -42,6 +42,11 @@ class CertifyConfig:
     metric_grid_cells: int = 250_000  # metric-bound gridding cell budget (~90 s on 2 cores)
     grid_time_s: float = 3600.0  # wall-time cap of the C1 gridding (seconds)
     metric_grid_time_s: float = 600.0  # wall-time cap of the metric-bound gridding (seconds)
+    falsify: bool = True  # search the domain for counterexamples by projected ascent
+    falsify_random: int = 32  # uniform random starts of the falsifier (seed + 3)
+    falsify_corners: int = 32  # random corners of the chart box as further starts
+    falsify_worst: int = 10  # the worst sampled states (largest lambda_max(Ccm)) as starts
+    falsify_steps: int = 30  # ascent steps per start (one step: every start, every vertex)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the case study registered for the plant (certify.plugins)
@@ -58,7 +63,8 @@ class CertifyConfig:
 
 _POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
-                     "lambda_design_vertex_states")
+                     "lambda_design_vertex_states", "falsify_random", "falsify_corners",
+                     "falsify_worst", "falsify_steps")
 _SECONDS = ("grid_time_s", "metric_grid_time_s")
 _OPEN_UNIT = ("confidence", "max_scenario_eps")
 

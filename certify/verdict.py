@@ -21,12 +21,15 @@ from certify.status import Verdict
 
 __all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence",
            "decide", "strength_shortfalls", "domain_warnings", "SCOPE_GAIN", "SCOPE_CCM",
-           "NOT_CLAIMED", "NO_CHART_WARNING"]
+           "NOT_CLAIMED", "NO_CHART_WARNING", "NO_FALSIFIER_WARNING"]
 
 SCOPE_GAIN = "contraction and L-infinity gain"
 SCOPE_CCM = "contraction only, no gain"
 NO_CHART_WARNING = ("the metric bound is sampled only (checked at the points): the plant has no "
                     "gridding chart, so the metric-bound gridding does not apply to it")
+
+NO_FALSIFIER_WARNING = ("no search for counterexamples: the domain has no chart, so the "
+                        "falsifier does not apply and the claims rest on the samples")
 
 NOT_CLAIMED = (
     ("C1", "a training guide (Killing-type condition on W along the input directions); "
@@ -115,6 +118,10 @@ class StageEvidence:
     alpha_floor: float | None
     floor_consistent: bool | None
     metric_grid_stopped_by: str | None = None  # GridResult.stopped_by; None: it did not run
+    # the falsifier per searched condition: (condition, counterexamples, worst value, where);
+    # None when it did not run; `falsifier_applicable` False when the domain has no chart
+    falsifier: tuple[tuple[str, int, float, str], ...] | None = None
+    falsifier_applicable: bool = True
 
 
 @dataclass(frozen=True)
@@ -159,8 +166,25 @@ def _violations(ev: StageEvidence) -> list[Violation]:
         out.append(Violation("metric_bounds", "metric_grid",
                              f"lambda_max(W) <= 1/m_low fails at {ev.metric_grid_in_domain} "
                              f"in-domain counterexamples of the metric gridding{worst}"))
+    out.extend(_falsifier_violations(ev))
     if ev.robust:
         out.extend(_gain_violations(ev))
+    return out
+
+
+_FALSIFIED = {"ccm": ("Ccm", "lambda_max(Ccm)", "Ccm < 0"),
+              "r1": ("R1", "lambda_max(R1)", "R1 <= 0 at (mu*, c*)"),
+              "r2": ("R2", "-lambda_min(R2)", "R2 >= 0 at (alpha*, mu*, c*)")}
+
+
+def _falsifier_violations(ev: StageEvidence) -> list[Violation]:
+    out = []
+    for condition, count, worst, where in ev.falsifier or ():
+        if count:
+            claim, quantity, statement = _FALSIFIED[condition]
+            out.append(Violation(claim, "falsification",
+                                 f"{statement} fails at {count} in-domain points found by "
+                                 f"projected ascent: worst {quantity} = {worst:+.6g} ({where})"))
     return out
 
 
@@ -196,14 +220,18 @@ def _gain_violations(ev: StageEvidence) -> list[Violation]:
 
 def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfig) -> list[Claim]:
     checks: dict[str, list[str]] = {"Ccm": ["points"], "metric_bounds": ["points"]}
+    searched = {c for c, *_ in ev.falsifier or ()}
     if ev.n_vertex_states:
         checks["Ccm"].append("vertices")
+    if "ccm" in searched:
+        checks["Ccm"].append("falsification")
     if ev.metric_grid_ran:
         checks["metric_bounds"].append("metric_grid")
     if ev.robust:
         gain_checks = ["gain_check"] + (["vertices"] if ev.n_vertex_states else [])
-        checks["R1"] = list(gain_checks)
-        checks["R2"] = gain_checks + (["sdp"] if ev.methods_agree is not None else [])
+        checks["R1"] = gain_checks + (["falsification"] if "r1" in searched else [])
+        checks["R2"] = (gain_checks + (["sdp"] if ev.methods_agree is not None else [])
+                        + (["falsification"] if "r2" in searched else []))
         checks["gain_floor"] = ["floor"] if ev.floor_consistent is not None else []
     refuted = {v.claim for v in violations}
     no_gain = ev.robust and (ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices)
@@ -221,15 +249,17 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
 
 def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float,
                         metric_grid_needed: bool, *,
-                        metric_grid_stopped_by: str | None = None) -> list[str]:
+                        metric_grid_stopped_by: str | None = None,
+                        falsifier_applicable: bool = True) -> list[str]:
     """Each check a claim rests on that was skipped or ran below `CertifyConfig()`'s default.
 
     `metric_grid_needed`: False when the weight-only global bound already proves the metric
     upper bound (then the metric gridding is not needed). The metric gridding's strength is
     its cell budget `metric_grid_cells` (a run is defined by its cells, not by the clock);
     `metric_grid_stopped_by = "time"` (its wall-time cap stopped it before the budget) is a
-    shortfall too. The C1 gridding, the tube, the simulation and the metric correction carry
-    no claim and are not listed.
+    shortfall too. The falsifier (`falsifier_applicable`: the domain has a chart) counts at its
+    default starts and steps. The C1 gridding, the tube, the simulation and the metric
+    correction carry no claim and are not listed.
     """
     ref = CertifyConfig()
     out = []
@@ -252,6 +282,17 @@ def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float
             out.append(f"the metric-bound gridding stopped at its wall-time cap "
                        f"(--metric-grid-time {config.metric_grid_time_s:g} s) before its cell "
                        f"budget of {config.metric_grid_cells}")
+    if falsifier_applicable:
+        if not config.falsify:
+            out.append("the search for counterexamples was skipped (--no-falsify)")
+        else:
+            for key, flag in (("falsify_steps", "--falsify-steps"),
+                              ("falsify_random", "--falsify-starts"),
+                              ("falsify_corners", "--falsify-corners"),
+                              ("falsify_worst", "falsify_worst")):
+                if getattr(config, key) < getattr(ref, key):
+                    out.append(f"{flag} {getattr(config, key)} is below the default "
+                               f"{getattr(ref, key)}")
     limit = getattr(config, "max_scenario_eps", 1e-3)
     if not (math.isfinite(scenario_eps) and scenario_eps <= limit):
         out.append(f"the scenario eps {scenario_eps:.3g} exceeds the threshold {limit:g} "
@@ -294,8 +335,11 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
     violations = _violations(ev)
     needed = metric_grid_needed and metric_grid_applicable
     incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed,
-                                     metric_grid_stopped_by=ev.metric_grid_stopped_by)
+                                     metric_grid_stopped_by=ev.metric_grid_stopped_by,
+                                     falsifier_applicable=ev.falsifier_applicable)
     warnings = domain_warnings(domain) + ([] if metric_grid_applicable else [NO_CHART_WARNING])
+    if not ev.falsifier_applicable:
+        warnings.append(NO_FALSIFIER_WARNING)
     if violations:
         verdict = Verdict.VIOLATED
     elif incomplete:

@@ -22,12 +22,14 @@ from typing import Any
 import torch
 
 from certify.run_config import CertifyConfig, field_problem
+from certify.executor import ExecutorSpec, make_executor
 from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, merge_overrides
 from rccm_verify.systems.domain import domain_of_system
 from rccm_verify.errors import ConfigError, UserError
 
-__all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "main"]
+__all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "executor_spec",
+           "main"]
 
 DESCRIPTION = (
     "Certify a checkpoint: draw fresh samples from its domain, check every condition in float64 "
@@ -45,7 +47,9 @@ _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-sta
           "max_scenario_eps": "--max-scenario-eps", "lambda_mode": "--lambda",
           "lambda_value": "--lambda", "vertices": "--no-vertices", "sdp": "--no-sdp",
           "grid": "--no-grid", "tube": "--no-tube", "progress": "--no-progress",
-          "simulate": "--simulate"}
+          "simulate": "--simulate", "falsify": "--no-falsify",
+          "falsify_steps": "--falsify-steps", "falsify_random": "--falsify-starts",
+          "falsify_corners": "--falsify-corners"}
 _D = CertifyConfig()
 
 
@@ -84,6 +88,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-scenario-eps", type=float, metavar="EPS",
                         help="largest scenario eps, in (0, 1), that still certifies; above it "
                         f"the verdict is INCOMPLETE (default {_D.max_scenario_eps:g})")
+    parser.add_argument("--no-falsify", action="store_true",
+                        help="skip the search for counterexamples (the verdict is then "
+                        "INCOMPLETE)")
+    parser.add_argument("--falsify-steps", type=int, metavar="N",
+                        help=f"ascent steps per falsifier start (default {_D.falsify_steps})")
+    parser.add_argument("--falsify-starts", type=int, metavar="N",
+                        help=f"uniform random falsifier starts (default {_D.falsify_random}; "
+                        f"also {_D.falsify_corners} box corners, every face centre and the "
+                        f"{_D.falsify_worst} worst samples)")
+    parser.add_argument("--falsify-corners", type=int, metavar="N",
+                        help=f"random box corners as falsifier starts (default "
+                        f"{_D.falsify_corners})")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
@@ -91,6 +107,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ccm", metavar="CKPT",
                         help="CCM checkpoint for the simulation's CCM case")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="evaluate the points in N local processes, or N Dask workers with "
+                        "--dask local (default: in this process; with --dask local: 2); the "
+                        "result is the same for every N and backend")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--dask", choices=("local",),
+                       help="evaluate the points on a Dask LocalCluster bound to 127.0.0.1")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="evaluate the points on an existing Dask cluster")
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -99,7 +124,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                             "metric_grid_time_s": args.metric_grid_time,
                             "grid_cells": args.grid_cells,
                             "metric_grid_cells": args.metric_grid_cells,
-                            "max_scenario_eps": args.max_scenario_eps}
+                            "max_scenario_eps": args.max_scenario_eps,
+                            "falsify_steps": args.falsify_steps,
+                            "falsify_random": args.falsify_starts,
+                            "falsify_corners": args.falsify_corners}
     if args.lam is not None:
         if args.lam == "auto":
             over["lambda_mode"] = "auto"
@@ -112,7 +140,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
             if not over["lambda_value"] > 0:
                 raise ConfigError(f"--lambda: a fixed rate must be positive, got {args.lam}")
     for flag, key in (("no_vertices", "vertices"), ("no_sdp", "sdp"), ("no_grid", "grid"),
-                      ("no_tube", "tube"), ("no_progress", "progress")):
+                      ("no_tube", "tube"), ("no_progress", "progress"),
+                      ("no_falsify", "falsify")):
         if getattr(args, flag):
             over[key] = False
     if args.simulate:
@@ -176,6 +205,20 @@ def _prepare_out(out: Path, force: bool) -> bool:
     return not existed
 
 
+def executor_spec(args: argparse.Namespace) -> ExecutorSpec:
+    """Where the points are evaluated: `--workers N` local processes, `--dask local`, or
+    `--scheduler ADDR`; in this process by default (every backend gives the same result)."""
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
+    if args.scheduler is not None:
+        return ExecutorSpec("dask", scheduler=args.scheduler)
+    if args.dask == "local":
+        return ExecutorSpec("dask-local", workers=args.workers or 2)
+    if args.workers is not None and args.workers > 1:
+        return ExecutorSpec("processes", workers=args.workers)
+    return ExecutorSpec()
+
+
 def main(args: argparse.Namespace) -> int:
     """Certify `args.checkpoint`, write the certificate and its report, print the summary.
 
@@ -189,9 +232,12 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_out(args.checkpoint)
     created = _prepare_out(out, args.force)
     command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])
+    spec = executor_spec(args)
     t0 = time.perf_counter()
     try:
-        result = certify_checkpoint(ckpt, config, domain, ccm_path=args.ccm)
+        with make_executor(spec) as executor:
+            result = certify_checkpoint(ckpt, config, domain, ccm_path=args.ccm,
+                                        executor=executor)
     except BaseException:
         if created and not any(out.iterdir()):
             out.rmdir()  # leave no empty folder behind a failed or interrupted run

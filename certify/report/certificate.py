@@ -228,6 +228,16 @@ def certified_gain(res: CertifyResult) -> dict[str, Any] | None:
             "lambda": float(g.lam), "metric": "c M", "wbar": wbar, "radius": alpha * wbar}
 
 
+def _falsifier(res: CertifyResult) -> dict[str, Any] | None:
+    """The falsifier's block (`certify.falsification.stage.falsifier_summary`), or None when
+    it was skipped."""
+    if res.falsification is None:
+        return None
+    from certify.falsification.stage import falsifier_summary
+
+    return falsifier_summary(res.falsification, res.domain.chart().names)
+
+
 def _output(res: CertifyResult) -> dict[str, Any]:
     """The performance output z behind alpha: `{description, l}`."""
     system = res.ckpt.system
@@ -265,10 +275,12 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "metric_grid": _not_applicable(res, "metric_grid") or _metric_grid(res),
         "tube": _not_applicable(res, "tube") or res.tube,
         "simulation": _not_applicable(res, "simulation") or res.simulation,
+        "falsifier": _not_applicable(res, "falsification") or _falsifier(res),
         "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
         "domain_units": res.domain.units() if hasattr(res.domain, "units") else None,
         "settings": dataclasses.asdict(res.config), "seed": res.config.seed,
+        "executor": {"backend": res.backend},
         "timings": res.timings, "versions": package_versions(),
         "git_commit": res.git_commit if res.git_commit is not None else git_commit(),
     }

@@ -29,6 +29,7 @@ from certify.pipeline import METRIC_BOUND_RTOL
 from certify.run_config import CertifyConfig
 from certify.gain.scenario import eps as scenario_eps
 from certify.verdict import strength_shortfalls
+from certify.verification.falsifier_check import falsifier_problems
 from rccm_verify.errors import ConfigError
 
 __all__ = ["EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
@@ -189,15 +190,20 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
     if not (by_weights or not_applicable) and config.grid and mg is None:
         out.append("settings.grid is on but the certificate has no metric_grid")
     eps = cert["scenario"]["eps"]
+    fz = cert.get("falsifier")
     weak = strength_shortfalls(config, bool(cert["checkpoint"]["robust"]),
                                eps if finite_number(eps) else math.inf,
-                               metric_grid_needed=not (by_weights or not_applicable))
+                               metric_grid_needed=not (by_weights or not_applicable),
+                               metric_grid_stopped_by=mg.get("stopped_by")
+                               if isinstance(mg, dict) else None,
+                               falsifier_applicable=not (isinstance(fz, dict)
+                                                         and fz.get("applicable") is False))
     return out + [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
 
 
 _CHECKS: tuple[Callable[[dict[str, Any]], list[str]], ...] = (
     verdict_problems, claim_problems, gain_problems, fraction_problems, scenario_problems,
-    strength_problems)
+    strength_problems, falsifier_problems)
 
 
 def consistency_problems(cert: Any) -> list[str]:

@@ -38,6 +38,7 @@ from certify.verification.fresh import fresh_point_problem
 from certify.gain.closed_form import check_gain, closed_form_gain
 from certify.gain.problem import GainProblem
 from certify.report.schema import certificate_domain
+from certify.verification.falsifier_check import falsifier_recomputation_problem
 from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import InputError
@@ -292,6 +293,8 @@ def verify_certificate(path: str | Path, checkpoint: str | Path, *, sample: int 
     say(f"verify: re-drawing {n} points, recomputing {min(sample, n)} of them")
     problem, k, diffs = recomputation_problems(files.cert, files.arrays, ckpt, sample=sample,
                                                seed=seed, progress=progress)
+    if problem is None:
+        problem = falsifier_recomputation_problem(files.cert, ckpt)
     if problem is not None:
         return fail("recomputation", problem)
     if fresh > 0 and verdict != "VIOLATED":

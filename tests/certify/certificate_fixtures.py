@@ -31,7 +31,7 @@ __all__ = ["FAST", "SHIPPED_RCCM", "gain_certificate", "violated_certificate", "
 SHIPPED_RCCM = Path(__file__).resolve().parents[2] / "checkpoints" / "quadrotor_rccm.pt"
 FAST = dict(points=600, vertex_states=20, lambda_design_points=600,
             lambda_design_vertex_states=20, grid=False, tube=False, progress=False,
-            metric_correction=False)
+            metric_correction=False, falsify=False)  # INCOMPLETE by design: no search
 
 
 def _certify(ckpt_path: Path, out: Path) -> tuple[Path, Path]:

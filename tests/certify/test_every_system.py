@@ -35,7 +35,8 @@ HIDDEN = 12  # hidden width of every net (small: seconds per system on one core)
 WEIGHT_SCALE = 0.3  # random weights scaled down so the nets stay near their linear regime
 SMALL = dict(points=300, vertex_states=5, lambda_design_points=300, lambda_design_vertex_states=5,
              sdp=False, metric_correction=False, grid=True, grid_time_s=2.0,
-             metric_grid_time_s=2.0, tube=True, tube_random=2, progress=False)
+             metric_grid_time_s=2.0, tube=True, tube_random=2, progress=False,
+             falsify_random=4, falsify_corners=4, falsify_worst=2, falsify_steps=5)
 # Known defects of the generic path: system name -> reason (the parameter is a strict xfail).
 KNOWN_FAILURES: dict[str, str] = {}
 _WHERE = "tests/certify/system_examples.py (EXAMPLES)"

@@ -23,7 +23,7 @@ from rccm_verify.io.checkpoint import load_checkpoint
 from rccm_verify.errors import ConfigError
 
 FAST = dict(points=600, vertex_states=20, grid=False, tube=False, progress=False,
-            metric_correction=False)
+            metric_correction=False, falsify=False)  # the falsifier: test_falsification_stage
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +228,7 @@ def test_corrected_metric_is_information_only_and_never_the_certified_gain():
 def test_alpha_below_the_hover_floor_is_a_verdict_failure(reference_ckpt):
     """A certified alpha* is recomputed against the floor: a summary saying alpha* is below it
     turns the verdict to VIOLATED; the real run's floor is consistent and lies below alpha*."""
-    from certify.pipeline import decide_verdict
+    from certify.evidence import decide_verdict
 
     cfg = CertifyConfig(**FAST, lambda_mode="fixed", lambda_value=0.05, seed=5)
     res = certify_checkpoint(reference_ckpt, cfg)
@@ -272,7 +272,7 @@ def test_domain_file_sets_the_vertex_box_not_the_checkpoints(tmp_path):
                                                tuple(0.1 * v for v in stored.w.high)))
     cfg = CertifyConfig(points=50, vertex_states=5, lambda_mode="fixed", lambda_value=0.05,
                         sdp=False, metric_correction=False, grid=False, tube=False,
-                        progress=False)
+                        progress=False, falsify=False)
     res = certify_checkpoint(ckpt, cfg, domain=narrow)
     half = res.vertices.half
     w_half = torch.tensor([(h - lo) / 2 for lo, h in zip(narrow.w.low, narrow.w.high)],
@@ -311,7 +311,8 @@ def test_run_sets_no_global_dtype_and_does_not_depend_on_it():
 
     ckpt = load_checkpoint(SHIPPED_RCCM, dtype=torch.float64)
     cfg = CertifyConfig(points=100, vertex_states=4, lambda_mode="auto", sdp=True,
-                        metric_correction=False, grid=False, tube=False, progress=False)
+                        metric_correction=False, grid=False, tube=False, progress=False,
+                        falsify=False)
     before = torch.get_default_dtype()
     runs = []
     try:

@@ -156,7 +156,8 @@ def test_false_metric_bound_on_the_shipped_model_is_violated_by_the_metric_grid(
     bad = dataclasses.replace(ckpt, m_low=0.206)
     cfg = CertifyConfig(points=2000, vertex_states=50, lambda_design_points=2000,
                         lambda_design_vertex_states=50, sdp=False, metric_correction=False,
-                        tube=False, grid_time_s=2.0, metric_grid_time_s=30.0, progress=False)
+                        tube=False, grid_time_s=2.0, metric_grid_time_s=30.0, progress=False,
+                        falsify=False)
     res = certify_checkpoint(bad, cfg)
     assert float(res.checks.w_max_eig.max()) <= 1 / 0.206  # the samples do not see it
     assert res.verdict is Verdict.VIOLATED and res.verdict.exit_code == 1

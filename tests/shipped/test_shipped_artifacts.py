@@ -75,7 +75,7 @@ def test_closed_form_equals_sdp_on_the_shipped_checkpoint():
     ckpt = load_checkpoint(REPO_ROOT / SHIPPED["quadrotor_rccm"])
     cfg = CertifyConfig(points=500, vertex_states=20, grid=False, tube=False, progress=False,
                         metric_correction=False, lambda_design_points=500,
-                        lambda_design_vertex_states=20)
+                        lambda_design_vertex_states=20, falsify=False)
     res = certify_checkpoint(ckpt, cfg)
     assert res.gain.sdp is not None and res.gain.sdp.verified
     assert res.gain.methods_agree is True, res.gain.rel_diff

@@ -142,12 +142,19 @@ def _row(name: str, kind: CheckKind, checked: Iterable[tuple[Any, str]],
             "fraction": fraction, "worst": list(worst), "where": where, "note": note}
 
 
+_STOPPED_BY = {"complete": "complete: every cell decided",
+               "cells": "stopped at its cell budget",
+               "time": "stopped by its wall-time cap before its cell budget",
+               "interrupted": "interrupted"}
+
+
 def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
     if _get(grid, "applicable") is False:  # the plant has no gridding chart
         return _row(name, CheckKind.WORST_CASE_OVER_CELLS, [],
                     note=f"not applicable: {_get(grid, 'reason')}")
     cells = _get(grid, "cells") or {}
-    stopped, outside = _get(grid, "stopped"), cells.get("outside")
+    outside = cells.get("outside")
+    stopped = _STOPPED_BY.get(_get(grid, "stopped_by"), _get(grid, "stopped"))
     kinds = [("certified", "certified"), ("uncertified", "uncertified"),
              ("counterexample", "counterexample cells")]
     if outside is not None:
@@ -166,7 +173,9 @@ def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
                 note=f"satisfied = certified share of the box volume; cell bound from "
                      f"{fmt(_get(grid, 'bound', 'tightest'), 'sci')} to "
                      f"{fmt(_get(grid, 'bound', 'loosest'), 'sci')}" + excluded
-                     + ("" if stopped is None else f"; refinement stopped: {stopped}"),
+                     + ("" if stopped is None else f"; refinement {stopped}")
+                     + ("" if cells.get("budget") is None
+                        else f" (cell budget {fmt(cells.get('budget'), 'count')})"),
                 join=" + ")
 
 

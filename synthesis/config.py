@@ -239,17 +239,32 @@ class TrainConfig:
         """From plain data; `ConfigError` naming the dotted key on any problem.
 
         `data["domain"]` is read as the domain type registered for the system (`kind` optional);
-        for the default system's type, boxes left out keep their defaults (box by box).
+        where that type has a `default()`, boxes left out keep its defaults (box by box), and a
+        config without a [domain] table gets the default domain of its system.
         """
-        if isinstance(data, Mapping) and isinstance(data.get("domain"), Mapping):
+        if isinstance(data, Mapping):
             system = data.get("system", {})
             name = system.get("name", SystemConfig.name) if isinstance(system, Mapping) else None
-            if isinstance(name, str):
-                domain, base = data["domain"], default_domain()
-                if isinstance(base, domain_type(name)):
+            base = _registered_default(name) if isinstance(name, str) else None
+            if isinstance(name, str) and isinstance(data.get("domain"), Mapping):
+                domain = data["domain"]
+                if base is not None:
                     domain = merge_overrides(base.to_dict(), domain)
                 data = {**data, "domain": domain_from_dict(domain, system=name)}
+            elif "domain" not in data and base is not None:
+                data = {**data, "domain": base}
         return dataclass_from_dict(cls, data)
+
+
+def _registered_default(system: str) -> Any:
+    """The default domain of `system`'s registered domain type (its `default()` classmethod),
+    or None when the type has none (then the config must give a whole [domain] table)."""
+    try:
+        cls = domain_type(system)
+    except ConfigError:
+        return None  # an unknown system: its own check names it
+    make = getattr(cls, "default", None)
+    return make() if callable(make) else None
 
 
 def load_train_config(

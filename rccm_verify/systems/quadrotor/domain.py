@@ -126,6 +126,11 @@ class QuadrotorDomain:
             if box.dim != dim:
                 raise ConfigError(f"{name}: expected {dim} entries, got {box.dim}")
 
+    @classmethod
+    def default(cls) -> QuadrotorDomain:
+        """The default domain (`default_domain()`): a config without [domain] table gets it."""
+        return default_domain()
+
     def boxes(self) -> dict[str, Box]:
         """The boxes by field name, in sampling order."""
         return {f.name: getattr(self, f.name) for f in fields(self)}

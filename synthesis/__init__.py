@@ -4,6 +4,7 @@ from synthesis.config import MineConfig, TrainConfig, load_train_config
 from synthesis.hard_examples import mine_hard, snap_to_vertices, violation_score
 from synthesis.losses import LossTerms, ccm_loss, lpd_exact, lpd_random, rccm_loss
 from synthesis.model import RCCMModel, build_model
+from synthesis.state_mining import mine_states
 from synthesis.train import TrainResult, batch_loss, train, validate
 from synthesis.validation import condition_fractions
 
@@ -11,4 +12,5 @@ __all__ = [
     "TrainConfig", "load_train_config", "LossTerms", "ccm_loss", "lpd_exact", "lpd_random",
     "rccm_loss", "RCCMModel", "build_model", "TrainResult", "batch_loss", "train", "validate",
     "condition_fractions", "mine_hard", "snap_to_vertices", "violation_score", "MineConfig",
+    "mine_states",
 ]

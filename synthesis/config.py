@@ -152,19 +152,39 @@ class DataConfig:
 class MineConfig:
     """Hard-example mining after every epoch but the last (`pool = 0`: off): the `keep` worst of
     `pool` fresh samples, after `steps` sign-gradient steps of `step_size` x box width in
-    `(u*, w)`, overwrite `keep` random training rows (`synthesis.hard_examples`)."""
+    `(u*, w)`, overwrite `keep` random training rows (`synthesis.hard_examples`).
+
+    Worst-case state mining (`state_keep = 0`: off; `synthesis.state_mining`): from the
+    `state_worst` worst training rows and `state_starts` random starts (half chart-box corners,
+    half uniform points), `state_steps` sign-gradient steps of `state_step_size` x box width in
+    the domain's chart coordinates with `(u*, w)` at the worst vertex; the `state_keep` best
+    points overwrite as many other random training rows."""
 
     pool: int = 0
     keep: int = 4096
     steps: int = 3
     step_size: float = 0.5
+    state_keep: int = 0
+    state_starts: int = 128
+    state_worst: int = 32
+    state_steps: int = 10
+    state_step_size: float = 0.2
 
     def __post_init__(self) -> None:
-        _positive(self, "keep", "step_size")
+        _positive(self, "keep", "step_size", "state_step_size")
         if self.pool < 0 or self.steps < 0:
             raise ConfigError(f"pool and steps must be non-negative, got {self.pool}, {self.steps}")
         if 0 < self.pool < self.keep:
             raise ConfigError(f"mine.keep ({self.keep}) exceeds mine.pool ({self.pool})")
+        for name in ("state_keep", "state_starts", "state_worst", "state_steps"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if self.state_step_size > 1:
+            raise ConfigError(f"state_step_size must be at most 1 (box widths), "
+                              f"got {self.state_step_size!r}")
+        if self.state_keep > self.state_starts + self.state_worst:
+            raise ConfigError(f"mine.state_keep ({self.state_keep}) exceeds the starts "
+                              f"state_starts + state_worst ({self.state_starts + self.state_worst})")
 
 
 @dataclass(frozen=True)
@@ -221,6 +241,12 @@ class TrainConfig:
                               f"(v, roll, pitch, yaw), got system {self.system.name!r}")
         if self.mine.pool and self.mine.keep > self.data.n_train:
             raise ConfigError(f"mine.keep ({self.mine.keep}) exceeds n_train ({self.data.n_train})")
+        replaced = self.mine.state_keep + (self.mine.keep if self.mine.pool else 0)
+        if replaced > self.data.n_train:
+            raise ConfigError(f"mined rows ({replaced}: mine.keep + mine.state_keep) exceed "
+                              f"n_train ({self.data.n_train})")
+        if self.mine.state_keep and not callable(getattr(self.domain, "chart", None)):
+            raise ConfigError("mine.state_keep needs a domain with a chart() (state coordinates)")
         expected = domain_type(self.system.name)
         if not isinstance(self.domain, expected):
             raise ConfigError(f"domain: system {self.system.name!r} needs a [domain] table of "

@@ -11,7 +11,9 @@ and `metrics.jsonl`, `last.pt`, `NAME.pt` (best on validation) and `state.pt` ar
 (`synthesis.run_control` defers it and checks a resumed run's config).
 Hard examples (`synthesis.hard_examples`): `data.vertex_fraction` of the training rows get
 `(u*, w)` at box vertices; with `mine.pool > 0`, after every epoch but the last the mined points
-overwrite random training rows (the training set is then kept in `state.pt` for resuming).
+overwrite random training rows (the training set is then kept in `state.pt` for resuming);
+with `mine.state_keep > 0`, so do the points of the worst-case state search
+(`synthesis.state_mining`), on other random rows.
 With `loss.c1_box_weight > 0`, every step also penalises C1 at `data.c1_box_batch` fresh states
 of the domain's gridding box (`rccm_verify.systems.quadrotor.state_box`; seeded by epoch and step, so resuming
 redraws the same ones), and validation reports the fraction of `n_val // 8` fixed box states
@@ -40,13 +42,14 @@ from synthesis.losses import LossTerms, ccm_loss, rccm_loss
 from synthesis.model import RCCMModel, build_model
 from synthesis.run_control import deferred_sigint, prepare_run
 from synthesis.run_files import RunPaths, save_model, save_state, write_config, write_metrics
+from synthesis.state_mining import mine_states
 from synthesis.validation import condition_holds
 
 __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_loss",
            "validate", "train"]
 
 TRAIN_DTYPE = torch.float32
-_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE, _BOX, _BOX_VAL = range(9)  # seed streams
+_INIT, _TRAIN, _VAL, _SHUFFLE, _DIRS, _VERTEX, _MINE, _BOX, _BOX_VAL, _STATES = range(10)  # seeds
 
 
 def stream_seed(seed: int, *keys: int) -> int:
@@ -178,7 +181,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False, progre
 
     def snapshot() -> None:
         run["elapsed_s"] = time.perf_counter() - started
-        kept = train_set._asdict() if cfg.mine.pool > 0 else None
+        kept = train_set._asdict() if cfg.mine.pool > 0 or cfg.mine.state_keep > 0 else None
         save_state(paths.state, cfg=cfg, model=model, optimizer=optimizer, scheduler=scheduler,
                    train_set=kept, **run)
 
@@ -252,6 +255,33 @@ def _mine(cfg: TrainConfig, model: RCCMModel, system, epoch: int,
     return rows, mined, stats
 
 
+def _mine_worst_states(cfg: TrainConfig, model: RCCMModel, system, epoch: int,
+                       train_set: Samples, taken: Tensor | None
+                       ) -> tuple[Tensor, Samples, dict[str, float]] | None:
+    """Points of the worst-case state search and the training rows (none of `taken`) they
+    replace, or None (`mine.state_keep = 0`, or the last epoch)."""
+    m = cfg.mine
+    if m.state_keep == 0 or epoch + 1 >= cfg.optim.epochs:
+        return None
+    gen = _generator(cfg.seed, _STATES, epoch)
+    started = time.perf_counter()
+    found, scores, start = mine_states(
+        model, system, cfg.domain, train_set, worst=m.state_worst,
+        corners=(m.state_starts + 1) // 2, random=m.state_starts // 2, keep=m.state_keep,
+        steps=m.state_steps, step_size=m.state_step_size, lam=cfg.rccm.lam,
+        robust=cfg.rccm.robust, generator=gen, dtype=TRAIN_DTYPE, device=cfg.runtime.device)
+    n = train_set.x.shape[0]
+    free = torch.ones(n, dtype=torch.bool)
+    if taken is not None:
+        free[taken.cpu()] = False
+    perm = torch.randperm(n, generator=gen)
+    rows = perm[free[perm]][:m.state_keep]
+    stats = {"max": float(scores.max()), "mean": float(scores.mean()),
+             "violated": float((scores > 0).double().mean()), "start_max": float(start.max()),
+             "seconds": time.perf_counter() - started}
+    return rows, found, stats
+
+
 def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set: Samples,
                   run: dict[str, Any], paths: RunPaths, started: float, progress: bool,
                   train_set: Samples) -> None:
@@ -261,6 +291,8 @@ def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set
     steps = max(run["step"], 1)
     val = validate(model, system, val_set, cfg)
     mined = _mine(cfg, model, system, run["epoch"], train_set.x.shape[0])
+    states = _mine_worst_states(cfg, model, system, run["epoch"], train_set,
+                                None if mined is None else mined[0])
     record = {"epoch": run["epoch"] + 1, "lr": scheduler.get_last_lr()[0],
               "train": {k: v / steps for k, v in run["sums"].items()},
               "val": val["loss"], "val_fraction": val["fraction"],
@@ -268,6 +300,8 @@ def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set
               "elapsed_s": time.perf_counter() - started}
     if mined is not None:
         record["mine"] = mined[2]
+    if states is not None:
+        record["mine_states"] = states[2]
     history = [*run["history"], record]
     provenance = {"epoch": record["epoch"], "selected_on": cfg.runtime.select_on}
     save_model(paths.last, model, system, cfg, history, provenance)
@@ -281,6 +315,10 @@ def _finish_epoch(cfg: TrainConfig, model: RCCMModel, system, scheduler, val_set
         rows = mined[0].to(train_set.x.device)
         for target, source in zip(train_set, mined[1]):
             target[rows] = source
+    if states is not None:
+        rows = states[0].to(train_set.x.device)
+        for target, source in zip(train_set, states[1]):
+            target[rows] = source.to(target)
     run.update(epoch=run["epoch"] + 1, step=0, sums={}, history=history, best=best,
                best_epoch=best_epoch)
     if progress:

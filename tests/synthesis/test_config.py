@@ -13,7 +13,7 @@ from synthesis.config import TrainConfig, load_train_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "synthesis" / "configs"
 SHIPPED = ("quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_spiral", "quadrotor_rccm_certify",
-           "quadrotor_ccm_certify", "quick")
+           "quadrotor_rccm_worst", "quadrotor_ccm_certify", "quick")
 
 
 def test_defaults_are_the_papers_hyperparameters() -> None:

@@ -109,7 +109,8 @@ def test_ude_residual_subtracts_the_estimate_from_the_force_only() -> None:
     np.testing.assert_array_equal(res[:, 3:], w[:, 3:])
 
 
-@pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify"])
+@pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify",
+                                    "quadrotor_rccm_worst"])
 def test_rccm_domain_contains_the_ude_residual(config: str) -> None:
     """An RCCM's conditions read w, and with the UDE the closed loop sees the residual."""
     x_star, u_star, _ = _points(ude_estimate(T))
@@ -119,7 +120,7 @@ def test_rccm_domain_contains_the_ude_residual(config: str) -> None:
 
 
 @pytest.mark.parametrize("config", ["quadrotor_rccm_spiral", "quadrotor_rccm_certify",
-                                    "quadrotor_ccm_certify"])
+                                    "quadrotor_rccm_worst", "quadrotor_ccm_certify"])
 @pytest.mark.parametrize("case", ["nominal", "ude"])
 def test_spiral_domain_contains_the_benchmark(case: str, config: str) -> None:
     x_star, u_star, w = _points(None if case == "nominal" else ude_estimate(T))

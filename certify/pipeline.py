@@ -254,7 +254,7 @@ def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> Non
     from certify.plugins import case_study_for
     from certify.tube import stage as tube_stage
     config, ckpt, timings = result.config, result.ckpt, result.timings
-    tube_reason = tube_stage.not_applicable_reason(ckpt.system, result.domain)
+    tube_reason = tube_stage.not_applicable_reason(ckpt.system, result.domain, ckpt.metric)
     study = case_study_for(ckpt.system.name) if config.simulate else None
     if config.tube and tube_reason is not None:
         result.not_applicable["tube"] = tube_reason

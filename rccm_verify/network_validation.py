@@ -68,9 +68,10 @@ def check_metric(spec: _SpecFields, q: Any, m_up: Any) -> float:
     return m_up
 
 
-def check_controller(spec_k1: _SpecFields, spec_k2: _SpecFields, n: int, q: int, m: int) -> None:
+def check_controller(spec_k1: _SpecFields, spec_k2: _SpecFields, n: int | None, q: int,
+                     m: int) -> None:
     """`ConfigError` unless `K1 (m, H)` and `K2 (H, q)` chain and both nets read states of a
-    system with `n` entries."""
+    system with `n` entries (`n = None`: chart networks, whose width the chart map checks)."""
     if spec_k1.out_rows != m:
         raise ConfigError(f"controller: K1 must have m = {m} rows, spec gives {spec_k1.out_rows}")
     if spec_k2.out_cols != q:
@@ -80,5 +81,5 @@ def check_controller(spec_k1: _SpecFields, spec_k2: _SpecFields, n: int, q: int,
             f"controller: K1 columns ({spec_k1.out_cols}) must equal K2 rows ({spec_k2.out_rows})"
         )
     for name, spec in (("k1", spec_k1), ("k2", spec_k2)):
-        if max(spec.in_indices) >= n:
+        if n is not None and max(spec.in_indices) >= n:
             raise ConfigError(f"controller: {name} in_indices exceed the state dimension {n}")

@@ -11,6 +11,12 @@ architectures load without code changes.
 - `Controller`: `u = K1(x, x*) tanh(K2(x, x*) eps(x, x*)) + u*` with `K1 (B, m, H)`,
   `K2 (B, H, q)`; `eps(x, x) = 0` gives `u(x, x, u*) = u*` exactly.
 
+Network inputs (`MLPSpec.inputs`): `"state"` (the default) feeds entries of the state `x`;
+`"chart"` feeds entries of the plant's chart coordinates `state_to_chart(x)` (hook of
+`rccm_verify.systems.hooks`, e.g. the angle of a planar attitude, which is no state entry), so
+that networks of models published in a chart are written exactly. Their derivatives run through
+the chart map by forward mode (`torch.func.jvp`).
+
 The checks of specs and their fit live in `rccm_verify.network_validation`, the analytic
 derivatives through the hidden layers in `rccm_verify.layer_derivatives`.
 """
@@ -25,7 +31,7 @@ import torch
 from torch import Tensor, nn
 from torch.func import jvp, vmap
 
-from rccm_verify.errors import InputError
+from rccm_verify.errors import ConfigError, InputError
 from rccm_verify.layer_derivatives import SLOPES, hidden_and_jvp, hidden_and_pullback
 from rccm_verify.network_validation import check_controller, check_metric, check_mlp_spec
 
@@ -38,8 +44,13 @@ __all__ = [
     "QuadrotorSpecs",
     "default_quadrotor_specs",
     "select_inputs",
+    "input_tangents",
+    "chart_map_for",
+    "INPUTS",
 ]
 
+ChartMap = Callable[[Tensor], Tensor]  # states (B, n) -> chart coordinates (B, k)
+INPUTS = ("state", "chart")  # what `MLPSpec.in_indices` index
 ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
     "tanh": torch.tanh,
     "relu": torch.relu,
@@ -51,7 +62,8 @@ ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
 class MLPSpec:
     """Architecture of one MLP.
 
-    `in_indices`: state entries fed to the net; `paired=True` feeds
+    `in_indices`: state entries fed to the net (`inputs = "state"`), or entries of the plant's
+    chart coordinates (`inputs = "chart"`); `paired=True` feeds
     `cat(x[:, in_indices], x_star[:, in_indices])` (controller nets). `hidden`: widths of the
     hidden layers (`()` is a single affine map). Output `(out_rows, out_cols)`, row-major.
     """
@@ -63,9 +75,12 @@ class MLPSpec:
     out_bias: bool = True
     activation: str = "tanh"
     paired: bool = False
+    inputs: str = "state"
 
     def __post_init__(self) -> None:
         check_mlp_spec(self, ACTIVATIONS)
+        if self.inputs not in INPUTS:
+            raise ConfigError(f"inputs: expected one of {', '.join(INPUTS)}, got {self.inputs!r}")
 
     @property
     def in_features(self) -> int:
@@ -82,6 +97,8 @@ class MLPSpec:
         out = dataclasses.asdict(self)
         out["in_indices"] = list(self.in_indices)
         out["hidden"] = list(self.hidden)
+        if self.inputs == "state":  # the default: checkpoints of state networks stay as before
+            del out["inputs"]
         return out
 
     @classmethod
@@ -92,8 +109,15 @@ class MLPSpec:
         return dataclass_from_dict(cls, data, where=where)
 
 
-def select_inputs(spec: MLPSpec, x: Tensor, x_star: Tensor | None = None) -> Tensor:
-    """Network input `(B, in_features)` from states `x (B, n)` (and `x_star (B, n)` if paired)."""
+def select_inputs(spec: MLPSpec, x: Tensor, x_star: Tensor | None = None,
+                  chart: ChartMap | None = None) -> Tensor:
+    """Network input `(B, in_features)` from states `x (B, n)` (and `x_star (B, n)` if paired);
+    a chart network (`spec.inputs == "chart"`) reads `chart(x) (B, k)` (and `chart(x_star)`)."""
+    if spec.inputs == "chart":
+        if chart is None:
+            raise InputError("the network reads chart coordinates, but no chart map was given")
+        x = chart(x)
+        x_star = None if x_star is None else chart(x_star)
     idx = spec.in_indices
     if x.ndim != 2 or max(idx) >= x.shape[1]:
         raise InputError(f"expected states of shape (B, n>{max(idx)}), got {tuple(x.shape)}")
@@ -105,6 +129,34 @@ def select_inputs(spec: MLPSpec, x: Tensor, x_star: Tensor | None = None) -> Ten
         got = None if x_star is None else tuple(x_star.shape)
         raise InputError(f"paired network needs x_star of shape {tuple(x.shape)}, got {got}")
     return torch.cat([pick(x), pick(x_star)], dim=1)
+
+
+def input_tangents(spec: MLPSpec, x: Tensor, dirs: Tensor,
+                   chart: ChartMap | None = None) -> Tensor:
+    """Tangents `(B, r, len(in_indices))` of the unpaired inputs along `dirs (B, r, n)`: the
+    direction's entries for a state network, the chart map's forward-mode derivative else."""
+    idx = list(spec.in_indices)
+    if spec.inputs == "state":
+        return dirs[:, :, idx]
+    if chart is None:
+        raise InputError("the network reads chart coordinates, but no chart map was given")
+    d = vmap(lambda v: jvp(chart, (x,), (v,))[1], in_dims=1)(dirs)  # (r, B, k)
+    return d.movedim(0, 1)[:, :, idx]
+
+
+def chart_map_for(specs: tuple[MLPSpec, ...], system: Any) -> ChartMap | None:
+    """The plant's `state_to_chart` when one of `specs` reads chart coordinates (None when none
+    does); `ConfigError` when the plant has no chart hook."""
+    if all(spec.inputs == "state" for spec in specs):
+        return None
+    from rccm_verify.systems.hooks import state_to_chart_map
+
+    chart = state_to_chart_map(system)
+    if chart is None:
+        raise ConfigError(f"a network reads chart coordinates, but system "
+                          f"{getattr(system, 'name', system)!r} has no chart hook "
+                          "(`state_to_chart`)")
+    return chart
 
 
 class MLP(nn.Module):
@@ -162,17 +214,22 @@ class MLP(nn.Module):
 class DualMetric(nn.Module):
     """`forward(x (B, n)) -> W (B, q, q) = Theta^T Theta + (1/m_up) I_q`, `Theta = theta(x[:, in])`.
 
-    W is symmetrised explicitly, so it is exactly symmetric in floating point.
+    W is symmetrised explicitly, so it is exactly symmetric in floating point. A chart network
+    (`spec.inputs == "chart"`) needs `chart`, the plant's map from states to chart coordinates.
     """
 
-    def __init__(self, spec: MLPSpec, q: int, m_up: float) -> None:
+    def __init__(self, spec: MLPSpec, q: int, m_up: float, chart: ChartMap | None = None) -> None:
         super().__init__()
         self.spec, self.q, self.m_up = spec, q, check_metric(spec, q, m_up)
+        if spec.inputs == "chart" and chart is None:
+            raise ConfigError("metric: the network reads chart coordinates; give the plant's "
+                              "chart map")
+        self.chart = chart if spec.inputs == "chart" else None
         self.theta = MLP(spec)
 
     def forward(self, x: Tensor) -> Tensor:
         """`W (B, q, q)` at states `x (B, n)`, exactly symmetric."""
-        theta = self.theta(select_inputs(self.spec, x))
+        theta = self.theta(select_inputs(self.spec, x, chart=self.chart))
         gram = theta.transpose(-1, -2) @ theta
         eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
         return 0.5 * (gram + gram.transpose(-1, -2)) + eye / self.m_up
@@ -180,8 +237,9 @@ class DualMetric(nn.Module):
     def forward_and_jvp(self, x: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
         """`W (B, q, q)` and `d_dirs W (B, r, q, q)` along `dirs (B, r, n)` in one pass:
         `dW = dTheta^T Theta + Theta^T dTheta` (exactly symmetric)."""
-        idx = list(self.spec.in_indices)
-        theta, dtheta = self.theta.forward_and_jvp(select_inputs(self.spec, x), dirs[:, :, idx])
+        theta, dtheta = self.theta.forward_and_jvp(
+            select_inputs(self.spec, x, chart=self.chart),
+            input_tangents(self.spec, x, dirs, self.chart))
         gram = theta.transpose(-1, -2) @ theta
         eye = torch.eye(self.q, dtype=gram.dtype, device=gram.device)
         half = torch.einsum("bji,brjk->brik", theta, dtheta)  # Theta^T dTheta, (B, r, q, q)
@@ -200,11 +258,14 @@ class Controller(nn.Module):
     """`forward(x (B,n), x_star (B,n), u_star (B,m)) -> u (B,m) = K1 tanh(K2 eps) + u*`.
 
     `k1` outputs `K1 (B, m, H)`, `k2` outputs `K2 (B, H, q)`; `eps = system.eps(x, x_star)`.
+    Chart networks read the system's chart coordinates (`chart_map_for`).
     """
 
     def __init__(self, spec_k1: MLPSpec, spec_k2: MLPSpec, system: _HasEps) -> None:
         super().__init__()
-        check_controller(spec_k1, spec_k2, system.n, system.q, system.m)
+        self.chart = chart_map_for((spec_k1, spec_k2), system)
+        width = system.n if self.chart is None else None
+        check_controller(spec_k1, spec_k2, width, system.q, system.m)
         self.system = system
         self.k1 = MLP(spec_k1)
         self.k2 = MLP(spec_k2)
@@ -216,8 +277,8 @@ class Controller(nn.Module):
 
     def gains(self, x: Tensor, x_star: Tensor) -> tuple[Tensor, Tensor]:
         """`(K1 (B, m, H), K2 (B, H, q))` at `(x, x_star)`."""
-        k1 = self.k1(select_inputs(self.k1.spec, x, x_star))
-        k2 = self.k2(select_inputs(self.k2.spec, x, x_star))
+        k1 = self.k1(select_inputs(self.k1.spec, x, x_star, self.chart))
+        k2 = self.k2(select_inputs(self.k2.spec, x, x_star, self.chart))
         return k1, k2
 
     def _check_u_star(self, x: Tensor, u_star: Tensor) -> None:
@@ -247,7 +308,7 @@ class Controller(nn.Module):
         eps = lambda y: self.system.eps(y, x_star)  # noqa: E731
         e = eps(x)
         de = vmap(lambda v: jvp(eps, (x,), (v,))[1], in_dims=1)(dirs).permute(1, 2, 0)  # (B,q,r)
-        z1, z2 = (select_inputs(net.spec, x, x_star) for net in (self.k1, self.k2))
+        z1, z2 = (select_inputs(net.spec, x, x_star, self.chart) for net in (self.k1, self.k2))
         h1, pull1 = self.k1.hidden_and_pullback(z1)
         h2, pull2 = self.k2.hidden_and_pullback(z2)
         B, H, q, m = x.shape[0], self.hidden_dim, self.system.q, self.system.m
@@ -263,7 +324,8 @@ class Controller(nn.Module):
         g1 = torch.einsum("ihc,bh->bic", last1.weight.reshape(m, H, -1), t[..., 0])
         for net, pull, g in ((self.k1, pull1, g1), (self.k2, pull2, g2)):
             k = len(net.spec.in_indices)
-            du = du + pull(g)[:, :, :k] @ dirs[:, :, list(net.spec.in_indices)].transpose(1, 2)
+            tangents = input_tangents(net.spec, x, dirs, self.chart)  # (B, r, k)
+            du = du + pull(g)[:, :, :k] @ tangents.transpose(1, 2)
         return u, du
 
 

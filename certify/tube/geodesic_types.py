@@ -26,6 +26,7 @@ __all__ = [
     "GeodesicOptions",
     "GeodesicResult",
     "MetricSpec",
+    "CHART_METRIC_REASON",
     "resolve_metric",
     "validate_pairs",
 ]
@@ -143,6 +144,11 @@ class GeodesicResult:
         return out
 
 
+CHART_METRIC_REASON = ("the metric network reads the plant's chart coordinates, and the "
+                       "geodesic solver builds metrics of state entries only "
+                       "(certify.tube.geodesic.metric_to_casadi)")
+
+
 @dataclasses.dataclass(frozen=True)
 class MetricSpec:
     """Weights of a `DualMetric` in float64: `layers [(weight (out, in), bias (out,) | None)]`."""
@@ -163,6 +169,8 @@ class MetricSpec:
         linears = list(getattr(theta, "layers", []))
         if theta is None or spec is None or not linears:
             raise InputError("metric has no `.theta.layers`/`.spec`: not a DualMetric")
+        if getattr(spec, "inputs", "state") != "state":
+            raise InputError(CHART_METRIC_REASON)
         if getattr(spec, "activation", "tanh") != "tanh":
             raise InputError(f"only tanh metric networks are supported, got {spec.activation!r}")
         if not all(isinstance(layer, torch.nn.Linear) for layer in linears):

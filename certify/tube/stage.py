@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from certify.tube.geodesic import geodesic_energy
+from certify.tube.geodesic_types import CHART_METRIC_REASON
 from certify.tube.bound import disturbance_bound, domain_predicate, tube_bound
 from rccm_verify.systems.hooks import benchmark_of, tube_not_applicable_reason
 
@@ -23,10 +24,14 @@ __all__ = ["benchmark_pair", "run_tube_stage", "not_applicable_reason"]
 TUBE_RANDOM_SEED_OFFSET = 1  # random starts use the certification seed + 1
 
 
-def not_applicable_reason(system: Any, domain: Any = None) -> str | None:
+def not_applicable_reason(system: Any, domain: Any = None, metric: Any = None) -> str | None:
     """Why the tube stage does not apply to `system` (a missing manifold or benchmark hook, or
-    no benchmark start in `domain`), or None when it does."""
+    no benchmark start in `domain`) or to `metric` (a network of chart coordinates, which the
+    geodesic solver cannot build), or None when it does."""
     reason = tube_not_applicable_reason(system)
+    spec = getattr(metric, "spec", None)
+    if reason is None and getattr(spec, "inputs", "state") != "state":
+        reason = CHART_METRIC_REASON
     if reason is None and domain is not None and benchmark_of(system, domain) is None:
         reason = "the system's benchmark hook names no start in this domain"
     return reason

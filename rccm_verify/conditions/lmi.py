@@ -130,6 +130,8 @@ def _input_indices(metric: Metric, n: int) -> list[int] | None:
     idx = getattr(spec, "in_indices", None)
     if getattr(spec, "paired", True) or not isinstance(idx, tuple):
         return None
+    if getattr(spec, "inputs", "state") != "state":  # chart inputs: not state entries
+        return None
     if not all(isinstance(i, int) and 0 <= i < n for i in idx):
         return None
     return list(idx)

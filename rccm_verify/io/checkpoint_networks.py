@@ -6,7 +6,9 @@ is checked.
     controller {k1: {spec, state_dict}, k2: {spec, state_dict}}
 
 Specs are `MLPSpec.to_dict()`; state dicts hold detached CPU tensors, each of the shape its spec
-gives. Problems raise `CheckpointError` naming the dotted key.
+gives. A spec without `inputs` reads state entries (every checkpoint written before chart
+networks existed); `inputs = "chart"` reads the plant's chart coordinates, so the system must
+have the chart hook. Problems raise `CheckpointError` naming the dotted key.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from torch import Tensor, nn
 
 from rccm_verify.errors import CheckpointError, UserError
 from rccm_verify.io.plain_data import need
-from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec
+from rccm_verify.networks import MLP, Controller, DualMetric, MLPSpec, chart_map_for
 
 __all__ = ["networks_to_dict", "networks_from_dict"]
 
@@ -84,7 +86,7 @@ def networks_from_dict(data: Mapping[str, Any], system: Any, m_up: float, dtype:
     spec_1, state_1 = _build_mlp(need(ctrl, "k1", Mapping, "controller"), "controller.k1", dtype)
     spec_2, state_2 = _build_mlp(need(ctrl, "k2", Mapping, "controller"), "controller.k2", dtype)
     try:
-        metric = DualMetric(spec_w, q, m_up)
+        metric = DualMetric(spec_w, q, m_up, chart=chart_map_for((spec_w,), system))
         controller = Controller(spec_1, spec_2, system)
     except UserError as exc:
         raise CheckpointError(f"networks do not fit the system: {exc}") from None

@@ -11,6 +11,9 @@ is "not applicable" for it, never a failure).
   embeds (`rccm_verify.systems.manifold`), read by the geodesic solver of the tube stage.
 - `benchmark(domain) -> Benchmark | None`: the plant's benchmark start `(x0, x0*)`, the default
   pair of the tube stage (None: the domain holds none).
+- `chart_names`, `chart_to_state(values (B, k)) -> x (B, n)` and `state_to_chart(x) -> (B, k)`:
+  the plant's chart, the coordinates in which its published models write states (read by
+  `certify points --chart` and by networks that read chart coordinates, `rccm_verify.networks`).
 - `domain.chart().structure -> ChartStructure | None`: the declarative form of the domain's
   chart map (`rccm_verify.systems.chart_structure`), from which certify encloses the states of
   whole cells of chart coordinates (`certify.gridding.chart_enclosure`); a hook of the domain
@@ -22,7 +25,7 @@ The functions here are the only readers of the hooks, so that every stage asks i
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 from torch import Tensor
@@ -34,12 +37,13 @@ from rccm_verify.systems.manifold import Manifold
 __all__ = ["HasEquilibrium", "HasManifold", "HasBenchmark", "Benchmark", "equilibrium",
            "has_equilibrium_hook", "has_gridding_chart", "manifold_of", "benchmark_of",
            "tube_not_applicable_reason", "chart_structure_of", "NO_CHART_REASON",
-           "NO_EQUILIBRIUM_REASON"]
+           "NO_EQUILIBRIUM_REASON", "NO_STATE_CHART_REASON", "state_to_chart_map", "chart_to_state"]
 
 NO_CHART_REASON = "the system has no gridding chart (certify.gridding.box charts the quadrotor only)"
 NO_EQUILIBRIUM_REASON = "the system provides no equilibrium hook"
 NO_MANIFOLD_REASON = "the system provides no manifold description (hook `manifold()`)"
 NO_BENCHMARK_REASON = "the system provides no benchmark start (hook `benchmark(domain)`)"
+NO_STATE_CHART_REASON = "the system provides no chart (hooks `chart_names`, `chart_to_state`)"
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,24 @@ def tube_not_applicable_reason(system: Any) -> str | None:
     if not isinstance(system, HasBenchmark):
         return NO_BENCHMARK_REASON
     return None
+
+
+def state_to_chart_map(system: Any) -> Callable[[Tensor], Tensor] | None:
+    """`system.state_to_chart` (states `(B, n)` -> chart coordinates `(B, k)`), or None."""
+    fn = getattr(system, "state_to_chart", None)
+    return fn if callable(fn) else None
+
+
+def chart_to_state(system: Any, values: Tensor) -> Tensor:
+    """States `(B, n)` at the plant's chart coordinates `values (B, k)`; `InputError` (one line)
+    without the hook or for another width."""
+    fn, names = getattr(system, "chart_to_state", None), getattr(system, "chart_names", None)
+    if not callable(fn) or not isinstance(names, tuple):
+        raise InputError(f"{getattr(system, 'name', 'system')}: {NO_STATE_CHART_REASON}")
+    if values.ndim != 2 or values.shape[1] != len(names):
+        raise InputError(f"chart coordinates must have shape (N, {len(names)}) "
+                         f"({', '.join(names)}), got {tuple(values.shape)}")
+    return fn(values)
 
 
 def chart_structure_of(domain: Any) -> ChartStructure | None:

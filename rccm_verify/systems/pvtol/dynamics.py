@@ -252,6 +252,22 @@ class PVTOL(ControlAffineSystem):
         return Benchmark("reference box centre, error at its upper corner",
                          x[0].numpy(), x[1].numpy())
 
+    # -- the published chart (`rccm_verify.systems.hooks`) --------------------------------
+    chart_names = ("p_x", "p_z", "phi", "v_x", "v_z", "phi_dot")  # the peer's state order
+
+    def chart_to_state(self, values: Tensor) -> Tensor:
+        """States `x (B, 9)` at the peer's coordinates `(p_x, p_z, phi, v_x, v_z, phi_dot)
+        (B, 6)`, `R = so2.exp(phi)`."""
+        return state_from(values[..., 0:2], values[..., 3:5], so2.exp(values[..., 2]),
+                          values[..., 5])
+
+    def state_to_chart(self, x: Tensor) -> Tensor:
+        """The peer's coordinates `(p_x, p_z, phi, v_x, v_z, phi_dot) (B, 6)` of `x (B, 9)`,
+        `phi = atan2(R10, R00)` (smooth wherever `(R00, R10) != 0`, in particular near SO(2);
+        on it `d phi` along the basis column `vec(R hat 1)` is 1)."""
+        phi = torch.atan2(x[..., 6], x[..., 4]).unsqueeze(-1)
+        return torch.cat((x[..., POS], phi, x[..., VEL], x[..., RATE]), -1)
+
     def params_dict(self) -> dict[str, Any]:
         """`{"mass", "inertia", "gravity", "arm", "output"}`."""
         return {fl.name: getattr(self.params, fl.name) for fl in fields(self.params)}

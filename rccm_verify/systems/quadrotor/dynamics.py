@@ -300,6 +300,14 @@ class Quadrotor(ControlAffineSystem):
 
         return spiral_benchmark()
 
+    chart_names = ("p_x", "p_y", "p_z", "v_x", "v_y", "v_z", "roll", "pitch", "yaw")
+
+    def chart_to_state(self, values: Tensor) -> Tensor:
+        """States `x (B, 15)` at `(p, v, roll, pitch, yaw) (B, 9)`, `R = from_euler(rpy)`
+        (the published chart; `rccm_verify.systems.hooks`)."""
+        rot = from_euler(values[..., 6:9]).flatten(-2)
+        return torch.cat((values[..., 0:6], rot), -1)
+
     def params_dict(self) -> dict[str, Any]:
         """`{"mass", "gravity", "Q", "Rw", "tangent_scale"}` with lists for the weights."""
         out: dict[str, Any] = {}

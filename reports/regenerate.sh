@@ -19,3 +19,15 @@ mkdir -p runs
 python -m certify import-reference ../shared/fixtures/reference_cdc2026/rccm_model_best.pth.tar \
     --kind rccm --out runs/reference_cdc2026_rccm.pt
 certify_run runs/reference_cdc2026_rccm.pt --out reports/reference_cdc2026_rccm
+
+# The NNRCCM planar-quadrotor models (needs ../shared/fixtures/reference_nnrccm): the robust
+# model for the state output and for the position output, and the C3M baseline (a plain CCM).
+python -m certify import nnrccm-pvtol ../shared/fixtures/reference_nnrccm/model_best.pth.tar \
+    --out runs/reference_nnrccm_pvtol.pt
+certify_run runs/reference_nnrccm_pvtol.pt --out reports/reference_nnrccm_pvtol
+python -m certify import nnrccm-pvtol ../shared/fixtures/reference_nnrccm/model_best_ref.pth.tar \
+    --output position --out runs/reference_nnrccm_pvtol_position.pt
+certify_run runs/reference_nnrccm_pvtol_position.pt --out reports/reference_nnrccm_pvtol_position
+python -m certify import nnrccm-pvtol-ccm ../shared/fixtures/reference_nnrccm/model_best_CCM.pth.tar \
+    --out runs/reference_nnrccm_pvtol_ccm.pt
+certify_run runs/reference_nnrccm_pvtol_ccm.pt --out reports/reference_nnrccm_pvtol_ccm

@@ -1,5 +1,11 @@
-"""`python -m certify points CKPT --input PTS.npz --output OUT.npz [--certificate CERT |
+"""`python -m certify points CKPT --input PTS.npz --output OUT.npz [--chart] [--certificate CERT |
 --lambda L --alpha A --mu M]`.
+
+`--chart`: `x` and `xstar` are given in the plant's chart coordinates (pvtol: `(p_x, p_z, phi,
+v_x, v_z, phi_dot)`, the order its published model writes; quadrotor: `(p, v, roll, pitch,
+yaw)`), converted by the plant's `chart_to_state` hook. `--lambda` is our rate: the conditions
+use `2 lambda M` (docs/design.md), so a model published with a rate `lambda' M` is evaluated at
+`--lambda lambda'/2` (the NNRCCM models' 0.5 is 0.25 here).
 
 With `--certificate` (checked by `certify.verification.verify.certificate_for_use`: digests, consistency,
 the checkpoint's SHA-256; VIOLATED refused, INCOMPLETE warned) the conditions are evaluated at
@@ -31,10 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("checkpoint", help="checkpoint (.pt)")
     parser.add_argument("--input", required=True, help=".npz with x, xstar, ustar, w")
     parser.add_argument("--output", required=True, help="where to write the results (.npz)")
+    parser.add_argument("--chart", action="store_true",
+                        help="x and xstar are the plant's chart coordinates (pvtol: p_x, p_z, "
+                             "phi, v_x, v_z, phi_dot; quadrotor: p, v, roll, pitch, yaw)")
     parser.add_argument("--certificate", default=None,
                         help="certificate.json: evaluate at its certified_gain (lambda, alpha, "
                              "mu, metric c M)")
-    parser.add_argument("--lambda", dest="lam", type=float, help="rate (default: checkpoint's)")
+    parser.add_argument("--lambda", dest="lam", type=float,
+                        help="rate lambda of our conditions, which use 2 lambda M (default: the "
+                             "checkpoint's)")
     parser.add_argument("--alpha", type=float, help="gain alpha (default: checkpoint's)")
     parser.add_argument("--mu", type=float, help="mu (default: checkpoint's)")
 
@@ -44,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
     the certificate's certified gain with `--certificate`, else at the checkpoint's trained (or
     the flags') lambda, alpha, mu. Returns 0, or 1 when the certificate is rejected."""
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
-    pts = read_points(args.input)
+    pts = read_points(args.input, ckpt.system, chart=args.chart)
     domain, c = ckpt.domain, None
     if args.certificate is not None:
         if any(v is not None for v in (args.lam, args.alpha, args.mu)):

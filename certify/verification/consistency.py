@@ -248,8 +248,12 @@ def data_problems(cert: dict[str, Any], arrays: dict[str, np.ndarray]) -> list[s
     mu0 = a["mu0"][np.isfinite(a["mu0"])]
     if finite_number(g.get("U0")) and mu0.size and g["U0"] < mu0.max() * (1 - REL_TOL):
         out.append(f"gain.U0 = {g['U0']!r} is below the largest mu0 {mu0.max()!r} of the npz")
-    if finite_number(g.get("A0")) and g["A0"] < a["alpha0"].max() * (1 - REL_TOL):
-        out.append(f"gain.A0 = {g['A0']!r} is below the largest alpha0 of the npz")
+    # A0 is the largest alpha0 over the points where Ccm < 0 (the closed form's passing set, where
+    # mu0 is finite), as U0 is that of mu0: points that fail Ccm take no part in the gain.
+    alpha0 = a["alpha0"][np.isfinite(a["mu0"])]
+    if finite_number(g.get("A0")) and alpha0.size and g["A0"] < alpha0.max() * (1 - REL_TOL):
+        out.append(f"gain.A0 = {g['A0']!r} is below the largest alpha0 of the npz at the points "
+                   "where Ccm < 0")
     wp = cert["worst_points"]
     top = np.sort(ccm)[::-1][: len(wp)]
     for k, row in enumerate(wp):

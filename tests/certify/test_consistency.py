@@ -208,6 +208,17 @@ def test_data_against_the_summary_numbers(gain, edit, text) -> None:
     assert _has(C.data_problems(cert, arrays), text)
 
 
+def test_a0_is_checked_over_the_points_where_ccm_holds_only(gain) -> None:
+    """A point where Ccm fails (mu0 NaN) takes no part in A0, however large its alpha0."""
+    cert, arrays = copy.deepcopy(gain[0]), {k: v.copy() for k, v in gain[1].items()}
+    i = int(np.argmin(arrays["ccm_max_eig"]))
+    arrays["mu0"][i] = np.nan
+    arrays["alpha0"][i] = 10.0 * cert["gain"]["A0"]
+    assert not _has(C.data_problems(cert, arrays), "gain.A0")
+    arrays["mu0"][i] = 0.0  # the same point counted as passing: its alpha0 is then above A0
+    assert _has(C.data_problems(cert, arrays), "gain.A0")
+
+
 def test_worst_points_are_the_largest_eigenvalues(gain) -> None:
     cert, arrays = gain
     values = [row["value"] for row in cert["worst_points"]]

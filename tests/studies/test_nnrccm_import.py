@@ -196,3 +196,40 @@ def test_pickled_module_is_refused(tmp_path: Path) -> None:
 def test_controller_file_is_refused(fixtures: Path) -> None:
     with pytest.raises(CheckpointError, match=r"model_PVTOL\.U_FUNC"):
         load_nnrccm_file(fixtures / "controller_best.pth.tar")
+
+
+def test_points_in_the_peers_chart(fixtures: Path, tmp_path: Path) -> None:
+    """`certify points --chart` reads (p_x, p_z, phi, v_x, v_z, phi_dot), the peer's order."""
+    import_nnrccm(fixtures / "model_best.pth.tar", tmp_path / "m.pt")
+    wt = weights(load_nnrccm_file(fixtures / "model_best.pth.tar"))
+    x, xref, uref, w = sample(8, np.random.default_rng(13))
+    np.savez(tmp_path / "p.npz", x=x, xstar=xref, ustar=uref, w=w)
+    assert main(["points", str(tmp_path / "m.pt"), "--input", str(tmp_path / "p.npz"),
+                 "--output", str(tmp_path / "o.npz"), "--lambda", "0.25", "--chart"]) == 0
+    with np.load(tmp_path / "o.npz") as out:
+        assert bool(out["in_domain"].all()) and float(out["lambda"]) == 0.25
+        for i in range(len(x)):
+            _close(_peer_view(out["W"][i]), W_numpy(wt, x[i]), REL_NETS)
+            _close(out["u"][i], u_numpy(wt, x[i], xref[i], uref[i]), REL_NETS)
+
+
+@pytest.mark.parametrize("report, source, output", [
+    ("reference_nnrccm_pvtol", "model_best.pth.tar", "state"),
+    ("reference_nnrccm_pvtol_position", "model_best_ref.pth.tar", "position"),
+    ("reference_nnrccm_pvtol_ccm", "model_best_CCM.pth.tar", "state"),
+])
+def test_shipped_reports_record_the_fixture_they_came_from(report: str, source: str,
+                                                           output: str) -> None:
+    import json
+
+    from rccm_verify.io.provenance import sha256_file
+
+    path = Path(__file__).resolve().parents[2] / "reports" / report / "certificate.json"
+    cert = json.loads(path.read_text(encoding="utf-8"))
+    prov = cert["checkpoint"]["provenance"]
+    assert prov["source_file"] == source and prov["output"] == output
+    if (FIXTURES / source).is_file():
+        assert prov["source_sha256"] == sha256_file(FIXTURES / source)
+    # Every published model fails Ccm < 0 at points of its own domain at its own rate.
+    assert cert["verdict"] == "VIOLATED" and cert["certified_gain"] is None
+    assert {v["claim"] for v in cert["violations"]} >= {"Ccm"}

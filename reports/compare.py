@@ -39,6 +39,15 @@ def _grid(grid: dict) -> str:
     return f"{_pct(grid.get('certified_volume_fraction'))} ({cex} cex cells{where}{rest})"
 
 
+def _falsifier(block: dict | None) -> str:
+    """Worst value of each searched condition ('+' = violated) and the counterexample count."""
+    if not block or block.get("applicable") is False:
+        return "n/a"
+    worst = ", ".join(f"{c['quantity']} {c['worst']['value']:+.3g}"
+                      for c in block["conditions"].values())
+    return f"{worst} ({block['counterexamples']} cex)"
+
+
 def row(name: str, label: str) -> str | None:
     path = ROOT / name / "certificate.json"
     if not path.is_file():
@@ -58,6 +67,7 @@ def row(name: str, label: str) -> str | None:
         _num(corrected), _num((g.get("floor") or {}).get("alpha_floor")),
         _num(g.get("lambda")), _pct(p["ccm_fraction_ok"]), _num(p["worst_ccm_eig"], ".3e"),
         _pct((c.get("vertices") or {}).get("ccm_fraction_ok")),
+        _falsifier(c.get("falsifier")),
         _grid(grid), _num(c["scenario"]["eps"], ".2e"),
         _num(rccm.get("max_dev_after_3s")),
     ]
@@ -67,7 +77,8 @@ def row(name: str, label: str) -> str | None:
 def main() -> None:
     head = ("| model | verdict | alpha trained | alpha* (closed form, c M) "
             "| alpha (c M + N, verified) | floor at lambda* (hover) | lambda* | Ccm < 0 (points) "
-            "| worst eig Ccm | Ccm < 0 (vertex states) | C1 gridded volume (counterexamples) "
+            "| worst eig Ccm | Ccm < 0 (vertex states) | falsifier worst (counterexamples) "
+            "| C1 gridded volume (counterexamples) "
             "| scenario eps "
             "| sim. max dev. t >= 3 s |")
     print(head)

@@ -32,8 +32,9 @@ from certify.report.plot_helpers import (
     value_scale,
 )
 
-__all__ = ["ReportFigure", "MissingData", "make_figures", "FIGURE_SPECS", "coverage_image",
-           "histogram_bins", "classify_against_bound", "ROUNDING_RTOL"]
+__all__ = ["ReportFigure", "MissingData", "make_figures", "FIGURE_SPECS", "tube_title",
+           "tube_basis", "coverage_image", "histogram_bins", "classify_against_bound",
+           "ROUNDING_RTOL"]
 
 _DPI = 100
 # "At the bound": past it by float64 rounding only. The pipeline accepts 1e-11 relative to the sum
@@ -289,12 +290,26 @@ FIGURE_SPECS: tuple[tuple[str, str, str, FigureBuilder], ...] = (
      "each pixel (green all certified, amber none), leaving out cells proved to hold no state "
      "of the domain (white where only those lie); red marks pixels with a counterexample "
      "cell above them.", grid_coverage),
-    ("tube", "Certified tube",
+    ("tube", "Tracking tube",
      "sqrt(α*² w̄² + β e^(−2λt)) for the benchmark initial condition.", tube),
     ("simulation", "Simulated output deviations",
      "‖z − z*‖ of each case against the tube; the strip marks when a trajectory leaves the "
      "certified domain.", simulation),
 )
+
+
+def tube_title(data: Mapping[str, Any]) -> str:
+    """"Certified tube" only under a worst-case verdict (`CERTIFIED`); else "Tracking tube"."""
+    return "Certified tube" if data.get("verdict") == "CERTIFIED" else "Tracking tube"
+
+
+def tube_basis(data: Mapping[str, Any]) -> str:
+    """What the tube rests on, for its caption."""
+    if data.get("verdict") == "CERTIFIED":
+        return "It holds for every trajectory that stays in the domain (worst case over cells)."
+    return ("It rests on the conditions holding along the trajectory, which this certificate "
+            "checks at samples, box vertices and by search, not over every state of the domain: "
+            "it is not a worst-case guarantee.")
 
 
 def _png(fig: Figure) -> bytes:
@@ -309,6 +324,8 @@ def make_figures(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | Non
     notes, `missing_reason`). Errors other than `MissingData` propagate."""
     out = []
     for name, title, caption, builder in FIGURE_SPECS:
+        if name == "tube":
+            title, caption = tube_title(data), caption + " " + tube_basis(data)
         if arrays is None:
             out.append(ReportFigure(name, title, caption, None, missing_reason))
             continue

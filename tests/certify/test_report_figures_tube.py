@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from certify.report.figures import make_figures, tube_basis, tube_title
+from certify.report.figures import make_figures
+from certify.report.trajectory_figures import tube_basis, tube_title
 
 
 @pytest.mark.parametrize("verdict", ["CERTIFIED_ON_SAMPLES", "INCOMPLETE", "VIOLATED"])

@@ -22,6 +22,8 @@ _OK, _BAD = "#4878a8", "#cf222e"
 
 
 def tube(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    """The bound on `||z - z*||` over time (`tube_t`, `tube_bound (T,)`) with its asymptotic
+    radius."""
     t = np.asarray(require_array(arrays, "tube_t"), float)
     bound = np.asarray(require_array(arrays, "tube_bound"))
     if t.shape != bound.shape:
@@ -50,6 +52,8 @@ def _domain_flags(arrays: Mapping[str, np.ndarray], case: str, length: int) -> n
 
 
 def simulation(data: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Figure:
+    """Each simulated case's `||z - z*||` (`sim_<case>_dev (T,)`) against the tube, with a strip
+    marking when it leaves the domain."""
     cases = list((lookup(data, "simulation", "cases") or {}).keys())
     if not cases:
         raise MissingData("no simulation in this certificate (run `certify run --simulate`)")

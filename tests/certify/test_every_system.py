@@ -116,12 +116,14 @@ def test_every_registered_system_has_an_example_or_defaults() -> None:
 
 
 def test_a_system_without_defaults_or_example_fails_naming_it(monkeypatch, tmp_path) -> None:
+    linear = EXAMPLES["linear"]
     monkeypatch.delitem(EXAMPLES, "linear")  # the linear system's matrices have no defaults
     with pytest.raises(pytest.fail.Exception, match="system 'linear' has no default parameters"):
         example_checkpoint("linear", tmp_path)
-    monkeypatch.setitem(EXAMPLES, "quadrotor", EXAMPLES["quadrotor"]._replace(domain=None))
-    with pytest.raises(pytest.fail.Exception, match="system 'quadrotor'.*add an example domain"):
-        example_checkpoint("quadrotor", tmp_path)
+    # BoxDomain has no default(): an example without a domain is named
+    monkeypatch.setitem(EXAMPLES, "linear", linear._replace(domain=None))
+    with pytest.raises(pytest.fail.Exception, match="system 'linear'.*add an example domain"):
+        example_checkpoint("linear", tmp_path)
 
 
 @pytest.mark.parametrize("name", SYSTEMS)

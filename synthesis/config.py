@@ -157,8 +157,9 @@ class MineConfig:
     Worst-case state mining (`state_keep = 0`: off; `synthesis.state_mining`): from the
     `state_worst` worst training rows and `state_starts` random starts (half chart-box corners,
     half uniform points), `state_steps` sign-gradient steps of `state_step_size` x box width in
-    the domain's chart coordinates with `(u*, w)` at the worst vertex; the `state_keep` best
-    points overwrite as many other random training rows."""
+    the domain's chart coordinates with `(u*, w)` at the worst vertex of `state_condition`
+    ("r1": lambda_max(R1) at the model's (alpha, mu); "ccm": lambda_max(Ccm), the only one of
+    the plain CCM); the `state_keep` best points overwrite as many other random training rows."""
 
     pool: int = 0
     keep: int = 4096
@@ -169,6 +170,7 @@ class MineConfig:
     state_worst: int = 32
     state_steps: int = 10
     state_step_size: float = 0.2
+    state_condition: Literal["r1", "ccm"] = "r1"
 
     def __post_init__(self) -> None:
         _positive(self, "keep", "step_size", "state_step_size")
@@ -245,6 +247,9 @@ class TrainConfig:
         if replaced > self.data.n_train:
             raise ConfigError(f"mined rows ({replaced}: mine.keep + mine.state_keep) exceed "
                               f"n_train ({self.data.n_train})")
+        if self.mine.state_keep and self.mine.state_condition != "ccm" and not self.rccm.robust:
+            raise ConfigError("mine.state_condition must be \"ccm\" for the plain CCM "
+                              "(rccm.robust = false has no R1)")
         if self.mine.state_keep and not callable(getattr(self.domain, "chart", None)):
             raise ConfigError("mine.state_keep needs a domain with a chart() (state coordinates)")
         expected = domain_type(self.system.name)

@@ -269,7 +269,8 @@ def _mine_worst_states(cfg: TrainConfig, model: RCCMModel, system, epoch: int,
         model, system, cfg.domain, train_set, worst=m.state_worst,
         corners=(m.state_starts + 1) // 2, random=m.state_starts // 2, keep=m.state_keep,
         steps=m.state_steps, step_size=m.state_step_size, lam=cfg.rccm.lam,
-        robust=cfg.rccm.robust, generator=gen, dtype=TRAIN_DTYPE, device=cfg.runtime.device)
+        robust=cfg.rccm.robust, generator=gen, dtype=TRAIN_DTYPE, condition=m.state_condition,
+        device=cfg.runtime.device)
     n = train_set.x.shape[0]
     free = torch.ones(n, dtype=torch.bool)
     if taken is not None:

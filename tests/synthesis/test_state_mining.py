@@ -100,6 +100,19 @@ def test_plain_ccm_climbs_the_contraction_block() -> None:
                                rtol=RTOL64, atol=0)
 
 
+def test_ccm_condition_climbs_the_contraction_block_of_a_robust_model() -> None:
+    cfg = tiny_config()
+    model, system, train_set, found, scores, start = _mine(cfg, condition="ccm")
+    assert bool(cfg.domain.contains(*found).all()) and bool((scores >= start).all())
+    with torch.no_grad():
+        blk = assemble(system, model.metric, model.controller, *found, cfg.rccm.lam,
+                       model.alpha, model.mu, robust=True, full_jacobian=False)
+    ccm = torch.linalg.eigvalsh(0.5 * (blk.Ccm + blk.Ccm.transpose(-1, -2)))[:, -1]
+    torch.testing.assert_close(scores, ccm, rtol=RTOL64, atol=0)
+    # R1 interlaces Ccm: the R1 search's values bound these from above at the same points
+    assert bool((violation_score(blk, True) >= ccm).all())
+
+
 def test_state_mining_off_leaves_training_unchanged(tmp_path: Path) -> None:
     """With `state_keep = 0` the other state keys do nothing: the same run bit for bit."""
     plain = train(tiny_config(2), tmp_path / "plain", progress=False)
@@ -116,7 +129,7 @@ def test_state_mining_off_leaves_training_unchanged(tmp_path: Path) -> None:
 
 def test_state_mining_replaces_rows_apart_from_the_pool_miner_and_resumes(tmp_path: Path) -> None:
     mine = {"pool": 96, "keep": 32, "steps": 0, "state_keep": 8, "state_starts": 8,
-            "state_worst": 4, "state_steps": 2}
+            "state_worst": 4, "state_steps": 2, "state_condition": "ccm"}
     cfg = tiny_config(2, mine=mine)
     run = train(cfg, tmp_path / "one", progress=False)
     assert "mine_states" in run.history[0] and "mine_states" not in run.history[1]
@@ -144,7 +157,15 @@ def test_state_mining_replaces_rows_apart_from_the_pool_miner_and_resumes(tmp_pa
     ({"state_steps": -2}, "state_steps"),
     ({"state_starts": -1}, "state_starts"),
     ({"pool": 150, "keep": 150, "state_keep": 60}, "n_train"),
+    ({"state_condition": "r2"}, "state_condition"),
 ])
 def test_bad_state_mining_settings_are_config_errors(mine: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         tiny_config(mine=mine)
+
+
+def test_plain_ccm_has_no_r1_to_mine() -> None:
+    with pytest.raises(ConfigError, match="state_condition"):
+        tiny_config(rccm={"robust": False}, mine={"state_keep": 4, "state_condition": "r1"})
+    assert tiny_config(rccm={"robust": False},
+                       mine={"state_keep": 4, "state_condition": "ccm"}).mine.state_keep == 4

@@ -51,8 +51,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"verification failed ({res.step}): {res.problem}")
         return 1
     worst = max(res.max_abs_diff.values(), default=0.0)
+    fresh = (f"the claims held at {res.n_fresh} fresh points" if res.n_fresh else
+             "no fresh points (a VIOLATED certificate claims nothing to test)"
+             if res.verdict == "VIOLATED" else "no fresh points (--fresh 0)")
     print(f"verified: {res.verdict} certificate; schema, digests, checkpoint hash and "
           f"consistency agree; {res.n_recomputed} of {res.n_points} points recomputed, largest "
           f"difference {worst:.3g} (tolerance {PER_POINT_ATOL:g} + {PER_POINT_RTOL:g} "
-          f"relative); the claims held at {res.n_fresh} fresh points; {res.seconds:.1f} s")
+          f"relative); {fresh}; {res.seconds:.1f} s")
     return 0

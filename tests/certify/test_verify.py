@@ -186,7 +186,7 @@ def test_a_gain_from_few_samples_is_refuted_at_fresh_points(capsys, gain_run) ->
 
 def test_fresh_points_are_not_checked_for_a_violated_certificate(capsys, violated_run) -> None:
     rc, out, _ = _verify(capsys, *violated_run, "--fresh", "500")
-    assert rc == 0 and "the claims held at 0 fresh points" in out
+    assert rc == 0 and "no fresh points (a VIOLATED certificate claims nothing to test)" in out
 
 
 def test_fresh_seed_differs_from_every_seed_of_the_run() -> None:

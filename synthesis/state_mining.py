@@ -34,7 +34,7 @@ from rccm_verify.conditions.lmi import assemble
 from rccm_verify.systems.domain import Domain, Samples
 from synthesis.hard_examples import violation_score
 
-__all__ = ["worst_case_problem", "state_starts", "mine_states"]
+__all__ = ["worst_case_problem", "state_starts", "mine_states", "other_rows"]
 
 
 def worst_case_problem(model: Any, system: Any, domain: Domain, *, lam: float, robust: bool,
@@ -111,3 +111,12 @@ def mine_states(model: Any, system: Any, domain: Domain, train_set: Samples | No
         top = vv.value.topk(keep).indices
         u_star, w = problem.inputs_at(vv.signs[top].to(x))
     return Samples(x[top], x_star[top], u_star, w), vv.value[top], start[top]
+
+
+def other_rows(n: int, taken: Tensor | None, k: int, generator: torch.Generator) -> Tensor:
+    """`k` random row indices of `range(n)` none of which is in `taken` (one permutation)."""
+    free = torch.ones(n, dtype=torch.bool)
+    if taken is not None:
+        free[taken.cpu()] = False
+    perm = torch.randperm(n, generator=generator)
+    return perm[free[perm]][:k]

@@ -42,7 +42,7 @@ from synthesis.losses import LossTerms, ccm_loss, rccm_loss
 from synthesis.model import RCCMModel, build_model
 from synthesis.run_control import deferred_sigint, prepare_run
 from synthesis.run_files import RunPaths, save_model, save_state, write_config, write_metrics
-from synthesis.state_mining import mine_states
+from synthesis.state_mining import mine_states, other_rows
 from synthesis.validation import condition_holds
 
 __all__ = ["TRAIN_DTYPE", "TrainResult", "stream_seed", "make_datasets", "batch_loss",
@@ -271,12 +271,7 @@ def _mine_worst_states(cfg: TrainConfig, model: RCCMModel, system, epoch: int,
         steps=m.state_steps, step_size=m.state_step_size, lam=cfg.rccm.lam,
         robust=cfg.rccm.robust, generator=gen, dtype=TRAIN_DTYPE, condition=m.state_condition,
         device=cfg.runtime.device)
-    n = train_set.x.shape[0]
-    free = torch.ones(n, dtype=torch.bool)
-    if taken is not None:
-        free[taken.cpu()] = False
-    perm = torch.randperm(n, generator=gen)
-    rows = perm[free[perm]][:m.state_keep]
+    rows = other_rows(train_set.x.shape[0], taken, m.state_keep, gen)
     stats = {"max": float(scores.max()), "mean": float(scores.mean()),
              "violated": float((scores > 0).double().mean()), "start_max": float(start.max()),
              "seconds": time.perf_counter() - started}

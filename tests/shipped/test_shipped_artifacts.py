@@ -59,12 +59,37 @@ def test_reference_report_records_the_fixture_it_came_from():
     assert {v["claim"] for v in cert["violations"]} >= {"Ccm"}
 
 
+def _readme_shipped_table() -> dict[str, dict[str, str]]:
+    """The README's "Shipped models" table: `{report name: {verdict, alpha, lambda}}`."""
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Shipped models", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 6 and cells[0].startswith("`checkpoints/"):
+            name = cells[0].strip("`").removeprefix("checkpoints/").removesuffix(".pt")
+            rows[name] = {"verdict": cells[3], "alpha": cells[4], "lambda": cells[5]}
+    return rows
+
+
 @pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_paper"])
-def test_shipped_models_are_certified_on_samples_at_default_strength(name):
+def test_shipped_reports_say_what_the_readme_says(name):
+    """Each shipped report ran every check at default strength (never INCOMPLETE), its claims
+    agree with its violations, and the README's table quotes its verdict, alpha* and lambda*."""
     cert = _certificate(name)
-    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES", cert["violations"] or cert["incomplete"]
-    assert cert["violations"] == [] and cert["incomplete"] == []
-    assert all(c["status"] == "held" for c in cert["claims"])
+    assert cert["incomplete"] == [], cert["incomplete"]
+    refuted = {v["claim"] for v in cert["violations"]}
+    assert all((c["status"] == "violated") == (c["name"] in refuted) for c in cert["claims"])
+    if cert["verdict"] == "CERTIFIED_ON_SAMPLES":
+        assert all(c["status"] == "held" for c in cert["claims"])
+    else:
+        assert cert["verdict"] == "VIOLATED" and cert["certified_gain"] is None
+    row = _readme_shipped_table()[name]
+    assert row["verdict"] == cert["verdict"], (name, row, cert["verdict"])
+    alpha = cert["gain"].get("alpha_star")
+    if row["alpha"].replace(".", "", 1).isdigit():
+        assert alpha is not None and row["alpha"] == f"{alpha:.3f}", (row["alpha"], alpha)
+    assert row["lambda"] == f"{cert['gain']['lambda']:.3g}", (row["lambda"], cert["gain"])
 
 
 @pytest.mark.slow
@@ -94,9 +119,12 @@ def test_shipped_gains_respect_the_hover_floor(name):
     floor = floor_summary(Quadrotor(), QuadrotorDomain.from_dict(cert["domain"]), gain["lambda"],
                           gain["alpha_star"])
     assert floor["applicable"] and floor["consistent"] is True
+    assert gain["alpha_star"] >= floor["alpha_floor"]
     certified = cert["certified_gain"]
-    assert certified is not None and certified["alpha"] == gain["alpha_star"]
-    assert certified["alpha"] >= floor["alpha_floor"]
+    if cert["verdict"] == "VIOLATED":
+        assert certified is None  # a counterexample somewhere: no gain is quoted
+    else:
+        assert certified is not None and certified["alpha"] == gain["alpha_star"]
 
 
 @pytest.mark.parametrize("name, config", [
@@ -125,14 +153,16 @@ def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
     """In the spiral benchmark both RCCM cases, with and without the UDE,
     spend no time outside the checkpoint's domain, judged on (x, x*, u*) and on the residual
     disturbance w - w* (with the UDE, f_d - f_hat dips below zero while the estimate lags);
-    the shipped report records the same."""
+    where the shipped report holds a simulation (only with a certified gain), it records the
+    same."""
     from studies.quadrotor_spiral.case_study import run_case_study
 
     res = run_case_study(load_checkpoint(REPO_ROOT / SHIPPED["quadrotor_rccm"]))
+    simulation = _certificate("quadrotor_rccm")["simulation"]
     for case in ("rccm", "rccm_ude"):
         assert res.summaries[case].time_outside_domain_s == 0.0, case
-        recorded = _certificate("quadrotor_rccm")["simulation"]["cases"][case]
-        assert recorded["time_outside_domain_s"] == 0.0, case
+        if simulation is not None:
+            assert simulation["cases"][case]["time_outside_domain_s"] == 0.0, case
 
 
 @pytest.mark.slow

@@ -95,19 +95,22 @@ def disturbance_bound(domain: Any) -> float:
 
 
 def domain_predicate(domain: Any, x_star: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """`path (K, 15) -> (K,) bool`: each path state, tracked against the fixed reference `x_star`,
-    lies in the domain (reference input and disturbance at their box centres, so only the state
-    and error boxes decide)."""
-    ref = torch.as_tensor(np.asarray(x_star, dtype=np.float64).reshape(1, 15))
-    u_mid = torch.tensor([(lo + hi) / 2 for lo, hi in zip(domain.u_star.low, domain.u_star.high)],
+    """`path (K, n) -> (K,) bool`: each path state, tracked against the fixed reference
+    `x_star (n,)`, lies in the domain (reference input and disturbance at the centres of the
+    domain's `(u*, w)` boxes, so only the state and error boxes decide)."""
+    ref = torch.as_tensor(np.asarray(x_star, dtype=np.float64).reshape(1, -1))
+    n = ref.shape[1]
+    u_box, w_box = domain.input_boxes()
+    u_mid = torch.tensor([(lo + hi) / 2 for lo, hi in zip(u_box.low, u_box.high)],
                          dtype=torch.float64)
-    w_mid = torch.tensor([(lo + hi) / 2 for lo, hi in zip(domain.w.low, domain.w.high)],
+    w_mid = torch.tensor([(lo + hi) / 2 for lo, hi in zip(w_box.low, w_box.high)],
                          dtype=torch.float64)
 
     def contains(path: np.ndarray) -> np.ndarray:
         x = torch.as_tensor(np.asarray(path, dtype=np.float64))
         k = x.shape[0]
-        inside = domain.contains(x, ref.expand(k, 15), u_mid.expand(k, 4), w_mid.expand(k, 6))
+        inside = domain.contains(x, ref.expand(k, n), u_mid.expand(k, u_mid.numel()),
+                                 w_mid.expand(k, w_mid.numel()))
         return inside.numpy()
 
     return contains

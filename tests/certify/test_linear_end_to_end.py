@@ -40,22 +40,25 @@ def certified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dic
                        "--no-progress"]) == 0
     ckpt = root / "lin" / "lin.pt"
     out = root / "cert"
-    code = certify_main(["run", str(ckpt), "--out", str(out), "--force", "--no-progress"])
-    assert code == 0
+    code = certify_main(["run", str(ckpt), "--out", str(out), "--force", "--no-progress",
+                         "--no-falsify"])
+    assert code == 3  # INCOMPLETE: the search is skipped here (see the test after the next)
     return ckpt, out, json.loads((out / "certificate.json").read_text())
 
 
-def test_linear_system_is_certified_with_every_claim_held(certified) -> None:
+def test_linear_system_holds_every_claim_on_its_samples(certified) -> None:
     _, _, cert = certified
-    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES" and cert["incomplete"] == []
+    assert cert["verdict"] == "INCOMPLETE"
+    assert cert["incomplete"] == ["the search for counterexamples was skipped (--no-falsify)"]
     assert cert["checkpoint"]["system"] == "linear"
     assert {c["name"]: c["status"] for c in cert["claims"]} == {
         "Ccm": "held", "metric_bounds": "held", "R1": "held", "R2": "held", "gain_floor": "held"}
     metric_claim = next(c for c in cert["claims"] if c["name"] == "metric_bounds")
     assert metric_claim["checks"] == ["points"]  # sampled only: no chart to grid
     assert any("metric bound is sampled only" in w for w in cert["warnings"])
-    for key in ("c1_grid", "metric_grid", "tube"):
+    for key in ("c1_grid", "metric_grid"):
         assert cert[key]["applicable"] is False and cert[key]["reason"], key
+    assert cert["tube"]["wbar"] > 0  # R^2 and its benchmark start: the tube applies
     assert cert["gain"]["floor"]["applicable"] is True  # the origin is in the domain
     assert cert["gain"]["floor"]["consistent"] is True
     assert cert["certified_gain"]["alpha"] == cert["gain"]["alpha_star"]
@@ -65,8 +68,19 @@ def test_report_renders_the_stages_that_do_not_apply(certified) -> None:
     _, out, _ = certified
     assert certify_main(["report", str(out)]) == 0
     md = (out / "certificate.md").read_text()
-    assert "Tube: not applicable: the geodesic tube" in md
     assert md.count("not applicable: the system has no gridding chart") == 2
+
+
+def test_the_search_finds_corners_beyond_the_sampled_gain(certified, tmp_path) -> None:
+    """With the search on (the default), the sampled optimum alpha* is beaten at corners of the
+    domain that no sample reaches: R1 or R2 fails there, and the verdict is VIOLATED by stage
+    falsification alone (the samples, vertices and floor still hold)."""
+    ckpt, _, _ = certified
+    out = tmp_path / "searched"
+    assert certify_main(["run", str(ckpt), "--out", str(out), "--no-progress"]) == 1
+    cert = json.loads((out / "certificate.json").read_text())
+    assert {v["stage"] for v in cert["violations"]} == {"falsification"}
+    assert cert["falsifier"]["counterexamples"] > 0
 
 
 def test_certify_verify_passes_on_the_linear_certificate(certified) -> None:

@@ -175,7 +175,7 @@ def test_cli_run_with_one_point_and_checks_skipped_exits_3_and_says_why(tmp_path
     out = tmp_path / "one"
     code = main(["run", str(ROOT / "checkpoints" / "quadrotor_rccm.pt"), "--points", "1",
                  "--no-vertices", "--no-sdp", "--no-grid", "--no-tube", "--no-progress",
-                 "--out", str(out)])
+                 "--no-falsify", "--out", str(out)])
     assert code == 3
     text = capsys.readouterr().out
     assert "INCOMPLETE" in text and "certified gain (quote this)" not in text

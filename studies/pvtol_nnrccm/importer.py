@@ -35,6 +35,7 @@ from torch import Tensor
 
 from certify.gridding.metric_bound import metric_saturation_bound
 from rccm_verify.errors import CheckpointError, InputError
+from rccm_verify.io.foreign_weights import checked_state_dict
 from rccm_verify.io.checkpoint import save_checkpoint
 from rccm_verify.io.provenance import sha256_file
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
@@ -74,18 +75,7 @@ def _state_dict(data: Mapping[str, Any], key: str) -> dict[str, Tensor]:
     sd = data.get(key)
     if not isinstance(sd, Mapping):
         raise CheckpointError(f"missing state dict {key!r} (not an NNRCCM PVTOL model file?)")
-    shapes = _SHAPES[key]
-    if set(sd) != set(shapes):
-        extra = sorted(set(sd) ^ set(shapes))
-        raise CheckpointError(f"{key}: unexpected or missing key {key}.{extra[0]}")
-    for name, shape in shapes.items():
-        t = sd[name]
-        if not isinstance(t, Tensor) or tuple(t.shape) != shape:
-            got = tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__
-            raise CheckpointError(f"{key}.{name}: expected shape {shape}, got {got}")
-        if not bool(torch.isfinite(t).all()):
-            raise CheckpointError(f"{key}.{name}: contains NaN or inf")
-    return {k: sd[k].to(torch.float64) for k in shapes}
+    return checked_state_dict(sd, key, _SHAPES[key])
 
 
 def _positive(data: Mapping[str, Any], key: str) -> float:

@@ -35,6 +35,7 @@ from torch import Tensor
 from rccm_verify.io.checkpoint import save_checkpoint
 from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import CheckpointError
+from rccm_verify.io.foreign_weights import checked_state_dict
 from rccm_verify.networks import Controller, DualMetric, MLPSpec
 from rccm_verify.io.provenance import sha256_file
 from rccm_verify.systems.quadrotor.dynamics import Quadrotor, QuadrotorParams
@@ -103,19 +104,7 @@ def _state_dict(data: Mapping[str, Any], key: str, shapes: Mapping[str, tuple[in
     sd = data[key]
     if not isinstance(sd, Mapping):
         raise CheckpointError(f"{key}: expected a state dict, got {type(sd).__name__}")
-    extra = sorted(set(sd) - set(shapes))
-    if extra:
-        raise CheckpointError(f"{key}: unexpected key {key}.{extra[0]}")
-    for name, shape in shapes.items():
-        if name not in sd:
-            raise CheckpointError(f"{key}: missing key {key}.{name}")
-        t = sd[name]
-        if not isinstance(t, Tensor) or tuple(t.shape) != shape:
-            got = tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__
-            raise CheckpointError(f"{key}.{name}: expected shape {shape}, got {got}")
-        if not bool(torch.isfinite(t).all()):
-            raise CheckpointError(f"{key}.{name}: contains NaN or inf")
-    return {k: sd[k].detach().to(torch.float64) for k in shapes}
+    return checked_state_dict(sd, key, shapes)
 
 
 def _scalar(data: Mapping[str, Any], key: str) -> float:

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from certify.falsification.search import plain_values
+from certify.falsification.stage import CLAIM_OF
 from rccm_verify.conditions.worst_case import Condition
 from rccm_verify.io.checkpoint import Checkpoint
 from rccm_verify.systems.domain import Samples
@@ -25,7 +26,6 @@ __all__ = ["falsifier_problems", "falsifier_recomputation_problem", "RECOMPUTE_T
 # the same inputs, so they agree to rounding (eigenvalues of 9x9 to 15x15 float64 matrices of
 # norm ~1e2: ~1e-13). 1e-9 absolute plus 1e-9 relative leaves room for BLAS differences.
 RECOMPUTE_TOL = 1e-9
-_CLAIMS = {"ccm": "Ccm", "r1": "R1", "r2": "R2"}
 
 
 def _block(cert: dict[str, Any]) -> dict[str, Any] | None:
@@ -42,7 +42,7 @@ def falsifier_problems(cert: dict[str, Any]) -> list[str]:
         return []
     out = []
     conditions = block.get("conditions")
-    if not isinstance(conditions, dict) or not set(conditions) <= set(_CLAIMS):
+    if not isinstance(conditions, dict) or not set(conditions) <= set(CLAIM_OF):
         return ["falsifier.conditions is not a table of ccm, r1, r2"]
     counts = {k: v.get("counterexamples") for k, v in conditions.items()}
     if not all(isinstance(c, int) and c >= 0 for c in counts.values()):
@@ -53,8 +53,8 @@ def falsifier_problems(cert: dict[str, Any]) -> list[str]:
     recorded = {v.get("claim") for v in cert.get("violations", [])
                 if v.get("stage") == "falsification"}
     for name, count in counts.items():
-        if (count > 0) != (_CLAIMS[name] in recorded):
-            out.append(f"falsifier found {count} counterexamples to {_CLAIMS[name]} but the "
+        if (count > 0) != (CLAIM_OF[name] in recorded):
+            out.append(f"falsifier found {count} counterexamples to {CLAIM_OF[name]} but the "
                        f"violations {'lack' if count else 'hold'} one from stage falsification")
     lam = cert.get("gain", {}).get("lambda")
     if isinstance(lam, (int, float)) and block.get("lambda") != lam:

@@ -35,7 +35,8 @@ class PointChecks:
 def stage_evidence(gain: GainStageResult, checks: PointChecks, robust: bool,
                    floor: dict[str, Any] | None, metric_grid: Any = None) -> StageEvidence:
     """Reduce the stage results to the counts the verdict reads (`certify.verdict`)."""
-    vw = gain.pool.vertex
+    vw = gain.pool.vertex_part(search=False)
+    vs = gain.pool.vertex_part(search=True)
     chk = gain.check
     n = checks.ccm_max_eig.numel()
     grid_in = grid_worst = None
@@ -50,6 +51,8 @@ def stage_evidence(gain: GainStageResult, checks: PointChecks, robust: bool,
         robust=robust, n_points=n, ccm_points=int((checks.ccm_max_eig >= 0).sum()),
         n_vertex_states=None if vw is None else int(vw.max_eig.numel()),
         ccm_vertices=0 if vw is None else int((vw.max_eig >= 0).sum()),
+        n_search_states=gain.pool.n_search,
+        ccm_search_states=0 if vs is None else int((vs.max_eig >= 0).sum()),
         metric_points=int((~checks.metric_ok).sum()),
         metric_grid_ran=metric_grid is not None, metric_grid_in_domain=grid_in,
         metric_grid_worst=grid_worst,

@@ -20,7 +20,7 @@ import torch
 from certify.sampling.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
 from certify.gridding.metric_bound import metric_saturation_bound
 from certify.evidence import PointChecks, decide_verdict
-from certify.falsification.stage import run_falsification
+from certify.falsification.refine import refine_gain, refine_rate
 from certify.gain.floor import floor_summary
 from certify.gain.stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
@@ -64,6 +64,8 @@ class CertifyResult:
     metric_global_bound: float | None = None  # sup_x lambda_max(W) from the weights alone
     gain_floor: dict[str, Any] | None = None  # certify.gain.floor.floor_summary at gain.lam
     falsification: Any = None  # certify.falsification.FalsificationResult (None: not run)
+    refinement: Any = None  # certify.falsification.refine.Refinement (None: no search ran)
+    rate_refinement: Any = None  # certify.falsification.refine.RateRefinement (None: none ran)
     backend: str = "serial"  # the executor that evaluated the points (same result for any)
     # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
     # this plant (`rccm_verify.systems.hooks`); such a stage is not applicable, not skipped
@@ -94,9 +96,11 @@ def _point_checks(pd: PointData, lam: float, m_low: float, m_up: float,
                        w_min, w_max, ok, lower, upper)
 
 
-def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
-                   domain: Domain, executor: Any = None) -> tuple[float, Any]:
-    """Choose lambda on a design sample drawn with another seed, independent of the points."""
+def _design_lambda(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
+                   executor: Any = None) -> tuple[float, Any, Any]:
+    """Choose lambda on a design sample drawn with another seed, independent of the points,
+    with the search's states on the design side (`refine_rate`; None when no search runs):
+    `(lam, lambda search, rate refinement)`."""
     n = min(config.lambda_design_points, config.points)
     gen = torch.Generator().manual_seed(config.seed + DESIGN_SEED_OFFSET)
     design = domain.sample(n, gen, torch.float64)
@@ -107,11 +111,28 @@ def _design_lambda(ckpt: Checkpoint, config: CertifyConfig,
     if k > 0:
         vd = evaluate_vertices(ckpt, design, torch.arange(k), ckpt.lam, progress=config.progress,
                                desc="[2/5] design sample: vertex assembly", domain=domain)
-    return choose_lambda(pd, vd, margin=config.lambda_design_margin, progress=config.progress,
-                         desc="[2/5] design sample: vertex eigenvalues")
+    def choose(search_states: Any) -> tuple[float, Any]:
+        return choose_lambda(pd, vd, margin=config.lambda_design_margin,
+                             progress=config.progress and search_states is None,
+                             desc="[2/5] design sample: vertex eigenvalues",
+                             search_states=search_states)
+
+    if not (config.falsify and callable(getattr(domain, "chart", None))):
+        lam, search = choose(None)
+        return lam, search, None
+    return refine_rate(ckpt, config, domain, design, pd, vd, choose)
+
+
+SEARCH_STATES_ASSUMPTION = (
+    "the gain is computed over the samples and the states the search for counterexamples "
+    "added; at the closed-form optimum a point fails iff Ccm < 0 fails, mu0 > U0 or alpha0 > A0, "
+    "and added states only raise U0 and A0, so every point that fails this gain fails the "
+    "samples-only optimum too: the bound, proven for that optimum, holds for this gain")
 
 
 def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
+    n_search = gain.pool.n_search
+    extra = [SEARCH_STATES_ASSUMPTION] if n_search else []
     return {
         "N": config.points, "d": SCENARIO_D, "confidence": config.confidence,
         "n_hypotheses": 1,
@@ -123,7 +144,8 @@ def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
             "lambda is chosen on a separate design sample (another seed) before the points are "
             "used, so no union bound over lambda is needed",
             "the statement concerns a fresh point of the same distribution, not the worst case",
-        ],
+        ] + extra,
+        "search_states": n_search,
     }
 
 
@@ -161,29 +183,26 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                                desc="[1/5] points: vertex assembly", domain=domain)
         timings["vertex_assembly"] = time.perf_counter() - t0
 
-    search = None
+    search = rate_refinement = None
     lam = config.lambda_value if config.lambda_value > 0 else ckpt.lam
     if config.lambda_mode == "auto":
         t0 = time.perf_counter()
-        lam, search = _design_lambda(ckpt, config, domain, executor)
+        lam, search, rate_refinement = _design_lambda(ckpt, config, domain, executor)
         timings["lambda_search"] = time.perf_counter() - t0
-    gain = run_gain_stage(pd, vd, lam=lam, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
-                          lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
-                          search=search, sdp=config.sdp,
-                          metric_correction=config.metric_correction,
-                          sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
-                          progress=config.progress,
-                          desc="[3/5] gain: vertex eigenvalues")
+    def gain_stage(search_states: Any = None, full: bool = True) -> GainStageResult:
+        return run_gain_stage(pd, vd, lam=lam, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
+                              lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
+                              search=search, sdp=config.sdp and full,
+                              metric_correction=config.metric_correction and full,
+                              sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
+                              progress=config.progress and full,
+                              desc="[3/5] gain: vertex eigenvalues",
+                              search_states=search_states)
+
+    gain = gain_stage()
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
     checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up,
                            gain.closed.ccm_max_eig[: pd.n])
-    floor = None
-    if ckpt.robust:
-        t0 = time.perf_counter()
-        alpha = float(gain.closed.alpha_star)
-        floor = floor_summary(ckpt.system, domain, gain.lam,
-                              alpha if gain.closed.all_ccm_ok and np.isfinite(alpha) else None)
-        timings["gain_floor"] = time.perf_counter() - t0
     not_applicable: dict[str, str] = {}
     chart = has_gridding_chart(ckpt.system)
     if chart:
@@ -192,13 +211,26 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     else:
         c1_grid = metric_grid = global_bound = None
         not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
-    falsification = None
+    falsification = refinement = None
     if config.falsify:
         t0 = time.perf_counter()
-        falsification, reason = run_falsification(ckpt, config, domain, samples, gain)
+        gain, falsification, reason, refinement = refine_gain(
+            ckpt, config, domain, samples, gain, lambda st: gain_stage(st, full=False),
+            vertex_lam=ckpt.lam)
         if reason is not None:
             not_applicable["falsification"] = reason
         timings["falsification"] = time.perf_counter() - t0
+        if refinement.n_states:  # the full stage (SDP, corrected metric) on the final pool
+            t0 = time.perf_counter()
+            gain = gain_stage(gain.search_states)
+            timings["gain_refined"] = time.perf_counter() - t0
+    floor = None
+    if ckpt.robust:
+        t0 = time.perf_counter()
+        alpha = float(gain.closed.alpha_star)
+        floor = floor_summary(ckpt.system, domain, gain.lam,
+                              alpha if gain.closed.all_ccm_ok and np.isfinite(alpha) else None)
+        timings["gain_floor"] = time.perf_counter() - t0
     scenario = _scenario(config, gain)
     needed = not (global_bound is not None and global_bound <= 1.0 / ckpt.m_low)
     report = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
@@ -210,7 +242,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                            scenario, c1_grid=c1_grid, metric_grid=metric_grid,
                            metric_global_bound=global_bound, timings=timings,
                            gain_floor=floor, git_commit=commit, not_applicable=not_applicable,
-                           falsification=falsification,
+                           falsification=falsification, refinement=refinement,
+                           rate_refinement=rate_refinement,
                            backend=getattr(executor, "name", "serial"))
     _run_tube_and_simulation(result, ccm_path)
     return result

@@ -47,6 +47,7 @@ class CertifyConfig:
     falsify_corners: int = 32  # random corners of the chart box as further starts
     falsify_worst: int = 10  # the worst sampled states (largest lambda_max(Ccm)) as starts
     falsify_steps: int = 30  # ascent steps per start (one step: every start, every vertex)
+    falsify_rounds: int = 4  # re-searches after adding R1/R2 counterexamples to the gain's pool
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the case study registered for the plant (certify.plugins)
@@ -64,7 +65,7 @@ class CertifyConfig:
 _POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
                      "lambda_design_vertex_states", "falsify_random", "falsify_corners",
-                     "falsify_worst", "falsify_steps")
+                     "falsify_worst", "falsify_steps", "falsify_rounds")
 _SECONDS = ("grid_time_s", "metric_grid_time_s")
 _OPEN_UNIT = ("confidence", "max_scenario_eps")
 

@@ -118,6 +118,10 @@ class StageEvidence:
     alpha_floor: float | None
     floor_consistent: bool | None
     metric_grid_stopped_by: str | None = None  # GridResult.stopped_by; None: it did not run
+    # states the search for counterexamples added to the gain's pool, and how many of them
+    # fail Ccm < 0 at a vertex of the (u*, w) box (`certify.falsification.refine`)
+    n_search_states: int = 0
+    ccm_search_states: int = 0
     # the falsifier per searched condition: (condition, counterexamples, worst value, where);
     # None when it did not run; `falsifier_applicable` False when the domain has no chart
     falsifier: tuple[tuple[str, int, float, str], ...] | None = None
@@ -166,6 +170,10 @@ def _violations(ev: StageEvidence) -> list[Violation]:
         out.append(Violation("metric_bounds", "metric_grid",
                              f"lambda_max(W) <= 1/m_low fails at {ev.metric_grid_in_domain} "
                              f"in-domain counterexamples of the metric gridding{worst}"))
+    if ev.ccm_search_states:
+        out.append(Violation("Ccm", "falsification",
+                             f"Ccm < 0 fails at a box vertex for {ev.ccm_search_states} of "
+                             f"{ev.n_search_states} states found by the search"))
     out.extend(_falsifier_violations(ev))
     if ev.robust:
         out.extend(_gain_violations(ev))
@@ -190,7 +198,7 @@ def _falsifier_violations(ev: StageEvidence) -> list[Violation]:
 
 def _gain_violations(ev: StageEvidence) -> list[Violation]:
     out: list[Violation] = []
-    if ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices:
+    if ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices or ev.ccm_search_states:
         return out  # no gain exists; the Ccm violation already says why
     if not ev.gain_finite:
         out.append(Violation("R2", "gain_check", "no finite gain: the closed form has no "
@@ -234,7 +242,8 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
                         + (["falsification"] if "r2" in searched else []))
         checks["gain_floor"] = ["floor"] if ev.floor_consistent is not None else []
     refuted = {v.claim for v in violations}
-    no_gain = ev.robust and (ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices)
+    no_gain = ev.robust and (ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices
+                             or ev.ccm_search_states)
     out = []
     for name, stages in checks.items():
         if name in refuted:

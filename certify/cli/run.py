@@ -49,7 +49,7 @@ _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-sta
           "grid": "--no-grid", "tube": "--no-tube", "progress": "--no-progress",
           "simulate": "--simulate", "falsify": "--no-falsify",
           "falsify_steps": "--falsify-steps", "falsify_random": "--falsify-starts",
-          "falsify_corners": "--falsify-corners"}
+          "falsify_corners": "--falsify-corners", "falsify_rounds": "--falsify-rounds"}
 _D = CertifyConfig()
 
 
@@ -100,6 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--falsify-corners", type=int, metavar="N",
                         help=f"random box corners as falsifier starts (default "
                         f"{_D.falsify_corners})")
+    parser.add_argument("--falsify-rounds", type=int, metavar="N",
+                        help=f"times the gain is recomputed with the search's R1/R2 "
+                        f"counterexamples added to its points and searched again (default "
+                        f"{_D.falsify_rounds}; 0: the gain over the samples only)")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
@@ -127,7 +131,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                             "max_scenario_eps": args.max_scenario_eps,
                             "falsify_steps": args.falsify_steps,
                             "falsify_random": args.falsify_starts,
-                            "falsify_corners": args.falsify_corners}
+                            "falsify_corners": args.falsify_corners,
+                            "falsify_rounds": args.falsify_rounds}
     if args.lam is not None:
         if args.lam == "auto":
             over["lambda_mode"] = "auto"

@@ -18,7 +18,7 @@ from certify.falsification.result import FalsificationResult, FoundPoint
 from certify.falsification.search import falsify
 from rccm_verify.systems.domain import Samples
 
-__all__ = ["FALSIFY_SEED_OFFSET", "NO_CHART_REASON", "CLAIM_OF", "run_falsification",
+__all__ = ["FALSIFY_SEED_OFFSET", "NO_CHART_REASON", "CLAIM_OF", "run_falsification", "worst_samples",
            "falsifier_summary", "where"]
 
 FALSIFY_SEED_OFFSET = 3
@@ -27,7 +27,7 @@ CLAIM_OF = {"ccm": "Ccm", "r1": "R1", "r2": "R2"}
 _WHAT = {"ccm": "lambda_max(Ccm)", "r1": "lambda_max(R1)", "r2": "-lambda_min(R2)"}
 
 
-def _worst_samples(samples: Samples, ccm_max_eig: torch.Tensor, k: int) -> Samples | None:
+def worst_samples(samples: Samples, ccm_max_eig: torch.Tensor, k: int) -> Samples | None:
     """The `k` sampled points of largest `lambda_max(Ccm)`, or None for `k = 0`."""
     if k <= 0:
         return None
@@ -47,7 +47,7 @@ def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gai
     c, mu, alpha = ((float(closed.c_star), float(closed.mu_star), float(closed.alpha_star))
                     if has_gain else (1.0, 1.0, 1.0))  # unread: Ccm needs only the rate
     result = falsify(ckpt, domain, gain.lam, c, mu, alpha,
-                     worst_points=_worst_samples(samples, closed.ccm_max_eig,
+                     worst_points=worst_samples(samples, closed.ccm_max_eig,
                                                  config.falsify_worst),
                      n_random=config.falsify_random, n_corners=config.falsify_corners,
                      steps=config.falsify_steps, seed=config.seed + FALSIFY_SEED_OFFSET,

@@ -24,7 +24,8 @@ import torch
 from torch import Tensor
 
 from certify.gain.corrected_metric import CorrectedGain, blocks_at_worst_vertex, corrected_gain
-from certify.sampling.evaluate import PointData, VertexData, VertexWorst, ccm_at_lambda, vertex_worst
+from certify.sampling.evaluate import (PointData, VertexData, VertexWorst, ccm_at_lambda,
+                                      concat_vertex_data, vertex_worst)
 from certify.gain.closed_form import GainCheck, GainResult, check_gain, closed_form_gain
 from certify.gain.pool import Pool
 from certify.gain.problem import GainProblem
@@ -46,9 +47,14 @@ def _vertex_points(vd: VertexData, lam: float, progress: bool,
 
 
 def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
-               progress: bool = False, desc: str = "gain: vertex eigenvalues") -> Pool:
+               search: VertexData | None = None, progress: bool = False,
+               desc: str = "gain: vertex eigenvalues") -> Pool:
     """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed; `desc`
-    labels the progress bar of the vertex pass)."""
+    labels the progress bar of the vertex pass). `search`: states found by the search for
+    counterexamples, taken as further vertex states after the sampled ones (their worst vertex
+    of the `(u*, w)` box joins the pool); the vertex data must share `vd`'s rate."""
+    n_search = 0 if search is None else search.n_states
+    vd = concat_vertex_data(vd, search)
     Ccm = ccm_at_lambda(pd.Ccm, pd.M, pd.lam, lam)
     parts = [Ccm, pd.M, pd.E_w, pd.Ccal, pd.Acal]
     vw = None
@@ -57,7 +63,7 @@ def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
         extra = [Cv, vd.M, vd.E_w, vd.Ccal, Av]
         parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
     Ccm, M, E_w, Ccal, Acal = parts
-    return Pool(GainProblem(Ccm, M, E_w, Ccal, lam, Acal), pd.n, vertex=vw)
+    return Pool(GainProblem(Ccm, M, E_w, Ccal, lam, Acal), pd.n, vertex=vw, n_search=n_search)
 
 
 @dataclass
@@ -75,6 +81,8 @@ class GainStageResult:
     trained_check: GainCheck | None
     trained_vertex_ok: bool | None
     timings: dict[str, float] = field(default_factory=dict)
+    # vertex data of the states the search added to the pool (None: the samples alone)
+    search_states: VertexData | None = None
 
     @property
     def rel_diff(self) -> float | None:
@@ -96,7 +104,8 @@ class GainStageResult:
 
 
 def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
-                  progress: bool = False, desc: str = "design sample: vertex eigenvalues"
+                  progress: bool = False, desc: str = "design sample: vertex eigenvalues",
+                  search_states: VertexData | None = None
                   ) -> tuple[float, LambdaSearchResult]:
     """Rate with the smallest closed-form alpha* on the pool of `(pd, vd)` at their rate.
 
@@ -107,9 +116,10 @@ def choose_lambda(pd: PointData, vd: VertexData | None, *, margin: float = 0.2,
     a fresh sample with a slightly worse point fails; `Ccm(lam) = Ccm(lam_sup) - 2 (lam_sup -
     lam) M` keeps every design point at least `2 margin lam_sup lambda_min(M)` inside. Falls
     back to the data's rate when no positive rate makes Ccm < 0 at every point. `desc` labels
-    the progress bar.
+    the progress bar. `search_states`: vertex data (at `pd`'s rate) of states the search for
+    counterexamples found on the design side, added to the pool as further vertex states.
     """
-    pool0 = build_pool(pd, vd, pd.lam, progress=progress, desc=desc)
+    pool0 = build_pool(pd, vd, pd.lam, search=search_states, progress=progress, desc=desc)
     lam_sup = max_feasible_lambda(pool0.problem)
     bracket = None
     if lam_sup > 0:
@@ -137,16 +147,20 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                    search: LambdaSearchResult | None = None, sdp: bool = True,
                    metric_correction: bool = True, sdp_max_active: int = 300,
                    robust: bool = True, progress: bool = True,
-                   desc: str = "gain: vertex eigenvalues") -> GainStageResult:
+                   desc: str = "gain: vertex eigenvalues",
+                   search_states: VertexData | None = None) -> GainStageResult:
     """Closed-form gain at rate `lam`, cross-checked by SDP, and the corrected family.
 
     `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`). With
     `robust=False` (plain CCM) the trained (alpha, mu) mean nothing and are not checked.
     `desc` labels the progress bars (the trained rate's vertex pass adds "(trained rate)").
+    `search_states`: vertex data (at `vd`'s rate) of states the search for counterexamples
+    found; the gain then holds at their worst vertices too (`build_pool`).
     """
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    pool = build_pool(pd, vd, lam, progress=progress, desc=desc)
+    pool = build_pool(pd, vd, lam, search=search_states, progress=progress, desc=desc)
+    vd = concat_vertex_data(vd, search_states)
     closed = closed_form_gain(pool.problem)
     check = None
     if math.isfinite(closed.alpha_star) and closed.alpha_star > 0 and closed.all_ccm_ok:
@@ -168,7 +182,7 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                                                  lam_trained, progress, f"{desc} (trained rate)")
         timings["trained_check"] = time.perf_counter() - t0
     return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, corrected,
-                           trained, trained_vertex, timings)
+                           trained, trained_vertex, timings, search_states)
 
 
 def quantiles(values: Tensor) -> dict[str, float | None]:

@@ -112,6 +112,7 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
         "argmax_alpha0": closed.argmax_alpha0,
         "metric_correction": rich_block,
         "floor": res.gain_floor,
+        "search_states": search_states_block(res),
         "lambda_search": {
             "mode": g.lambda_mode,
             "lambda": [] if search is None else search.curve_lam.tolist(),
@@ -119,6 +120,7 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
             "n_evaluated": 1 if search is None else search.n_tried,
             "bracket": None if search is None else list(search.bracket),
             "feasible": None if search is None else search.feasible,
+            "search_states": _rate_refinement(res),
         },
     }
 
@@ -149,8 +151,39 @@ def _points(res: CertifyResult) -> dict[str, Any]:
     }
 
 
+def _rate_refinement(res: CertifyResult) -> dict[str, Any] | None:
+    """`gain.lambda_search.search_states`: the design side's search (`refine_rate`), its
+    rounds (rate, design alpha*, counterexamples, states added); None when none ran."""
+    ref = getattr(res, "rate_refinement", None)
+    if ref is None:
+        return None
+    return {"n": ref.n_states, "max_rounds": ref.max_rounds,
+            "rounds": [dataclasses.asdict(r) for r in ref.rounds]}
+
+
+def search_states_block(res: CertifyResult) -> dict[str, Any] | None:
+    """`gain.search_states`: the states the search for counterexamples added to the gain's
+    pool (`certify.falsification.refine`), each with its worst-vertex `mu0` and `alpha0` at
+    the certificate's rate, the rounds (gain tested, counterexamples found, states added) and
+    why the loop ended; None when no search ran."""
+    ref = getattr(res, "refinement", None)
+    if ref is None:
+        return None
+    pool, closed = res.gain.pool, res.gain.closed
+    first = pool.n_random + pool.n_vertex_samples
+    rows = []
+    if ref.states is not None and pool.n_search == ref.n_states:
+        for i in range(ref.n_states):
+            rows.append({"x": ref.states.x[i].tolist(), "x_star": ref.states.x_star[i].tolist(),
+                         "u_star": ref.states.u_star[i].tolist(), "w": ref.states.w[i].tolist(),
+                         "mu0": float(closed.mu0[first + i]),
+                         "alpha0": float(closed.alpha0[first + i])})
+    return {"n": ref.n_states, "stopped_by": ref.stopped_by, "max_rounds": ref.max_rounds,
+            "rounds": [dataclasses.asdict(r) for r in ref.rounds], "states": rows}
+
+
 def _vertices(res: CertifyResult) -> dict[str, Any] | None:
-    vw = res.gain.pool.vertex
+    vw = res.gain.pool.vertex_part(search=False)
     if vw is None:
         return None
     mu = vw.mu0

@@ -39,6 +39,7 @@ __all__ = [
     "VertexWorst",
     "evaluate_points",
     "evaluate_vertices",
+    "concat_vertex_data",
     "vertex_signs",
     "vertex_worst",
     "ccm_at_lambda",
@@ -214,6 +215,24 @@ def evaluate_vertices(ckpt: Checkpoint, samples: Samples, index: Tensor, lam: fl
             bar.update(b)
     data = {k: torch.cat(v) for k, v in out.items()}
     return VertexData(index=index, lam=float(lam), centre=centre, half=half, **data)
+
+
+def concat_vertex_data(first: VertexData | None, second: VertexData | None
+                       ) -> VertexData | None:
+    """The states of `first`, then those of `second` (either may be None), as one
+    `VertexData`; both must be at the same rate and over the same `(u*, w)` box. `index` keeps
+    each part's own row numbers (they refer to different sample sets)."""
+    if first is None or first.n_states == 0:
+        return second
+    if second is None or second.n_states == 0:
+        return first
+    if first.lam != second.lam or not (torch.equal(first.centre, second.centre)
+                                       and torch.equal(first.half, second.half)):
+        raise InputError("vertex data at different rates or over different (u*, w) boxes "
+                         "cannot be joined")
+    keys = ("index", "Ccm0", "dCcm", "Acal0", "dAcal", "M", "E_w", "Ccal")
+    return VertexData(lam=first.lam, centre=first.centre, half=first.half,
+                      **{k: torch.cat([getattr(first, k), getattr(second, k)]) for k in keys})
 
 
 def vertex_signs(n_inputs: int, dtype: torch.dtype = torch.float64) -> Tensor:

@@ -30,6 +30,7 @@ from certify.run_config import CertifyConfig
 from certify.gain.scenario import eps as scenario_eps
 from certify.verdict import strength_shortfalls
 from certify.verification.falsifier_check import falsifier_problems
+from certify.verification.search_states_check import search_states_problems
 from rccm_verify.errors import ConfigError
 
 __all__ = ["EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
@@ -203,7 +204,7 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
 
 _CHECKS: tuple[Callable[[dict[str, Any]], list[str]], ...] = (
     verdict_problems, claim_problems, gain_problems, fraction_problems, scenario_problems,
-    strength_problems, falsifier_problems)
+    strength_problems, falsifier_problems, search_states_problems)
 
 
 def consistency_problems(cert: Any) -> list[str]:

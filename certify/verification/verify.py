@@ -39,6 +39,7 @@ from certify.gain.closed_form import check_gain, closed_form_gain
 from certify.gain.problem import GainProblem
 from certify.report.schema import certificate_domain
 from certify.verification.falsifier_check import falsifier_recomputation_problem
+from certify.verification.search_states_check import search_states_recomputation_problem
 from rccm_verify.io.checkpoint import Checkpoint, load_checkpoint
 from rccm_verify.systems.quadrotor.domain import Samples
 from rccm_verify.errors import InputError
@@ -295,6 +296,9 @@ def verify_certificate(path: str | Path, checkpoint: str | Path, *, sample: int 
                                                seed=seed, progress=progress)
     if problem is None:
         problem = falsifier_recomputation_problem(files.cert, ckpt)
+    if problem is None:
+        problem = search_states_recomputation_problem(files.cert, ckpt,
+                                                      certificate_domain(files.cert))
     if problem is not None:
         return fail("recomputation", problem)
     if fresh > 0 and verdict != "VIOLATED":

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Problem", "random_problem", "full_r1_r2_ok", "brute_force_gain",
+__all__ = ["Problem", "random_problem", "full_r1_r2_ok", "full_r1_r2_ok_per_point",
+           "brute_force_gain",
            "brute_force_fixed_gain"]
 
 
@@ -53,6 +54,11 @@ def _r1_max(pr: Problem, c: float, mu: float) -> np.ndarray:
 def _r2_min(pr: Problem, c: float, mu: float, alpha: float) -> np.ndarray:
     ul = 2 * pr.lam * c * pr.M - pr.Ccal.transpose(0, 2, 1) @ pr.Ccal / alpha
     return np.minimum(np.linalg.eigvalsh(ul)[:, 0], alpha - mu)
+
+
+def full_r1_r2_ok_per_point(pr: Problem, c: float, mu: float, alpha: float) -> np.ndarray:
+    """`(N,)` bool: the exact sign test of the full R1 <= 0 and R2 >= 0 at each point."""
+    return (_r1_max(pr, c, mu) <= 0) & (_r2_min(pr, c, mu, alpha) >= 0)
 
 
 def full_r1_r2_ok(pr: Problem, c: float, mu: float, alpha: float) -> bool:

@@ -1,8 +1,9 @@
 """The 2-state linear system trains and certifies end to end (synthesis/configs/linear_rccm.toml).
 
-Train with the shipped config, `certify run` with default settings, then check the verdict, the
-stages that do not apply to a plant without a gridding chart or benchmark hook, `certify verify`,
-and alpha* against an SDP solved here with cvxpy.
+Train with the shipped config, `certify run` with default settings (the search for
+counterexamples on, its states added to the gain's pool), then check the verdict, the stages that
+do not apply to a plant without a gridding chart, `certify verify`, and alpha* against an SDP
+solved here with cvxpy.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from certify.gain.stage import build_pool
 from certify.run_config import CertifyConfig
 from certify.verification.verify import verify_certificate
 from rccm_verify.io.checkpoint import load_checkpoint
+from rccm_verify.systems.domain import Samples
 from synthesis.cli import main as train_main
 
 pytestmark = pytest.mark.slow  # about a minute on one core: training, certify run, the SDP
@@ -34,22 +36,22 @@ AGREEMENT_RTOL = 1e-6  # closed form vs the independent SDP (the pipeline's own 
 
 @pytest.fixture(scope="module")
 def certified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
-    """`(checkpoint, certificate folder, certificate.json)` of one training and one run."""
+    """`(checkpoint, certificate folder, certificate.json)` of one training and one default
+    `certify run` (the search for counterexamples on)."""
     root = tmp_path_factory.mktemp("linear")
     assert train_main(["train", "--config", str(CONFIG), "--out", str(root / "lin"),
                        "--no-progress"]) == 0
     ckpt = root / "lin" / "lin.pt"
     out = root / "cert"
-    code = certify_main(["run", str(ckpt), "--out", str(out), "--force", "--no-progress",
-                         "--no-falsify"])
-    assert code == 3  # INCOMPLETE: the search is skipped here (see the test after the next)
+    code = certify_main(["run", str(ckpt), "--out", str(out), "--force", "--no-progress"])
+    assert code == 0
     return ckpt, out, json.loads((out / "certificate.json").read_text())
 
 
-def test_linear_system_holds_every_claim_on_its_samples(certified) -> None:
+def test_linear_system_is_certified_on_samples_with_the_search_on(certified) -> None:
     _, _, cert = certified
-    assert cert["verdict"] == "INCOMPLETE"
-    assert cert["incomplete"] == ["the search for counterexamples was skipped (--no-falsify)"]
+    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES"
+    assert cert["incomplete"] == [] and cert["violations"] == []
     assert cert["checkpoint"]["system"] == "linear"
     assert {c["name"]: c["status"] for c in cert["claims"]} == {
         "Ccm": "held", "metric_bounds": "held", "R1": "held", "R2": "held", "gain_floor": "held"}
@@ -62,6 +64,24 @@ def test_linear_system_holds_every_claim_on_its_samples(certified) -> None:
     assert cert["gain"]["floor"]["applicable"] is True  # the origin is in the domain
     assert cert["gain"]["floor"]["consistent"] is True
     assert cert["certified_gain"]["alpha"] == cert["gain"]["alpha_star"]
+    assert cert["falsifier"]["counterexamples"] == 0
+
+
+def test_the_search_beats_the_sampled_gain_and_its_states_raise_it(certified) -> None:
+    """The samples-only optimum alpha* is beaten at corners of the domain that no sample
+    reaches: the first search round finds R1/R2 counterexamples there; their states join the
+    pool, which raises the gain, until a search at the gain finds nothing."""
+    _, _, cert = certified
+    block = cert["gain"]["search_states"]
+    rounds = block["rounds"]
+    assert block["stopped_by"] == "clean" and block["n"] > 0 and len(rounds) >= 2
+    first, last = rounds[0], rounds[-1]
+    assert first["counterexamples"]["r1"] + first["counterexamples"]["r2"] > 0
+    assert first["alpha"] < last["alpha"] == pytest.approx(cert["gain"]["alpha_star"], rel=0)
+    assert all(v == 0 for v in last["counterexamples"].values())
+    alphas = [r["alpha"] for r in rounds]
+    assert alphas == sorted(alphas)  # U0 and A0 only grow with the pool
+    assert cert["scenario"]["search_states"] == block["n"]
 
 
 def test_report_renders_the_stages_that_do_not_apply(certified) -> None:
@@ -69,18 +89,6 @@ def test_report_renders_the_stages_that_do_not_apply(certified) -> None:
     assert certify_main(["report", str(out)]) == 0
     md = (out / "certificate.md").read_text()
     assert md.count("not applicable: the system has no gridding chart") == 2
-
-
-def test_the_search_finds_corners_beyond_the_sampled_gain(certified, tmp_path) -> None:
-    """With the search on (the default), the sampled optimum alpha* is beaten at corners of the
-    domain that no sample reaches: R1 or R2 fails there, and the verdict is VIOLATED by stage
-    falsification alone (the samples, vertices and floor still hold)."""
-    ckpt, _, _ = certified
-    out = tmp_path / "searched"
-    assert certify_main(["run", str(ckpt), "--out", str(out), "--no-progress"]) == 1
-    cert = json.loads((out / "certificate.json").read_text())
-    assert {v["stage"] for v in cert["violations"]} == {"falsification"}
-    assert cert["falsifier"]["counterexamples"] > 0
 
 
 def test_certify_verify_passes_on_the_linear_certificate(certified) -> None:
@@ -147,7 +155,8 @@ def test_alpha_star_matches_an_independent_sdp_over_every_pool_block(certified) 
     its Schur form with alpha I, not the pipeline's reduced block) and handed to cvxpy +
     Clarabel, with its own scaling (not `certify.gain.sdp`'s congruence) and its own active set. The
     blocks are the pipeline's assembly at the certificate's rate, rebuilt from the checkpoint
-    and the default seed: the random points and the worst vertex of each vertex state. One SDP
+    and the default seed: the random points and the worst vertex of each vertex state and of
+    each state the search added (recorded in the certificate). One SDP
     is solved on a growing set of points until its solution satisfies every pool block
     (eigenvalues of both LMIs at all points, `FEASIBILITY_RTOL`); the SDP over every block then
     has the same optimum, since its feasible set lies in the subset's and holds that solution.
@@ -161,8 +170,13 @@ def test_alpha_star_matches_an_independent_sdp_over_every_pool_block(certified) 
     pd = evaluate_points(ckpt, samples, ckpt.lam, chunk=cfg.chunk, progress=False)
     vd = evaluate_vertices(ckpt, samples, torch.arange(min(cfg.vertex_states, cfg.points)),
                            ckpt.lam, progress=False, domain=ckpt.domain)
-    pool = build_pool(pd, vd, lam)
-    assert pool.n == cfg.points + cfg.vertex_states
+    rows = cert["gain"]["search_states"]["states"]
+    found = Samples(*(torch.tensor([r[k] for r in rows], dtype=torch.float64)
+                      for k in ("x", "x_star", "u_star", "w")))
+    search = evaluate_vertices(ckpt, found, torch.arange(len(rows)), ckpt.lam, progress=False,
+                               domain=ckpt.domain)
+    pool = build_pool(pd, vd, lam, search=search)
+    assert pool.n == cfg.points + cfg.vertex_states + len(rows) and len(rows) > 0
     P = _Blocks(pool.problem)
     idx = np.random.default_rng(0).choice(pool.n, 64, replace=False)
     for _ in range(20):

@@ -35,6 +35,7 @@ EXIT_CODES = (
     (1, "VIOLATED: a counterexample to a claim was found (or a certificate failed verification)"),
     (2, "bad input: unreadable or corrupt file, wrong shapes, invalid flag"),
     (3, "INCOMPLETE: no counterexample, but a check was skipped or ran below default strength"),
+    (4, "internal error: a defect of the software, reported in one line"),
     (130, "interrupted (Ctrl-C)"),
 )
 

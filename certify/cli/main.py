@@ -2,20 +2,26 @@
 
 Each command module `certify.cli_<name>` defines `add_arguments(parser)` and `main(args) -> int`,
 and may define `DESCRIPTION` (the paragraph its `--help` shows; default: its one-line help).
-User errors (`rccm_verify.errors.UserError`) print one line and exit 2; Ctrl-C exits 130.
+User errors (`rccm_verify.errors.UserError`) print one line and exit 2; Ctrl-C exits 130; any
+other exception is a defect of the software: one line and exit 4 (`INTERNAL_ERROR_EXIT`), never
+1, which `run` reserves for VIOLATED; `RCCM_VERIFY_TRACEBACK=1` in the environment re-raises it.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from rccm_verify.cli_help import HelpFormatter, package_version
 from certify.plugins import commands as plugin_commands
 from rccm_verify.errors import UserError
 
-__all__ = ["main"]
+__all__ = ["main", "INTERNAL_ERROR_EXIT", "TRACEBACK_ENV"]
+
+INTERNAL_ERROR_EXIT = 4
+TRACEBACK_ENV = "RCCM_VERIFY_TRACEBACK"
 
 _COMMANDS = {
     "run": ("run", "certify a checkpoint: gain, scenario bound, gridding, tube, report"),
@@ -44,22 +50,26 @@ _VERDICT_EXITS = """exit codes:
   1    VIOLATED (a counterexample to a claim was found)
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
   3    INCOMPLETE (no counterexample, but a check was skipped or ran below default strength)
+  4    internal error (a defect of the software: one line; RCCM_VERIFY_TRACEBACK=1 shows it)
   130  interrupted (Ctrl-C)"""
 _VERIFY_EXITS = """exit codes:
   0    the certificate agrees with itself and its checkpoint (whatever its verdict)
   1    it does not: the first disagreement is printed
   2    bad input (unreadable or corrupt file, bad flags)
+  4    internal error (a defect of the software: one line; RCCM_VERIFY_TRACEBACK=1 shows it)
   130  interrupted (Ctrl-C)"""
 _READER_EXITS = """exit codes:
   0    done
   1    refused: the certificate fails its digests or consistency, names another checkpoint,
        or is VIOLATED
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
+  4    internal error (a defect of the software: one line; RCCM_VERIFY_TRACEBACK=1 shows it)
   130  interrupted (Ctrl-C)"""
 _READERS = ("report", "tube", "points", "simulate")
 _PLAIN_EXITS = """exit codes:
   0    done
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
+  4    internal error (a defect of the software: one line; RCCM_VERIFY_TRACEBACK=1 shows it)
   130  interrupted (Ctrl-C)"""
 
 
@@ -102,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one `certify` command (`argv` default: `sys.argv[1:]`) and return its exit code.
 
-    A `UserError` or an `OSError` prints one `error: ...` line and returns 2; Ctrl-C returns 130."""
+    A `UserError` or an `OSError` prints one `error: ...` line and returns 2; Ctrl-C returns 130;
+    any other exception prints one line and returns `INTERNAL_ERROR_EXIT`."""
     try:
         args = build_parser().parse_args(argv)
         return int(args._module.main(args))
@@ -116,3 +127,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a defect: one line, its own exit code
+        if os.environ.get(TRACEBACK_ENV) == "1":
+            raise
+        where = exc.__traceback__
+        while where is not None and where.tb_next is not None:
+            where = where.tb_next
+        at = (f" at {os.path.basename(where.tb_frame.f_code.co_filename)}:{where.tb_lineno}"
+              if where is not None else "")
+        print(f"error: internal error {type(exc).__name__}{at}: {exc} (a defect of "
+              f"rccm-verify, not of the input; {TRACEBACK_ENV}=1 shows the traceback)",
+              file=sys.stderr)
+        return INTERNAL_ERROR_EXIT

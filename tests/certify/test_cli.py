@@ -125,3 +125,36 @@ def test_unwritable_output_exits_2_with_one_line(tmp_path, capsys, ckpt_path):
     assert main(["points", str(ckpt_path), "--input", str(tmp_path / "pts.npz"),
                  "--output", str(out)]) == 2
     assert "cannot write" in _one_line_error(capsys)
+
+
+def _planted_defect(monkeypatch) -> None:
+    """Make `certify run`'s pipeline raise an exception no input can cause (a defect)."""
+    import certify.pipeline
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("planted defect")
+
+    monkeypatch.setattr(certify.pipeline, "certify_checkpoint", broken)
+
+
+def test_a_defect_exits_4_with_one_line_never_1(tmp_path, capsys, ckpt_path, monkeypatch):
+    """An exception that is not bad input is an internal error: exit 4, one line naming it, and
+    never 1, which `run` reserves for VIOLATED."""
+    from certify.cli.main import INTERNAL_ERROR_EXIT, TRACEBACK_ENV
+
+    _planted_defect(monkeypatch)
+    monkeypatch.delenv(TRACEBACK_ENV, raising=False)
+    code = main(["run", str(ckpt_path), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert code == INTERNAL_ERROR_EXIT == 4
+    err = _one_line_error(capsys)
+    assert "internal error ZeroDivisionError" in err and "planted defect" in err
+    assert not (tmp_path / "o" / "certificate.json").exists()
+
+
+def test_the_traceback_variable_re_raises_the_defect(tmp_path, ckpt_path, monkeypatch):
+    from certify.cli.main import TRACEBACK_ENV
+
+    _planted_defect(monkeypatch)
+    monkeypatch.setenv(TRACEBACK_ENV, "1")
+    with pytest.raises(ZeroDivisionError, match="planted defect"):
+        main(["run", str(ckpt_path), "--out", str(tmp_path / "o"), "--no-progress"])

@@ -52,7 +52,7 @@ from certify.gridding.network import MetricNetwork, lipschitz_parts
 from certify.gridding.interval.rounding import gamma
 from rccm_verify.errors import InputError
 
-__all__ = ["Condition", "CellBounds", "C1Condition", "MetricCondition"]
+__all__ = ["Condition", "CellBounds", "C1Condition", "MetricCondition", "lambda_max_upper"]
 
 _DT = torch.float64
 _CELL_PAD = 2.0**-40  # relative widening of each cell: covers rounding of centres under splitting
@@ -161,6 +161,21 @@ def _deviation_norm(enc: iv.Interval, point: Tensor) -> Tensor:
     linear = torch.minimum(iv.round_up(by_eig.sum(dim=0), g.shape[0] + 2),
                            iv.norm2_upper(iv.round_up(g.abs().sum(dim=0), g.shape[0] + 1)))
     return iv.round_up(iv.norm2_upper(dev) + linear, 2)
+
+
+def lambda_max_upper(enc: iv.Interval, cell_symbols: int) -> Tensor:
+    """Upper bound `(B,)` of `lambda_max(Y)` over the symmetric members `Y` of `enc (B, n, n)`
+    whose first `cell_symbols` symbols are the cell's coordinates: the lesser of the vertex bound
+    (`_vertex_upper`) and Weyl at the symmetrised midpoint `P` (`lambda_max(P)` + its eigensolver
+    error + `_deviation_norm(enc, P)`), both including rounding. For other callers than the
+    gridding's `Condition` (e.g. `certify.worst_case`); the same sound test."""
+    if enc.gen is None:
+        enc = iv.Interval(enc.mid, enc.rad, enc.mid.new_zeros((0, *enc.mid.shape)))
+    mid = 0.5 * (enc.mid + enc.mid.transpose(-1, -2))
+    value = torch.linalg.eigvalsh(mid)[..., -1]
+    slack = iv.round_up(_deviation_norm(enc, mid) + iv.eig_error_bound(mid), 2)
+    weyl = torch.nextafter(value + slack, torch.full_like(value, math.inf))
+    return torch.fmin(_vertex_upper(enc, cell_symbols), weyl)
 
 
 def _vertex_upper(enc: iv.Interval, cell_symbols: int) -> Tensor:

@@ -50,7 +50,8 @@ def not_applicable_reason(ckpt: Any, domain: Any) -> str | None:
         return (f"not applicable: the worst case over cells supports the linear plant only, "
                 f"got {name!r}")
     if not all(hasattr(domain, k) for k in ("x_star", "err", "u_star", "w", "chart")):
-        return f"not applicable: needs a box domain (x_star, err, u_star, w), got {type(domain).__name__}"
+        return ("not applicable: needs a box domain (x_star, err, u_star, w), "
+                f"got {type(domain).__name__}")
     metric, ctrl = getattr(ckpt, "metric", None), getattr(ckpt, "controller", None)
     if getattr(getattr(metric, "theta", None), "layers", None) is None:
         return f"not applicable: the metric is no DualMetric ({type(metric).__name__})"

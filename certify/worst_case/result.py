@@ -20,8 +20,8 @@ __all__ = ["ConditionVolume", "CounterexamplePoint", "WorstCaseResult"]
 class ConditionVolume:
     """One condition's share of the box: certified, counterexample and undecided volume
     fractions, the number of counterexample points found, and the largest bound left on an
-    undecided cell (None: no undecided cell; the bound is of the dual block, so only its
-    sign is the condition's)."""
+    undecided cell (None: no undecided cell, or not finite; the bound is of the balanced dual
+    block, `certify.worst_case.bounds`, so only its sign is the condition's)."""
 
     name: str
     certified: float
@@ -60,7 +60,9 @@ class CounterexamplePoint:
 class WorstCaseResult:
     """The search's outcome at `(lam, scale_c, mu, alpha)`.
 
-    `volume_certified`, `volume_counterexample`, `undecided_volume`: overall fractions;
+    `volume_certified`, `volume_counterexample`, `undecided_volume`: overall fractions (float64
+    sums: an undecided volume below ~1e-16 leaves `volume_certified` printed as 1.0, so
+    `certified_everywhere` says whether every leaf certified every condition);
     `conditions`: per condition; `counterexamples`: points found (all conditions);
     `worst_counterexamples`: up to `WORST_KEPT` of them, largest value first;
     `stopped_by`: "complete" (every cell decided), "cells" (the budget `max_cells` ran out) or
@@ -84,6 +86,7 @@ class WorstCaseResult:
     unread: tuple[str, ...]
     names: tuple[str, ...]
     seed: int
+    certified_everywhere: bool
     seconds: float = field(default=0.0, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -94,6 +97,7 @@ class WorstCaseResult:
                                  **{c.name: c.certified for c in self.conditions}},
             "volume_counterexample": self.volume_counterexample,
             "undecided_volume": self.undecided_volume,
+            "certified_everywhere": self.certified_everywhere,
             "conditions": {c.name: c.to_dict() for c in self.conditions},
             "counterexamples": self.counterexamples,
             "worst_counterexamples": [p.to_dict() for p in self.worst_counterexamples],

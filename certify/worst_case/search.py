@@ -192,6 +192,11 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
                    evaluated, rounds, max_cells, seed, time.monotonic() - start)
 
 
+def _finite_or_none(value: Tensor) -> float | None:
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
 def _result(model: LinearModel, gain: Gain, active: Tensor, lo: Tensor, hi: Tensor,
             status: Tensor, bound: Tensor, leaf: Tensor, found: _Found, stopped: str,
             evaluated: int, rounds: int, max_cells: int, seed: int,
@@ -208,7 +213,7 @@ def _result(model: LinearModel, gain: Gain, active: Tensor, lo: Tensor, hi: Tens
         conds.append(ConditionVolume(
             name, float(vol[st[:, j] == CERTIFIED].sum()),
             float(vol[st[:, j] == COUNTEREXAMPLE].sum()), float(vol[und].sum()),
-            found.counts[j], float(bd[und, j].max()) if bool(und.any()) else None))
+            found.counts[j], _finite_or_none(bd[und, j].max()) if bool(und.any()) else None))
     on = st[:, active]
     cert = (on == CERTIFIED).all(dim=1)
     cex = (on == COUNTEREXAMPLE).any(dim=1)
@@ -224,4 +229,4 @@ def _result(model: LinearModel, gain: Gain, active: Tensor, lo: Tensor, hi: Tens
         undecided_volume=float(vol[und].sum()), conditions=tuple(conds),
         counterexamples=sum(found.counts), worst_counterexamples=tuple(p for _, p in worst),
         stopped_by=stopped, cells=cells, unread=unread, names=model.names, seed=seed,
-        seconds=seconds)
+        certified_everywhere=bool(cert.all()), seconds=seconds)

@@ -100,7 +100,8 @@ def test_the_enclosures_contain_the_assembled_blocks_at_points_and_vertices(rand
         r1 = b.dual_R1.clone()
         r1[:, model.n:, model.n:] = -MU / C * torch.eye(model.p, dtype=DT)
         neg_schur = -_schur(b.W, b.Ccal)
-        for name, enc, value in (("W", blk.W, b.W), ("K", blk.K, b.K), ("Wdot", blk.Wdot[v], b.Wdot),
+        for name, enc, value in (("W", blk.W, b.W), ("K", blk.K, b.K),
+                                 ("Wdot", blk.Wdot[v], b.Wdot),
                                  ("dual_ccm", blk.dual_ccm[v], b.dual_ccm),
                                  ("dual_r1", blk.dual_r1[v], r1),
                                  ("r2_schur", _negated(blk.r2_schur), neg_schur)):
@@ -161,7 +162,8 @@ def test_dual_and_primal_blocks_are_congruent(random_linear):
     n, p = model.n, model.p
     theta = model.lower + (model.upper - model.lower) * torch.rand(400, 4, generator=gen, dtype=DT)
     u = torch.rand(400, 2, generator=gen, dtype=DT)
-    b = _assembled(ckpt, model, theta, model.input_lower + (model.input_upper - model.input_lower) * u)
+    inputs = model.input_lower + (model.input_upper - model.input_lower) * u
+    b = _assembled(ckpt, model, theta, inputs)
     size = b.dual_ccm.abs().amax()
     assert torch.allclose(b.W @ b.Ccm @ b.W, b.dual_ccm, rtol=0, atol=1e-9 * float(size))
     assert torch.equal(_inertia(b.Ccm), _inertia(b.dual_ccm))
@@ -233,7 +235,8 @@ def test_w_and_wdot_contain_mpmaths_values_at_points_of_a_cell(random_linear):
             lo_f, hi_f = enc.lower()[0], enc.upper()[0]
             for i, j in itertools.product(range(q), repeat=2):
                 value = exact[i][j]
-                assert mpiv.mpf(float(lo_f[i, j])) <= value.a and value.b <= mpiv.mpf(float(hi_f[i, j]))
+                assert mpiv.mpf(float(lo_f[i, j])) <= value.a
+                assert value.b <= mpiv.mpf(float(hi_f[i, j]))
 
 
 def test_not_applicable_for_other_plants(tmp_path: Path):
@@ -252,3 +255,13 @@ def test_bad_settings_are_input_errors(random_linear):
             worst_case(ckpt, ckpt.domain, LAM, C, MU, ALPHA, **kwargs)
     with pytest.raises(InputError, match="lam"):
         worst_case(ckpt, ckpt.domain, -1.0, C, MU, ALPHA, max_cells=10)
+
+
+def test_a_plain_ccm_is_judged_on_ccm_alone(random_linear):
+    import dataclasses
+
+    ckpt, _ = random_linear
+    plain = dataclasses.replace(ckpt, robust=False)
+    res = worst_case(plain, plain.domain, 0.05, C, MU, ALPHA, max_cells=20)
+    assert [c.name for c in res.conditions] == ["ccm"]
+    assert set(res.to_dict()["volume_certified"]) == {"overall", "ccm"}

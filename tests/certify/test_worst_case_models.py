@@ -102,7 +102,7 @@ def test_the_constant_model_certifies_on_the_whole_box_at_its_relaxed_gain(const
     c, mu, alpha = _closed_form(constant)
     res = worst_case(constant, constant.domain, LAM, c, mu * 1.005, alpha * 1.01, max_cells=64)
     assert res.stopped_by == "complete" and res.cells["evaluated"] <= 64
-    assert res.volume_certified == 1.0 and res.counterexamples == 0
+    assert res.volume_certified == 1.0 and res.counterexamples == 0 and res.certified_everywhere
     assert all(cond.certified == 1.0 for cond in res.conditions)
     assert res.unread == ()
 
@@ -129,7 +129,7 @@ def test_sampling_misses_the_planted_bump_but_it_is_real(bumped):
 def test_the_planted_bump_is_never_certified(bumped, constant):
     c, mu, alpha = _closed_form(constant)  # the gain the bump-free metric certifies
     res = worst_case(bumped, bumped.domain, LAM, c, mu * 1.005, alpha * 1.01, max_cells=600)
-    assert res.volume_certified < 1.0
+    assert res.volume_certified < 1.0 and not res.certified_everywhere
     assert res.counterexamples > 0 or res.undecided_volume > 0
     assert res.volume_certified > 0.5  # away from the slab the metric is the certified one
     for p in res.worst_counterexamples:  # every counterexample sits on the slab's edges
@@ -166,7 +166,8 @@ def test_coordinates_no_block_reads_are_reported_and_not_split(tmp_path):
     narrow_lo, narrow_hi = lo.clone(), hi.clone()
     narrow_lo[0, 0], narrow_hi[0, 0] = 0.3, 0.31
     # the bound over the whole x_star[0] range is the bound over any slice of it
-    assert torch.equal(cell_bounds(model, lo, hi, gain), cell_bounds(model, narrow_lo, narrow_hi, gain))
+    whole = cell_bounds(model, lo, hi, gain)
+    assert torch.equal(whole, cell_bounds(model, narrow_lo, narrow_hi, gain))
     plant = make_system("linear", {**EXAMPLES["linear"].params, "A": [[0.0, 1.0], [1.0, 0.0]]})
     other = LinearModel.from_checkpoint(_with_system(ckpt, plant), ckpt.domain)
     assert other.read() == (True, True, True, True)  # now x_1' = x_0 + u: Wdot reads x_0

@@ -17,27 +17,6 @@ __all__ = ["ConditionVolume", "CounterexamplePoint", "WorstCaseResult"]
 
 
 @dataclass(frozen=True)
-class ConditionVolume:
-    """One condition's share of the box: certified, counterexample and undecided volume
-    fractions, the number of counterexample points found, and the largest bound left on an
-    undecided cell (None: no undecided cell, or not finite; the bound is of the balanced dual
-    block, `certify.worst_case.bounds`, so only its sign is the condition's)."""
-
-    name: str
-    certified: float
-    counterexample: float
-    undecided: float
-    counterexamples: int
-    worst_undecided_bound: float | None
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return {"certified": self.certified, "counterexample": self.counterexample,
-                "undecided": self.undecided, "counterexamples": self.counterexamples,
-                "worst_undecided_bound": self.worst_undecided_bound}
-
-
-@dataclass(frozen=True)
 class CounterexamplePoint:
     """A point where the plain evaluator finds `condition` violated: `value > tolerance`."""
 
@@ -54,6 +33,31 @@ class CounterexamplePoint:
         return {"condition": self.condition, "value": self.value, "tolerance": self.tolerance,
                 "x": list(self.x), "x_star": list(self.x_star), "u_star": list(self.u_star),
                 "w": list(self.w)}
+
+
+@dataclass(frozen=True)
+class ConditionVolume:
+    """One condition's share of the box: certified, counterexample and undecided volume
+    fractions, the number of counterexample points found, and the largest bound left on an
+    undecided cell (None: no undecided cell, or not finite; the bound is of the balanced dual
+    block, `certify.worst_case.bounds`, so only its sign is the condition's), and the point of
+    the largest violation found (None: none)."""
+
+    name: str
+    certified: float
+    counterexample: float
+    undecided: float
+    counterexamples: int
+    worst_undecided_bound: float | None
+    worst_counterexample: CounterexamplePoint | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        worst = self.worst_counterexample
+        return {"certified": self.certified, "counterexample": self.counterexample,
+                "undecided": self.undecided, "counterexamples": self.counterexamples,
+                "worst_undecided_bound": self.worst_undecided_bound,
+                "worst_counterexample": None if worst is None else worst.to_dict()}
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -54,47 +54,90 @@ def _probe_uniforms(seed: int, ids: Tensor, d: int) -> Tensor:
 
 
 @dataclass
-class _Found:
-    """Counterexample points found so far (creation order) and their count per condition."""
+class _Run:
+    """One search's fixed context and the counterexample points found (creation order)."""
 
-    points: list[tuple[int, CounterexamplePoint]]
-    counts: list[int]
+    ckpt: Any
+    domain: Any
+    model: LinearModel
+    gain: Gain
+    active: Tensor  # (3,) bool: the conditions judged (a plain CCM: Ccm alone)
+    seed: int
+    start: float
+    time_cap_s: float | None
+    points: list[tuple[int, CounterexamplePoint]] = field(default_factory=list)
+    counts: list[int] = field(default_factory=lambda: [0, 0, 0])
 
+    def out_of_time(self) -> bool:
+        """Whether the wall-time cap has passed."""
+        return self.time_cap_s is not None and time.monotonic() - self.start > self.time_cap_s
 
-def _evaluate(ckpt: Any, domain: Any, model: LinearModel, gain: Gain, active: Tensor,
-              lo: Tensor, hi: Tensor, inherited: Tensor, ids: Tensor, seed: int,
-              found: _Found) -> tuple[Tensor, Tensor]:
-    """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)` with ids."""
-    bound = cell_bounds(model, lo, hi, gain)
-    status = inherited.clone()
-    fresh = (inherited == UNDECIDED) & active
-    status[fresh & (bound < 0.0)] = CERTIFIED
-    status[:, ~active] = CERTIFIED  # conditions of no claim (a plain CCM's R1, R2)
-    open_rows = (status == UNDECIDED).any(dim=1).nonzero().flatten()
-    if open_rows.numel() == 0:
+    def evaluate(self, lo: Tensor, hi: Tensor, inherited: Tensor,
+                 ids: Tensor) -> tuple[Tensor, Tensor]:
+        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)`."""
+        bound = cell_bounds(self.model, lo, hi, self.gain)
+        status = inherited.clone()
+        fresh = (inherited == UNDECIDED) & self.active
+        status[fresh & (bound < 0.0)] = CERTIFIED
+        status[:, ~self.active] = CERTIFIED  # conditions of no claim (a plain CCM's R1, R2)
+        rows = (status == UNDECIDED).any(dim=1).nonzero().flatten()
+        if rows.numel() > 0:
+            self._probe(lo[rows], hi[rows], ids[rows], rows, status)
         return status, bound
-    l, h = lo[open_rows], hi[open_rows]
-    pts = torch.cat([0.5 * (l + h), l + (h - l) * _probe_uniforms(seed, ids[open_rows],
-                                                                   lo.shape[1])])
-    pv = plain_values(ckpt, domain, model, pts, gain)
-    k = open_rows.numel()
-    bad = (pv.value > pv.tol) & pv.inside[..., None]  # (2k, V, 3)
-    score = torch.where(bad, pv.value, torch.full_like(pv.value, -math.inf))
-    score = torch.cat([score[:k], score[k:]], dim=1)  # (k, 2V, 3): centre then probe
-    flat = lambda t: torch.cat([t[:k], t[k:]], dim=1)  # noqa: E731
-    best = score.argmax(dim=1)  # (k, 3)
-    for j in range(3):
-        rows = (torch.isfinite(score[:, :, j]).any(dim=1)
-                & (status[open_rows, j] == UNDECIDED)).nonzero().flatten()
-        for r in rows.tolist():
-            v = int(best[r, j])
-            status[open_rows[r], j] = COUNTEREXAMPLE
-            found.counts[j] += 1
-            pick = lambda t: tuple(flat(t)[r, v].tolist())  # noqa: E731
-            found.points.append((len(found.points), CounterexamplePoint(
-                CONDITIONS[j], float(flat(pv.value)[r, v, j]), float(flat(pv.tol)[r, v, j]),
-                pick(pv.x), pick(pv.x_star), pick(pv.u_star), pick(pv.w))))
-    return status, bound
+
+    def _probe(self, lo: Tensor, hi: Tensor, ids: Tensor, rows: Tensor, status: Tensor) -> None:
+        """The plain evaluator at the centres and seeded probes of cells `rows` of `status`:
+        a violation in the domain makes the condition a counterexample there (in place)."""
+        k = rows.numel()
+        pts = torch.cat([0.5 * (lo + hi), lo + (hi - lo) * _probe_uniforms(self.seed, ids,
+                                                                            lo.shape[1])])
+        pv = plain_values(self.ckpt, self.domain, self.model, pts, self.gain)
+        both = lambda t: torch.cat([t[:k], t[k:]], dim=1)  # noqa: E731  (k, 2V, ...)
+        value, tol, inside = both(pv.value), both(pv.tol), both(pv.inside)
+        score = torch.where((value > tol) & inside[..., None], value,
+                            torch.full_like(value, -math.inf))
+        best = score.argmax(dim=1)  # (k, 3)
+        for j in range(3):
+            hit = torch.isfinite(score[:, :, j]).any(dim=1) & (status[rows, j] == UNDECIDED)
+            for r in hit.nonzero().flatten().tolist():
+                v = int(best[r, j])
+                status[rows[r], j] = COUNTEREXAMPLE
+                self.counts[j] += 1
+                pick = lambda t: tuple(both(t)[r, v].tolist())  # noqa: E731
+                self.points.append((len(self.points), CounterexamplePoint(
+                    CONDITIONS[j], float(value[r, v, j]), float(tol[r, v, j]), pick(pv.x),
+                    pick(pv.x_star), pick(pv.u_star), pick(pv.w))))
+
+
+@dataclass
+class _Tree:
+    """Every cell evaluated so far (creation order): `lo, hi (N, 2 n)`, `status (N, 3) int8`,
+    `bound (N, 3)`, `leaf (N,) bool`."""
+
+    lo: Tensor
+    hi: Tensor
+    status: Tensor
+    bound: Tensor
+    leaf: Tensor
+
+    def pending(self) -> Tensor:
+        """Indices of the leaves with an undecided condition."""
+        return (self.leaf & (self.status == UNDECIDED).any(dim=1)).nonzero().flatten()
+
+    def worst_first(self, pending: Tensor) -> Tensor:
+        """`pending` ordered by their largest undecided bound (NaN first), then creation."""
+        b = self.bound[pending]
+        prio = torch.where(self.status[pending] == UNDECIDED, b, torch.full_like(b, -math.inf))
+        prio = torch.nan_to_num(prio.amax(dim=1), nan=math.inf)
+        return pending[torch.sort(-prio, stable=True).indices]
+
+    def grow(self, parents: Tensor, lo: Tensor, hi: Tensor, status: Tensor,
+             bound: Tensor) -> None:
+        """Add the evaluated children `(2 k, .)` of the first `k` of `parents`."""
+        self.leaf[parents[: lo.shape[0] // 2]] = False
+        self.lo, self.hi = torch.cat([self.lo, lo]), torch.cat([self.hi, hi])
+        self.status, self.bound = torch.cat([self.status, status]), torch.cat([self.bound, bound])
+        self.leaf = torch.cat([self.leaf, torch.ones(lo.shape[0], dtype=torch.bool)])
 
 
 def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Tensor, Tensor]:
@@ -133,63 +176,50 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     start = time.monotonic()
     gain = Gain(lam, c, mu, alpha)
     model = LinearModel.from_checkpoint(ckpt, domain)
-    active = torch.tensor([True, model.robust, model.robust])
-    width = model.upper - model.lower
-    read = torch.tensor(model.read())
-    splittable = read & (width > 0)
-    rel = torch.where(width > 0, 1.0 / width.clamp_min(1e-300), torch.zeros_like(width))
-    found = _Found([], [0, 0, 0])
-    chunk = batch + batch % 2  # whole pairs of children per batch
+    run = _Run(ckpt, domain, model, gain, torch.tensor([True, model.robust, model.robust]),
+               seed, start, time_cap_s)
     with torch.no_grad():
         lo, hi = model.lower[None].clone(), model.upper[None].clone()
-        ids = torch.zeros(1, dtype=torch.int64)
-        status, bound = _evaluate(ckpt, domain, model, gain, active, lo, hi,
-                                  torch.zeros(1, 3, dtype=torch.int8), ids, seed, found)
-        leaf = torch.ones(1, dtype=torch.bool)
-        evaluated, rounds, stopped = 1, 0, "complete"
-        while True:
-            pending = (leaf & (status == UNDECIDED).any(dim=1)).nonzero().flatten()
-            if pending.numel() == 0:
+        status, bound = run.evaluate(lo, hi, torch.zeros(1, 3, dtype=torch.int8),
+                                     torch.zeros(1, dtype=torch.int64))
+        tree = _Tree(lo, hi, status, bound, torch.ones(1, dtype=torch.bool))
+        evaluated, rounds, stopped = _refine(run, tree, max_cells, batch + batch % 2)
+    return _result(run, tree, stopped, evaluated, rounds, max_cells, time.monotonic() - start)
+
+
+def _refine(run: _Run, tree: _Tree, max_cells: int, chunk: int) -> tuple[int, int, str]:
+    """Rounds of halving (module docstring) until done; `(evaluated, rounds, stopped_by)`.
+    `chunk` (even) children are evaluated per batch, so a time stop keeps whole pairs."""
+    width = run.model.upper - run.model.lower
+    splittable = torch.tensor(run.model.read()) & (width > 0)
+    rel = torch.where(width > 0, 1.0 / width.clamp_min(1e-300), torch.zeros_like(width))
+    evaluated, rounds = 1, 0
+    while True:
+        pending = tree.pending()
+        if pending.numel() == 0:
+            return evaluated, rounds, "complete"
+        if run.out_of_time():
+            return evaluated, rounds, "time"
+        room = min(ROUND_PARENTS, (max_cells - evaluated) // 2)
+        if room < 1 or not bool(splittable.any()):
+            return evaluated, rounds, "cells"
+        parents = tree.worst_first(pending)[:room]
+        c_lo, c_hi = _split(tree.lo[parents], tree.hi[parents], rel, splittable)
+        c_inh = tree.status[parents].repeat_interleave(2, dim=0)  # decided statuses carry over
+        c_ids = torch.arange(tree.lo.shape[0], tree.lo.shape[0] + c_lo.shape[0])
+        parts, done, timed_out = [], 0, False
+        for s in range(0, c_lo.shape[0], chunk):
+            sl = slice(s, s + chunk)
+            parts.append(run.evaluate(c_lo[sl], c_hi[sl], c_inh[sl], c_ids[sl]))
+            done = min(s + chunk, c_lo.shape[0])
+            if run.out_of_time():
+                timed_out = True
                 break
-            if time_cap_s is not None and time.monotonic() - start > time_cap_s:
-                stopped = "time"
-                break
-            room = min(ROUND_PARENTS, (max_cells - evaluated) // 2)
-            if room < 1 or not bool(splittable.any()):
-                stopped = "cells"
-                break
-            prio = torch.where(status[pending] == UNDECIDED, bound[pending],
-                               torch.full_like(bound[pending], -math.inf)).amax(dim=1)
-            prio = torch.nan_to_num(prio, nan=math.inf)
-            order = torch.sort(-prio, stable=True).indices  # worst first, then creation order
-            parents = pending[order[:room]]
-            c_lo, c_hi = _split(lo[parents], hi[parents], rel, splittable)
-            c_inh = status[parents].repeat_interleave(2, dim=0)  # decided statuses carry over
-            c_ids = torch.arange(lo.shape[0], lo.shape[0] + c_lo.shape[0])
-            new_status, new_bound, done = [], [], 0
-            for s in range(0, c_lo.shape[0], chunk):
-                sl = slice(s, s + chunk)
-                st, bd = _evaluate(ckpt, domain, model, gain, active, c_lo[sl], c_hi[sl],
-                                   c_inh[sl], c_ids[sl], seed, found)
-                new_status.append(st)
-                new_bound.append(bd)
-                done = s + st.shape[0]
-                if time_cap_s is not None and time.monotonic() - start > time_cap_s:
-                    stopped = "time"
-                    break
-            evaluated += done
-            rounds += 1
-            leaf[parents[: done // 2]] = False
-            lo, hi = torch.cat([lo, c_lo[:done]]), torch.cat([hi, c_hi[:done]])
-            status = torch.cat([status, *new_status])
-            bound = torch.cat([bound, *new_bound])
-            leaf = torch.cat([leaf, torch.ones(done, dtype=torch.bool)])
-            if stopped == "time":
-                if not bool((leaf & (status == UNDECIDED).any(dim=1)).any()):
-                    stopped = "complete"
-                break
-    return _result(model, gain, active, lo, hi, status, bound, leaf, found, stopped,
-                   evaluated, rounds, max_cells, seed, time.monotonic() - start)
+        tree.grow(parents, c_lo[:done], c_hi[:done], torch.cat([p[0] for p in parts]),
+                  torch.cat([p[1] for p in parts]))
+        evaluated, rounds = evaluated + done, rounds + 1
+        if timed_out:
+            return evaluated, rounds, "time" if tree.pending().numel() else "complete"
 
 
 def _finite_or_none(value: Tensor) -> float | None:
@@ -197,36 +227,37 @@ def _finite_or_none(value: Tensor) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _result(model: LinearModel, gain: Gain, active: Tensor, lo: Tensor, hi: Tensor,
-            status: Tensor, bound: Tensor, leaf: Tensor, found: _Found, stopped: str,
-            evaluated: int, rounds: int, max_cells: int, seed: int,
-            seconds: float) -> WorstCaseResult:
+def _result(run: _Run, tree: _Tree, stopped: str, evaluated: int, rounds: int,
+            max_cells: int, seconds: float) -> WorstCaseResult:
+    model = run.model
     width = model.upper - model.lower
-    frac = torch.where(width > 0, (hi - lo) / width.clamp_min(1e-300), torch.ones_like(lo))
-    vol = frac[leaf].prod(dim=1)
-    st, bd = status[leaf], bound[leaf]
+    frac = torch.where(width > 0, (tree.hi - tree.lo) / width.clamp_min(1e-300),
+                       torch.ones_like(tree.lo))
+    vol = frac[tree.leaf].prod(dim=1)
+    st, bd = tree.status[tree.leaf], tree.bound[tree.leaf]
+    ranked = [p for _, p in sorted(run.points, key=lambda t: (-t[1].value, t[0]))]
     conds = []
     for j, name in enumerate(CONDITIONS):
-        if not bool(active[j]):
+        if not bool(run.active[j]):
             continue
         und = st[:, j] == UNDECIDED
         conds.append(ConditionVolume(
             name, float(vol[st[:, j] == CERTIFIED].sum()),
             float(vol[st[:, j] == COUNTEREXAMPLE].sum()), float(vol[und].sum()),
-            found.counts[j], _finite_or_none(bd[und, j].max()) if bool(und.any()) else None))
-    on = st[:, active]
-    cert = (on == CERTIFIED).all(dim=1)
-    cex = (on == COUNTEREXAMPLE).any(dim=1)
+            run.counts[j], _finite_or_none(bd[und, j].max()) if bool(und.any()) else None,
+            next((p for p in ranked if p.condition == name), None)))
+    on = st[:, run.active]
+    cert, cex = (on == CERTIFIED).all(dim=1), (on == COUNTEREXAMPLE).any(dim=1)
     und = ~cert & ~cex
-    worst = sorted(found.points, key=lambda t: (-t[1].value, t[0]))[:WORST_KEPT]
-    cells = {"evaluated": evaluated, "leaves": int(leaf.sum()), "certified": int(cert.sum()),
-             "counterexample": int(cex.sum()), "undecided": int(und.sum()),
-             "budget": max_cells, "rounds": rounds}
+    cells = {"evaluated": evaluated, "leaves": int(tree.leaf.sum()),
+             "certified": int(cert.sum()), "counterexample": int(cex.sum()),
+             "undecided": int(und.sum()), "budget": max_cells, "rounds": rounds}
     unread = tuple(nm for nm, r in zip(model.names, model.read()) if not r)
+    g = run.gain
     return WorstCaseResult(
-        lam=gain.lam, scale_c=gain.c, mu=gain.mu, alpha=gain.alpha,
+        lam=g.lam, scale_c=g.c, mu=g.mu, alpha=g.alpha,
         volume_certified=float(vol[cert].sum()), volume_counterexample=float(vol[cex].sum()),
         undecided_volume=float(vol[und].sum()), conditions=tuple(conds),
-        counterexamples=sum(found.counts), worst_counterexamples=tuple(p for _, p in worst),
-        stopped_by=stopped, cells=cells, unread=unread, names=model.names, seed=seed,
+        counterexamples=sum(run.counts), worst_counterexamples=tuple(ranked[:WORST_KEPT]),
+        stopped_by=stopped, cells=cells, unread=unread, names=model.names, seed=run.seed,
         certified_everywhere=bool(cert.all()), seconds=seconds)

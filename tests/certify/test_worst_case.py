@@ -37,6 +37,44 @@ def random_linear(tmp_path_factory: pytest.TempPathFactory):
     return ckpt, LinearModel.from_checkpoint(ckpt, ckpt.domain)
 
 
+@pytest.fixture(scope="module")
+def deep_linear(random_linear):
+    """The same plant and domain with two hidden layers in every net (widths 6, 5)."""
+    import dataclasses
+
+    from rccm_verify.networks import Controller, DualMetric, MLPSpec
+
+    ckpt, _ = random_linear
+    torch.manual_seed(3)
+    idx = (0, 1)
+    metric = DualMetric(MLPSpec(idx, (6, 5), 2, 2), q=2, m_up=10.0).double()
+    ctrl = Controller(MLPSpec(idx, (6, 5), 1, 4, paired=True),
+                      MLPSpec(idx, (6, 5), 4, 2, paired=True), ckpt.system).double()
+    with torch.no_grad():
+        for prm in list(metric.parameters()) + list(ctrl.parameters()):
+            prm.mul_(0.5)
+    deep = dataclasses.replace(ckpt, metric=metric, controller=ctrl)
+    return deep, LinearModel.from_checkpoint(deep, deep.domain)
+
+
+def test_deeper_networks_are_enclosed_too(deep_linear):
+    ckpt, model = deep_linear
+    gen = torch.Generator().manual_seed(11)
+    lo, hi = _cells(model, 5, 0.05, gen)
+    blk = enclose_cells(model, lo, hi, LAM, C, MU, ALPHA)
+    pts = _points(lo, hi, 30, gen)
+    P = pts.shape[1]
+    for v, vertex in enumerate(model.input_vertices()):
+        b = _assembled(ckpt, model, pts.reshape(-1, 4), vertex.expand(5 * P, -1))
+        for name, enc, value in (("W", blk.W, b.W), ("K", blk.K, b.K),
+                                 ("Wdot", blk.Wdot[v], b.Wdot),
+                                 ("dual_ccm", blk.dual_ccm[v], b.dual_ccm)):
+            assert bool(enc[:, None].contains(value.reshape(5, P, *value.shape[1:])).all()), name
+            spread = value.reshape(5, P, -1).amax(dim=1) - value.reshape(5, P, -1).amin(dim=1)
+            width = (enc.upper() - enc.lower()).reshape(5, -1)
+            assert bool((width <= 10 * spread + 1e-9).all()), name  # not trivially wide
+
+
 def _cells(model: LinearModel, n: int, rel: float, gen: torch.Generator):
     width = model.upper - model.lower
     half = 0.5 * rel * width * (0.5 + torch.rand(n, width.shape[0], generator=gen, dtype=DT))

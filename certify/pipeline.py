@@ -189,6 +189,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         t0 = time.perf_counter()
         lam, search, rate_refinement = _design_lambda(ckpt, config, domain, executor)
         timings["lambda_search"] = time.perf_counter() - t0
+    sample_pass = None
+
     def gain_stage(search_states: Any = None, full: bool = True) -> GainStageResult:
         return run_gain_stage(pd, vd, lam=lam, alpha_trained=ckpt.alpha, mu_trained=ckpt.mu,
                               lam_trained=ckpt.lam, lambda_mode=config.lambda_mode,
@@ -197,9 +199,12 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                               sdp_max_active=config.sdp_max_active, robust=ckpt.robust,
                               progress=config.progress and full,
                               desc="[3/5] gain: vertex eigenvalues",
-                              search_states=search_states)
+                              search_states=search_states, sample_pass=sample_pass)
 
-    gain = gain_stage()
+    # With the search on, the SDP and the corrected metric run once, on the final pool
+    searching = config.falsify and callable(getattr(domain, "chart", None))
+    gain = gain_stage(full=not searching)
+    sample_pass = gain.sample_pass
     timings.update({f"gain_{k}": v for k, v in gain.timings.items()})
     checks = _point_checks(pd, gain.lam, ckpt.m_low, ckpt.m_up,
                            gain.closed.ccm_max_eig[: pd.n])
@@ -220,10 +225,9 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         if reason is not None:
             not_applicable["falsification"] = reason
         timings["falsification"] = time.perf_counter() - t0
-        if refinement.n_states:  # the full stage (SDP, corrected metric) on the final pool
-            t0 = time.perf_counter()
-            gain = gain_stage(gain.search_states)
-            timings["gain_refined"] = time.perf_counter() - t0
+        t0 = time.perf_counter()  # the full stage (SDP, corrected metric) on the final pool
+        gain = gain_stage(gain.search_states)
+        timings["gain_final"] = time.perf_counter() - t0
     floor = None
     if ckpt.robust:
         t0 = time.perf_counter()

@@ -32,35 +32,65 @@ from certify.gain.problem import GainProblem
 from certify.gain.lambda_search import LambdaSearchResult, lambda_search, max_feasible_lambda
 from certify.gain.sdp import SdpResult, scaling_sdp
 
-__all__ = ["Pool", "GainStageResult", "build_pool", "choose_lambda",
+__all__ = ["Pool", "GainStageResult", "VertexPass", "build_pool", "vertex_pass", "choose_lambda",
            "run_gain_stage", "quantiles", "METHODS_RTOL"]
 
 METHODS_RTOL = 1e-6  # closed form and SDP must agree to this relative difference
 
 
-def _vertex_points(vd: VertexData, lam: float, progress: bool,
-                   desc: str) -> tuple[VertexWorst, Tensor, Tensor]:
-    """Worst vertex per state at `lam`: `(worst, Ccm_worst (V,q,q), Acal_worst (V,q,q))`."""
+@dataclass(frozen=True)
+class VertexPass:
+    """The worst vertex per state at rate `lam`: `worst`, and the blocks there,
+    `Ccm (V,q,q)`, `Acal (V,q,q)` (what the pool takes from a set of vertex states)."""
+
+    lam: float
+    worst: VertexWorst
+    Ccm: Tensor
+    Acal: Tensor
+
+
+def vertex_pass(vd: VertexData, lam: float, progress: bool = False,
+                desc: str = "gain: vertex eigenvalues") -> VertexPass:
+    """Worst vertex per state of `vd` at `lam` (`desc` labels the progress bar)."""
     Ccm0 = ccm_at_lambda(vd.Ccm0, vd.M, vd.lam, lam)
     vw = vertex_worst(Ccm0, vd.dCcm, vd.M, vd.E_w, progress=progress, desc=desc)
-    return (vw, *blocks_at_worst_vertex(vw, vd, Ccm0))
+    return VertexPass(float(lam), vw, *blocks_at_worst_vertex(vw, vd, Ccm0))
+
+
+def _joined(a: VertexPass | None, b: VertexPass | None) -> VertexPass | None:
+    if a is None or b is None:
+        return a if b is None else b
+    keys = ("max_eig", "argmax_eig", "mu0", "argmax_mu0")
+    worst = VertexWorst(signs=a.worst.signs, **{k: torch.cat([getattr(a.worst, k),
+                                                                getattr(b.worst, k)])
+                                                 for k in keys})
+    return VertexPass(a.lam, worst, torch.cat([a.Ccm, b.Ccm]), torch.cat([a.Acal, b.Acal]))
 
 
 def build_pool(pd: PointData, vd: VertexData | None, lam: float, *,
                search: VertexData | None = None, progress: bool = False,
-               desc: str = "gain: vertex eigenvalues") -> Pool:
+               desc: str = "gain: vertex eigenvalues",
+               sample_pass: VertexPass | None = None) -> Pool:
     """The pool at rate `lam` (random points shifted exactly; vertex maxima recomputed; `desc`
     labels the progress bar of the vertex pass). `search`: states found by the search for
     counterexamples, taken as further vertex states after the sampled ones (their worst vertex
-    of the `(u*, w)` box joins the pool); the vertex data must share `vd`'s rate."""
+    of the `(u*, w)` box joins the pool); the vertex data must share `vd`'s rate.
+    `sample_pass`: `vertex_pass(vd, lam)` computed before (it depends on neither the search
+    nor the gain), so that only the search's states are passed again."""
     n_search = 0 if search is None else search.n_states
+    if sample_pass is not None and sample_pass.lam != lam:
+        raise ValueError(f"the vertex pass is at rate {sample_pass.lam}, not {lam}")
+    if vd is not None and vd.n_states > 0 and sample_pass is None:
+        sample_pass = vertex_pass(vd, lam, progress, desc)
+    found = None if search is None or n_search == 0 else vertex_pass(search, lam)
+    both = _joined(sample_pass if vd is not None and vd.n_states > 0 else None, found)
     vd = concat_vertex_data(vd, search)
     Ccm = ccm_at_lambda(pd.Ccm, pd.M, pd.lam, lam)
     parts = [Ccm, pd.M, pd.E_w, pd.Ccal, pd.Acal]
     vw = None
-    if vd is not None and vd.n_states > 0:
-        vw, Cv, Av = _vertex_points(vd, lam, progress, desc)
-        extra = [Cv, vd.M, vd.E_w, vd.Ccal, Av]
+    if both is not None:
+        vw = both.worst
+        extra = [both.Ccm, vd.M, vd.E_w, vd.Ccal, both.Acal]
         parts = [torch.cat([a, b]) for a, b in zip(parts, extra)]
     Ccm, M, E_w, Ccal, Acal = parts
     return Pool(GainProblem(Ccm, M, E_w, Ccal, lam, Acal), pd.n, vertex=vw, n_search=n_search)
@@ -83,6 +113,7 @@ class GainStageResult:
     timings: dict[str, float] = field(default_factory=dict)
     # vertex data of the states the search added to the pool (None: the samples alone)
     search_states: VertexData | None = None
+    sample_pass: VertexPass | None = None  # the sampled vertex states' pass at `lam`
 
     @property
     def rel_diff(self) -> float | None:
@@ -148,18 +179,23 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                    metric_correction: bool = True, sdp_max_active: int = 300,
                    robust: bool = True, progress: bool = True,
                    desc: str = "gain: vertex eigenvalues",
-                   search_states: VertexData | None = None) -> GainStageResult:
+                   search_states: VertexData | None = None,
+                   sample_pass: VertexPass | None = None) -> GainStageResult:
     """Closed-form gain at rate `lam`, cross-checked by SDP, and the corrected family.
 
     `lambda_mode`/`search` only record how `lam` was chosen (see `choose_lambda`). With
     `robust=False` (plain CCM) the trained (alpha, mu) mean nothing and are not checked.
     `desc` labels the progress bars (the trained rate's vertex pass adds "(trained rate)").
     `search_states`: vertex data (at `vd`'s rate) of states the search for counterexamples
-    found; the gain then holds at their worst vertices too (`build_pool`).
+    found; the gain then holds at their worst vertices too (`build_pool`). `sample_pass`: the
+    vertex pass of `vd` at `lam` from an earlier call (recomputed when None).
     """
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    pool = build_pool(pd, vd, lam, search=search_states, progress=progress, desc=desc)
+    if vd is not None and vd.n_states > 0 and sample_pass is None:
+        sample_pass = vertex_pass(vd, lam, progress, desc)
+    pool = build_pool(pd, vd, lam, search=search_states, progress=progress, desc=desc,
+                      sample_pass=sample_pass)
     vd = concat_vertex_data(vd, search_states)
     closed = closed_form_gain(pool.problem)
     check = None
@@ -182,7 +218,7 @@ def run_gain_stage(pd: PointData, vd: VertexData | None, *, lam: float, alpha_tr
                                                  lam_trained, progress, f"{desc} (trained rate)")
         timings["trained_check"] = time.perf_counter() - t0
     return GainStageResult(lam, lambda_mode, search, pool, closed, check, sdp_res, corrected,
-                           trained, trained_vertex, timings, search_states)
+                           trained, trained_vertex, timings, search_states, sample_pass)
 
 
 def quantiles(values: Tensor) -> dict[str, float | None]:

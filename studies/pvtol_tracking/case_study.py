@@ -1,6 +1,6 @@
 """The planar quadrotor's tracking study: closed-loop runs against the certified tube.
 
-Cases (the names in `summary.json` and the certificate's `sim_<case>_*` arrays): `rccm` (the
+Cases (the names in the certificate's `simulation.cases` and `sim_<case>_*` arrays): `rccm` (the
 neural RCCM's controller) and, when a CCM checkpoint is given, `ccm`. Both start from the plant's
 benchmark start in the domain (`PVTOL.benchmark`: the hover at the centre of the reference box,
 the error at the upper corner of the error box), track the `Manoeuvre` from that hover
@@ -36,10 +36,9 @@ from studies.pvtol_tracking.reference import Manoeuvre, ReferenceSamples
 from studies.pvtol_tracking.simulation import (PlanarField, PlanarRun, SinusoidalDisturbance,
                                                simulate)
 
-__all__ = ["CASES", "CaseSummary", "TrackingStudy", "tube_curve", "deviations", "summarize",
+__all__ = ["CaseSummary", "TrackingStudy", "tube_curve", "deviations", "summarize",
            "run_tracking_study"]
 
-CASES = ("rccm", "ccm")
 _START_TOL = 1e-12  # the manoeuvre's x*(0) is the benchmark's x0* to rounding (closed form)
 
 
@@ -58,7 +57,7 @@ class CaseSummary:
     max_dev_minus_bound: float | None
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields by name, as in `summary.json`."""
+        """The fields by name, as in the certificate's `simulation.cases`."""
         return asdict(self)
 
 

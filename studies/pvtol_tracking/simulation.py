@@ -153,8 +153,9 @@ def simulate(field: PlanarField, controller: Controller, x_star: Tensor, u_star:
              x0: Any, dt: float, disturbance: Callable[[float], Any]) -> PlanarRun:
     """`T = len(x_star)` control steps of `dt` from `x0 (B, 9)` (or `(9,)`) tracking the
     reference sampled at `t_k = k dt` (`x_star (T, 9)`, `u_star (T, 2)`), with
-    `u_k = controller(x_k, x*_k, u*_k)` held over each step and `w = disturbance(t)` (a number
-    for all rows). Bad input raises `InputError`."""
+    `u_k = controller(x_k, x*_k, u*_k)` held over each step and `w = disturbance(t)`, one
+    value for all rows (`disturbance` takes a time or an array of times, as
+    `SinusoidalDisturbance`). Bad input raises `InputError`."""
     xs_np = x_star.detach().cpu().double().numpy()
     us_np = u_star.detach().cpu().double().numpy()
     x0 = _check(x0, xs_np, us_np, dt)

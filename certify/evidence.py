@@ -74,7 +74,7 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
                    metric_grid: Any = None, metric_grid_needed: bool = False,
                    domain: Any = None, scenario_eps: float = 0.0,
                    metric_grid_applicable: bool = True, falsification: Any = None,
-                   falsifier_applicable: bool = True) -> VerdictReport:
+                   falsifier_applicable: bool = True, worst_case: Any = None) -> VerdictReport:
     """The verdict ladder (`certify.verdict.decide`) over one run's stage results.
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
@@ -85,12 +85,21 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
     None) decides which checks ran below the default strength. `metric_grid_applicable=False`:
     the plant has no gridding chart (not a skipped check; `certify.verdict.decide`).
     `falsification`: the falsifier's `FalsificationResult` (None: it did not run), whose
-    confirmed counterexamples refute Ccm, R1 or R2.
+    confirmed counterexamples refute Ccm, R1 or R2. `worst_case`: the branch and bound's
+    `certify.worst_case.WorstCaseResult` (None: it did not run): its counterexamples refute a
+    claim, and every cell certified lifts a clean run to CERTIFIED.
     """
     ev = stage_evidence(gain, checks, robust, floor, metric_grid)
     found = None if falsification is None else tuple(
         (r.condition, len(r.counterexamples), r.worst.value, where(r.worst))
         for r in falsification.conditions)
-    ev = dataclasses.replace(ev, falsifier=found, falsifier_applicable=falsifier_applicable)
+    bb = None
+    if worst_case is not None:
+        worst = worst_case.worst_counterexamples
+        bb = (bool(worst_case.certified_everywhere),
+              {c.name: int(c.counterexamples) for c in worst_case.conditions},
+              float(worst[0].value) if worst else None, worst_case.stopped_by)
+    ev = dataclasses.replace(ev, falsifier=found, falsifier_applicable=falsifier_applicable,
+                             worst_case=bb)
     return decide(ev, config if config is not None else CertifyConfig(), scenario_eps,
                   metric_grid_needed, domain, metric_grid_applicable=metric_grid_applicable)

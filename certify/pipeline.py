@@ -37,6 +37,8 @@ __all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "CertifyResult", "certify_checkpoi
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
 DESIGN_SEED_OFFSET = 2  # the lambda design sample uses the certification seed + 2
+WORST_CASE_SEED_OFFSET = 5  # the branch and bound's probes: seed + 5 modulo WORST_CASE_SEEDS
+WORST_CASE_SEEDS = 2**23  # the seeds `certify.worst_case` accepts
 # W >= I/m_up holds by construction; eigvalsh of a 9x9 symmetric matrix is accurate to about
 # 9 * 2.2e-16 * ||W||, so the bounds are checked with a relative slack of 1e-12 of the bound.
 METRIC_BOUND_RTOL = 1e-12
@@ -66,6 +68,8 @@ class CertifyResult:
     falsification: Any = None  # certify.falsification.FalsificationResult (None: not run)
     refinement: Any = None  # certify.falsification.refine.Refinement (None: no search ran)
     rate_refinement: Any = None  # certify.falsification.refine.RateRefinement (None: none ran)
+    worst_case: Any = None  # certify.worst_case.WorstCaseResult (None: it did not run)
+    worst_case_skipped: str | None = None  # why an applicable branch and bound did not run
     backend: str = "serial"  # the executor that evaluated the points (same result for any)
     # stage name ("c1_grid", "metric_grid", "tube", "simulation") -> why it does not apply to
     # this plant (`rccm_verify.systems.hooks`); such a stage is not applicable, not skipped
@@ -77,6 +81,16 @@ class CertifyResult:
     def verdict(self) -> Verdict:
         """The verdict of the ladder (`report.verdict`)."""
         return self.report.verdict
+
+    def certified_values(self) -> tuple[float, float, float, float]:
+        """`(alpha, mu, c, lam)` of the certified gain: the branch and bound's (the closed form
+        relaxed by the margin it proved) under CERTIFIED, else the closed form's."""
+        if self.verdict is Verdict.CERTIFIED and self.worst_case is not None:
+            w = self.worst_case
+            return float(w.alpha), float(w.mu), float(w.scale_c), float(w.lam)
+        closed = self.gain.closed
+        return (float(closed.alpha_star), float(closed.mu_star), float(closed.c_star),
+                float(self.gain.lam))
 
     @property
     def failures(self) -> list[str]:
@@ -237,20 +251,65 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         timings["gain_floor"] = time.perf_counter() - t0
     scenario = _scenario(config, gain)
     needed = not (global_bound is not None and global_bound <= 1.0 / ckpt.m_low)
-    report = decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
-                            metric_grid=metric_grid, metric_grid_needed=needed, domain=domain,
-                            scenario_eps=scenario["eps"], metric_grid_applicable=chart,
-                            falsification=falsification,
-                            falsifier_applicable=callable(getattr(domain, "chart", None)))
+    def verdict(worst: Any = None) -> VerdictReport:
+        return decide_verdict(gain, checks, robust=ckpt.robust, floor=floor, config=config,
+                              metric_grid=metric_grid, metric_grid_needed=needed,
+                              domain=domain, scenario_eps=scenario["eps"],
+                              metric_grid_applicable=chart, falsification=falsification,
+                              falsifier_applicable=callable(getattr(domain, "chart", None)),
+                              worst_case=worst)
+
+    report = verdict()
+    worst = skipped = None
+    if config.worst_case:
+        t0 = time.perf_counter()
+        worst, skipped, reason = _run_worst_case(ckpt, config, domain, gain, report)
+        if reason is not None:
+            not_applicable["worst_case"] = reason
+        if worst is not None:
+            report = verdict(worst)
+            timings["worst_case"] = time.perf_counter() - t0
     result = CertifyResult(config, ckpt, domain, samples, pd, vd, gain, checks, report,
                            scenario, c1_grid=c1_grid, metric_grid=metric_grid,
                            metric_global_bound=global_bound, timings=timings,
                            gain_floor=floor, git_commit=commit, not_applicable=not_applicable,
                            falsification=falsification, refinement=refinement,
-                           rate_refinement=rate_refinement,
+                           rate_refinement=rate_refinement, worst_case=worst,
+                           worst_case_skipped=skipped,
                            backend=getattr(executor, "name", "serial"))
     _run_tube_and_simulation(result, ccm_path)
     return result
+
+
+def _run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
+                    gain: GainStageResult, report: VerdictReport
+                    ) -> tuple[Any, str | None, str | None]:
+    """The branch and bound (`certify.worst_case`) at the rate and the closed-form gain with
+    mu and alpha raised by `config.worst_case_margin` (at the exact optimum R1 and R2 are tight
+    at the worst point, so no cell around it can be proved): `(result, skipped, not_applicable)`,
+    two of them None. It runs only where it can lift the verdict: on a run that is
+    CERTIFIED_ON_SAMPLES without it (not VIOLATED, not INCOMPLETE) with a finite gain."""
+    from certify.worst_case import not_applicable_reason, worst_case
+
+    reason = not_applicable_reason(ckpt, domain)
+    if reason is not None:
+        return None, None, reason
+    if report.verdict is not Verdict.CERTIFIED_ON_SAMPLES:  # CERTIFIED is out of reach
+        return None, f"the verdict is already {report.verdict.value}", None
+    closed = gain.closed
+    if ckpt.robust:
+        if not (closed.all_ccm_ok and np.isfinite(closed.alpha_star)
+                and np.isfinite(closed.c_star) and closed.c_star > 0):
+            return None, "no finite gain to prove", None
+        up = 1.0 + config.worst_case_margin
+        c, mu, alpha = float(closed.c_star), float(closed.mu_star) * up, \
+            float(closed.alpha_star) * up
+    else:
+        c = mu = alpha = 1.0  # a plain CCM: Ccm alone, which reads only the rate
+    res = worst_case(ckpt, domain, gain.lam, c, mu, alpha, max_cells=config.worst_case_cells,
+                     time_cap_s=config.worst_case_time_s,
+                     seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS)
+    return res, None, None
 
 
 def _run_simulation(result: CertifyResult, study: Any, ccm_path: str | None) -> None:

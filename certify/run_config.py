@@ -48,6 +48,10 @@ class CertifyConfig:
     falsify_worst: int = 10  # the worst sampled states (largest lambda_max(Ccm)) as starts
     falsify_steps: int = 30  # ascent steps per start (one step: every start, every vertex)
     falsify_rounds: int = 4  # re-searches after adding R1/R2 counterexamples to the gain's pool
+    worst_case: bool = True  # branch and bound over the domain (plants with cell enclosures)
+    worst_case_cells: int = 200_000  # its cell budget (units of work; ~35 s for the linear plant)
+    worst_case_margin: float = 0.01  # it proves (mu, alpha) x (1 + margin): tight ones never end
+    worst_case_time_s: float = 1800.0  # wall-time cap of the branch and bound (seconds)
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the case study registered for the plant (certify.plugins)
@@ -62,11 +66,12 @@ class CertifyConfig:
             raise ConfigError("lambda_design_points: lambda_mode = 'auto' needs at least 1")
 
 
-_POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells")
+_POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells",
+                 "worst_case_cells")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
                      "lambda_design_vertex_states", "falsify_random", "falsify_corners",
                      "falsify_worst", "falsify_steps", "falsify_rounds")
-_SECONDS = ("grid_time_s", "metric_grid_time_s")
+_SECONDS = ("grid_time_s", "metric_grid_time_s", "worst_case_time_s")
 _OPEN_UNIT = ("confidence", "max_scenario_eps")
 
 
@@ -103,6 +108,9 @@ def field_problem(name: str, value: Any) -> str | None:
     elif name == "lambda_value":
         if not (_is_number(value) and math.isfinite(value) and value >= 0):
             return f"expected a number >= 0, got {_shown(value)}"
+    elif name == "worst_case_margin":
+        if not (_is_number(value) and 0.0 <= value <= 1.0):
+            return f"expected a number in [0, 1], got {_shown(value)}"
     elif name == "lambda_design_margin":
         if not (_is_number(value) and 0.0 <= value < 1.0):
             return f"expected a number in [0, 1), got {_shown(value)}"

@@ -2,7 +2,8 @@
 
 Statuses are enums, never strings matched by substring. The verdict ladder (certify.verdict):
 `VIOLATED` when any stage found a counterexample to a claim, else `INCOMPLETE` when a check a
-claim rests on was skipped or ran below the default strength, else `CERTIFIED_ON_SAMPLES`.
+claim rests on was skipped or ran below the default strength, else `CERTIFIED` when the branch
+and bound proved Ccm, R1 and R2 on every cell of the domain, else `CERTIFIED_ON_SAMPLES`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ __all__ = ["Verdict", "CheckKind", "EXIT_CODES"]
 class Verdict(enum.Enum):
     """Overall verdict of `certify run`; the exit code follows it (see `EXIT_CODES`)."""
 
+    CERTIFIED = "CERTIFIED"
     CERTIFIED_ON_SAMPLES = "CERTIFIED_ON_SAMPLES"
     INCOMPLETE = "INCOMPLETE"
     VIOLATED = "VIOLATED"
@@ -26,12 +28,15 @@ class Verdict(enum.Enum):
 
     @property
     def exit_code(self) -> int:
-        """0 certified on samples, 1 violated, 3 incomplete (2 is bad input, 130 Ctrl-C)."""
-        return {Verdict.CERTIFIED_ON_SAMPLES: 0, Verdict.VIOLATED: 1, Verdict.INCOMPLETE: 3}[self]
+        """0 certified (worst case or on samples), 1 violated, 3 incomplete (2 is bad input, 4 an
+        internal error, 130 Ctrl-C)."""
+        return {Verdict.CERTIFIED: 0, Verdict.CERTIFIED_ON_SAMPLES: 0, Verdict.VIOLATED: 1,
+                Verdict.INCOMPLETE: 3}[self]
 
 
 EXIT_CODES = (
-    (0, "CERTIFIED_ON_SAMPLES: every claim held at every check, each at default strength"),
+    (0, "CERTIFIED (worst case over every cell of the domain) or CERTIFIED_ON_SAMPLES: every "
+        "claim held at every check, each at default strength"),
     (1, "VIOLATED: a counterexample to a claim was found (or a certificate failed verification)"),
     (2, "bad input: unreadable or corrupt file, wrong shapes, invalid flag"),
     (3, "INCOMPLETE: no counterexample, but a check was skipped or ran below default strength"),
@@ -41,6 +46,12 @@ EXIT_CODES = (
 
 
 _VERDICT_HINTS = {
+    Verdict.CERTIFIED: (
+        "worst case: the branch and bound proved Ccm < 0, R1 <= 0 and R2 >= 0 on every cell of "
+        "the domain at the certified gain, with every (u*, w) of their boxes, in rigorous "
+        "float64 interval arithmetic; every sampled and searched check held as well (the "
+        "metric bounds keep their own label: see that claim's checks)"
+    ),
     Verdict.CERTIFIED_ON_SAMPLES: (
         "every claim held at every check, each run at default strength or stronger: at every "
         "sampled point and input/disturbance vertex, with no counterexample from the metric "

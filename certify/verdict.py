@@ -3,7 +3,8 @@ which checks ran below the default strength, and the verdict ladder (docs/certif
 
 Ladder: `VIOLATED` (any stage found a counterexample to a claim) > `INCOMPLETE` (no
 counterexample, but a check a claim rests on was skipped or weaker than the default, or the
-scenario eps exceeds `max_scenario_eps`) > `CERTIFIED_ON_SAMPLES`. Pure functions of the
+scenario eps exceeds `max_scenario_eps`) > `CERTIFIED` (the branch and bound proved Ccm, R1
+and R2 on every cell) > `CERTIFIED_ON_SAMPLES`. Pure functions of the
 stage results; nothing here computes a block or writes a file.
 """
 
@@ -122,6 +123,9 @@ class StageEvidence:
     # fail Ccm < 0 at a vertex of the (u*, w) box (`certify.falsification.refine`)
     n_search_states: int = 0
     ccm_search_states: int = 0
+    # the branch and bound (`certify.worst_case`): None when it did not run; else
+    # (certified_everywhere, {condition: counterexamples}, worst value, stopped_by)
+    worst_case: tuple[bool, dict[str, int], float | None, str] | None = None
     # the falsifier per searched condition: (condition, counterexamples, worst value, where);
     # None when it did not run; `falsifier_applicable` False when the domain has no chart
     falsifier: tuple[tuple[str, int, float, str], ...] | None = None
@@ -175,6 +179,7 @@ def _violations(ev: StageEvidence) -> list[Violation]:
                              f"Ccm < 0 fails at a box vertex for {ev.ccm_search_states} of "
                              f"{ev.n_search_states} states found by the search"))
     out.extend(_falsifier_violations(ev))
+    out.extend(_worst_case_violations(ev))
     if ev.robust:
         out.extend(_gain_violations(ev))
     return out
@@ -193,6 +198,21 @@ def _falsifier_violations(ev: StageEvidence) -> list[Violation]:
             out.append(Violation(claim, "falsification",
                                  f"{statement} fails at {count} in-domain points found by "
                                  f"projected ascent: worst {quantity} = {worst:+.6g} ({where})"))
+    return out
+
+
+def _worst_case_violations(ev: StageEvidence) -> list[Violation]:
+    if ev.worst_case is None:
+        return []
+    _, found, worst, _ = ev.worst_case
+    out = []
+    for condition, count in found.items():
+        if count:
+            claim, quantity, statement = _FALSIFIED[condition]
+            value = "" if worst is None else f": worst value {worst:+.6g}"
+            out.append(Violation(claim, "worst_case",
+                                 f"{statement} fails at {count} in-domain points of cells of the "
+                                 f"branch and bound{value}"))
     return out
 
 
@@ -233,6 +253,8 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
         checks["Ccm"].append("vertices")
     if "ccm" in searched:
         checks["Ccm"].append("falsification")
+    if ev.worst_case is not None:
+        checks["Ccm"].append("worst_case")
     if ev.metric_grid_ran:
         checks["metric_bounds"].append("metric_grid")
     if ev.robust:
@@ -240,6 +262,9 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
         checks["R1"] = gain_checks + (["falsification"] if "r1" in searched else [])
         checks["R2"] = (gain_checks + (["sdp"] if ev.methods_agree is not None else [])
                         + (["falsification"] if "r2" in searched else []))
+        if ev.worst_case is not None:
+            checks["R1"].append("worst_case")
+            checks["R2"].append("worst_case")
         checks["gain_floor"] = ["floor"] if ev.floor_consistent is not None else []
     refuted = {v.claim for v in violations}
     no_gain = ev.robust and (ev.lambda_feasible is False or ev.ccm_points or ev.ccm_vertices
@@ -353,6 +378,8 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
         verdict = Verdict.VIOLATED
     elif incomplete:
         verdict = Verdict.INCOMPLETE
+    elif ev.worst_case is not None and ev.worst_case[0]:
+        verdict = Verdict.CERTIFIED
     else:
         verdict = Verdict.CERTIFIED_ON_SAMPLES
     return VerdictReport(verdict, SCOPE_GAIN if ev.robust else SCOPE_CCM,

@@ -49,7 +49,9 @@ _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-sta
           "grid": "--no-grid", "tube": "--no-tube", "progress": "--no-progress",
           "simulate": "--simulate", "falsify": "--no-falsify",
           "falsify_steps": "--falsify-steps", "falsify_random": "--falsify-starts",
-          "falsify_corners": "--falsify-corners", "falsify_rounds": "--falsify-rounds"}
+          "falsify_corners": "--falsify-corners", "falsify_rounds": "--falsify-rounds",
+          "worst_case": "--no-worst-case", "worst_case_cells": "--worst-case-cells",
+          "worst_case_margin": "--worst-case-margin", "worst_case_time_s": "--worst-case-time"}
 _D = CertifyConfig()
 
 
@@ -104,6 +106,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"times the gain is recomputed with the search's R1/R2 "
                         f"counterexamples added to its points and searched again (default "
                         f"{_D.falsify_rounds}; 0: the gain over the samples only)")
+    parser.add_argument("--no-worst-case", action="store_true",
+                        help="skip the branch and bound over the domain (the verdict then "
+                        "stops at CERTIFIED_ON_SAMPLES)")
+    parser.add_argument("--worst-case-cells", type=int, metavar="N",
+                        help=f"cell budget of the branch and bound (default "
+                        f"{_D.worst_case_cells})")
+    parser.add_argument("--worst-case-margin", type=float, metavar="F",
+                        help=f"the branch and bound proves (mu*, alpha*) x (1 + F) (default "
+                        f"{_D.worst_case_margin:g}; at F = 0 the tight optimum rarely "
+                        "completes)")
+    parser.add_argument("--worst-case-time", type=float, metavar="S",
+                        help=f"wall-time cap of the branch and bound, seconds (default "
+                        f"{_D.worst_case_time_s:g}; recorded as stopped by time)")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
@@ -132,7 +147,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                             "falsify_steps": args.falsify_steps,
                             "falsify_random": args.falsify_starts,
                             "falsify_corners": args.falsify_corners,
-                            "falsify_rounds": args.falsify_rounds}
+                            "falsify_rounds": args.falsify_rounds,
+                            "worst_case_cells": args.worst_case_cells,
+                            "worst_case_margin": args.worst_case_margin,
+                            "worst_case_time_s": args.worst_case_time}
     if args.lam is not None:
         if args.lam == "auto":
             over["lambda_mode"] = "auto"
@@ -146,7 +164,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                 raise ConfigError(f"--lambda: a fixed rate must be positive, got {args.lam}")
     for flag, key in (("no_vertices", "vertices"), ("no_sdp", "sdp"), ("no_grid", "grid"),
                       ("no_tube", "tube"), ("no_progress", "progress"),
-                      ("no_falsify", "falsify")):
+                      ("no_falsify", "falsify"), ("no_worst_case", "worst_case")):
         if getattr(args, flag):
             over[key] = False
     if args.simulate:

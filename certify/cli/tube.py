@@ -135,7 +135,7 @@ def main(args: argparse.Namespace) -> int:
     out = {
         **result.to_dict(), "beta": beta, "alpha": gain["alpha"], "lambda": gain["lambda"],
         "scale_c": gain["scale_c"], "metric": "c M",
-        "certified": gain["verdict"] == "CERTIFIED_ON_SAMPLES",
+        "certified": gain["verdict"] in ("CERTIFIED", "CERTIFIED_ON_SAMPLES"),
         "gain_source": (f"certificate ({gain['verdict']})" if from_cert else NOT_CERTIFIED),
         "wbar_source": ("--wbar" if args.wbar is not None else
                         "certified_gain.wbar" if from_cert else "the domain's w box"),

@@ -253,12 +253,32 @@ def certified_gain(res: CertifyResult) -> dict[str, Any] | None:
     g = res.gain
     if not res.report.gain_certified or (g.search is not None and not g.search.feasible):
         return None
-    alpha = float(g.closed.alpha_star)
+    values = getattr(res, "certified_values", None)
+    alpha, mu, c, lam = values() if callable(values) else (
+        float(g.closed.alpha_star), float(g.closed.mu_star), float(g.closed.c_star),
+        float(g.lam))
     if not math.isfinite(alpha):
         return None
     wbar = disturbance_bound(res.domain)
-    return {"alpha": alpha, "mu": float(g.closed.mu_star), "c": float(g.closed.c_star),
-            "lambda": float(g.lam), "metric": "c M", "wbar": wbar, "radius": alpha * wbar}
+    worst = res.report.verdict.value == "CERTIFIED"
+    return {"alpha": alpha, "mu": mu, "c": c, "lambda": lam, "metric": "c M", "wbar": wbar,
+            "radius": alpha * wbar,
+            "basis": "worst case over cells (branch and bound)" if worst else
+                     "samples, box vertices and the search for counterexamples"}
+
+
+def _worst_case(res: CertifyResult) -> dict[str, Any] | None:
+    """The `worst_case` block: the branch and bound's result with the margin it proved, or why
+    it did not run; None when it was switched off (`--no-worst-case`)."""
+    if not res.config.worst_case:
+        return None
+    skipped = getattr(res, "worst_case_skipped", None)
+    wc = getattr(res, "worst_case", None)
+    if wc is None:
+        return {"applicable": True, "ran": False,
+                "reason": skipped or "it did not run"}
+    return {"applicable": True, "ran": True, "margin": res.config.worst_case_margin,
+            "backend": "serial", **wc.to_dict()}
 
 
 def _falsifier(res: CertifyResult) -> dict[str, Any] | None:
@@ -309,6 +329,7 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "tube": _not_applicable(res, "tube") or res.tube,
         "simulation": _not_applicable(res, "simulation") or res.simulation,
         "falsifier": _not_applicable(res, "falsification") or _falsifier(res),
+        "worst_case": _not_applicable(res, "worst_case") or _worst_case(res),
         "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
         "domain_units": res.domain.units() if hasattr(res.domain, "units") else None,

@@ -57,8 +57,8 @@ def _record(res: Any, alpha: float, lam: float) -> dict[str, Any]:
 
 def run_tube_stage(result: Any) -> dict[str, Any]:
     """Tube data for the certificate (see docs/certificate.md, `tube`)."""
-    cfg, ckpt, gain = result.config, result.ckpt, result.gain
-    alpha, lam, c = gain.closed.alpha_star, gain.lam, gain.closed.c_star
+    cfg, ckpt = result.config, result.ckpt
+    alpha, _, c, lam = result.certified_values()
     wbar = disturbance_bound(result.domain)
     x0, x0s = benchmark_pair(ckpt.system, result.domain)
     default = geodesic_energy(ckpt, x0, x0s, scale_c=c,

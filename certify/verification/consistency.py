@@ -38,14 +38,18 @@ __all__ = ["EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
            "consistency_problems", "data_problems"]
 
 EPS_RTOL = 1e-9  # scenario eps: a bisection to 1e-14 relative, recomputed from (N, d, ...)
-_CORE = ("Ccm", "metric_bounds", "R1", "R2")  # claims that must hold for CERTIFIED_ON_SAMPLES
+_CORE = ("Ccm", "metric_bounds", "R1", "R2")  # claims that must hold for a certified verdict
+CERTIFIED_VERDICTS = ("CERTIFIED", "CERTIFIED_ON_SAMPLES")
 
 
 def verdict_problems(cert: dict[str, Any]) -> list[str]:
     """The ladder: VIOLATED iff violations, else INCOMPLETE iff shortfalls, else certified."""
     out = []
     viol, inc, verdict = cert["violations"], cert["incomplete"], cert["verdict"]
-    expected = "VIOLATED" if viol else "INCOMPLETE" if inc else "CERTIFIED_ON_SAMPLES"
+    wc = cert.get("worst_case")
+    proved = isinstance(wc, dict) and wc.get("ran") is True and wc.get("certified_everywhere")
+    expected = ("VIOLATED" if viol else "INCOMPLETE" if inc else
+                "CERTIFIED" if proved else "CERTIFIED_ON_SAMPLES")
     if verdict != expected:
         out.append(f"verdict {verdict} but {len(viol)} violations and {len(inc)} incomplete "
                    f"checks are recorded: the ladder gives {expected}")
@@ -78,9 +82,9 @@ def claim_problems(cert: dict[str, Any]) -> list[str]:
         if (c["status"] == "violated") != (c["name"] in refuted):
             out.append(f"claim {c['name']} has status {c['status']} but "
                        f"{'a' if c['name'] in refuted else 'no'} violation names it")
-        if cert["verdict"] == "CERTIFIED_ON_SAMPLES" and c["name"] in _CORE \
+        if cert["verdict"] in CERTIFIED_VERDICTS and c["name"] in _CORE \
                 and c["status"] != "held":
-            out.append(f"claim {c['name']} is {c['status']} in a CERTIFIED_ON_SAMPLES "
+            out.append(f"claim {c['name']} is {c['status']} in a {cert['verdict']} "
                        "certificate")
     return out
 
@@ -173,7 +177,7 @@ def scenario_problems(cert: dict[str, Any]) -> list[str]:
 def strength_problems(cert: dict[str, Any]) -> list[str]:
     """A CERTIFIED_ON_SAMPLES certificate must have run every check at default strength: its
     recorded settings are judged by the verdict's own rule (`certify.verdict.strength_shortfalls`)."""
-    if cert["verdict"] != "CERTIFIED_ON_SAMPLES":
+    if cert["verdict"] not in CERTIFIED_VERDICTS:
         return []
     try:
         config = CertifyConfig(**cert["settings"])
@@ -199,12 +203,44 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
                                if isinstance(mg, dict) else None,
                                falsifier_applicable=not (isinstance(fz, dict)
                                                          and fz.get("applicable") is False))
-    return out + [f"CERTIFIED_ON_SAMPLES with settings below default strength: {w}" for w in weak]
+    return out + [f"{cert['verdict']} with settings below default strength: {w}" for w in weak]
+
+
+def worst_case_problems(cert: dict[str, Any]) -> list[str]:
+    """The `worst_case` block against the verdict, the violations and the certified gain: a
+    CERTIFIED verdict needs a complete run with every cell certified and no counterexample,
+    and its certified gain is the block's (the closed form raised by the recorded margin)."""
+    wc = cert.get("worst_case")
+    if not isinstance(wc, dict) or wc.get("applicable") is False or not wc.get("ran"):
+        return (["verdict CERTIFIED without a branch and bound that ran"]
+                if cert["verdict"] == "CERTIFIED" else [])
+    out = []
+    found = wc.get("counterexamples")
+    recorded = any(v.get("stage") == "worst_case" for v in cert["violations"])
+    if (found not in (0, None)) != recorded:
+        out.append(f"worst_case.counterexamples = {found!r} but the violations "
+                   f"{'lack' if found else 'hold'} one from stage worst_case")
+    if wc.get("certified_everywhere") and (wc.get("stopped_by") != "complete" or found):
+        out.append("worst_case.certified_everywhere with a run that did not complete or found "
+                   "counterexamples")
+    g, cg = cert["gain"], cert.get("certified_gain")
+    margin = wc.get("margin")
+    if cert["checkpoint"]["robust"] and finite_number(g.get("alpha_star")) \
+            and finite_number(margin) and finite_number(wc.get("alpha")):
+        want = g["alpha_star"] * (1 + margin)
+        if not math.isclose(wc["alpha"], want, rel_tol=REL_TOL):
+            out.append(f"worst_case.alpha = {wc['alpha']!r} is not alpha* (1 + margin) = "
+                       f"{want!r}")
+    if cert["verdict"] == "CERTIFIED" and cg is not None and cert["checkpoint"]["robust"] \
+            and cg.get("alpha") != wc.get("alpha"):
+        out.append(f"certified_gain.alpha = {cg.get('alpha')!r} under CERTIFIED is not the "
+                   f"branch and bound's {wc.get('alpha')!r}")
+    return out
 
 
 _CHECKS: tuple[Callable[[dict[str, Any]], list[str]], ...] = (
     verdict_problems, claim_problems, gain_problems, fraction_problems, scenario_problems,
-    strength_problems, falsifier_problems, search_states_problems)
+    strength_problems, falsifier_problems, search_states_problems, worst_case_problems)
 
 
 def consistency_problems(cert: Any) -> list[str]:

@@ -86,10 +86,16 @@ def certified_gain_problems(cert: dict[str, Any], g: dict[str, Any]) -> list[str
     if cg is None:
         return []
     out = []
-    for key, src in (("alpha", "alpha_star"), ("mu", "mu_star"), ("c", "scale_c"),
+    wc = cert.get("worst_case")
+    source, name = g, "gain"
+    if cert["verdict"] == "CERTIFIED" and isinstance(wc, dict) and wc.get("ran"):
+        source, name = wc, "worst_case"  # the branch and bound's gain (closed form x margin)
+    for key, src in (("alpha", "alpha_star" if source is g else "alpha"),
+                     ("mu", "mu_star" if source is g else "mu"), ("c", "scale_c"),
                      ("lambda", "lambda")):
-        if cg[key] != g.get(src):
-            out.append(f"certified_gain.{key} = {cg[key]!r} is not gain.{src} = {g.get(src)!r}")
+        if cg[key] != source.get(src):
+            out.append(f"certified_gain.{key} = {cg[key]!r} is not {name}.{src} = "
+                       f"{source.get(src)!r}")
     if cg["metric"] != "c M":
         out.append(f"certified_gain.metric is {cg['metric']!r}, not 'c M'")
     wbar = disturbance_bound(certificate_domain(cert))

@@ -17,7 +17,7 @@ from rccm_verify.errors import UserError
 __all__ = ["SCHEMA_VERSION", "VERDICTS", "CLAIMS_GAIN", "CLAIMS_CCM", "schema_problems"]
 
 SCHEMA_VERSION = 2
-VERDICTS = ("CERTIFIED_ON_SAMPLES", "INCOMPLETE", "VIOLATED")
+VERDICTS = ("CERTIFIED", "CERTIFIED_ON_SAMPLES", "INCOMPLETE", "VIOLATED")
 SCOPES = ("contraction and L-infinity gain", "contraction only, no gain")
 CLAIMS_GAIN = ("Ccm", "metric_bounds", "R1", "R2", "gain_floor")
 CLAIMS_CCM = ("Ccm", "metric_bounds")

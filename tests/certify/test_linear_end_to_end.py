@@ -44,13 +44,15 @@ def certified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dic
     ckpt = root / "lin" / "lin.pt"
     out = root / "cert"
     code = certify_main(["run", str(ckpt), "--out", str(out), "--force", "--no-progress"])
-    assert code == 0
+    assert code == 0  # CERTIFIED
     return ckpt, out, json.loads((out / "certificate.json").read_text())
 
 
-def test_linear_system_is_certified_on_samples_with_the_search_on(certified) -> None:
+def test_linear_system_is_certified_in_the_worst_case(certified) -> None:
+    """Default settings: every check holds, the search finds nothing, and the branch and bound
+    proves Ccm, R1 and R2 on every cell at the closed form raised by the default margin."""
     _, _, cert = certified
-    assert cert["verdict"] == "CERTIFIED_ON_SAMPLES"
+    assert cert["verdict"] == "CERTIFIED"
     assert cert["incomplete"] == [] and cert["violations"] == []
     assert cert["checkpoint"]["system"] == "linear"
     assert {c["name"]: c["status"] for c in cert["claims"]} == {
@@ -63,8 +65,17 @@ def test_linear_system_is_certified_on_samples_with_the_search_on(certified) -> 
     assert cert["tube"]["wbar"] > 0  # R^2 and its benchmark start: the tube applies
     assert cert["gain"]["floor"]["applicable"] is True  # the origin is in the domain
     assert cert["gain"]["floor"]["consistent"] is True
-    assert cert["certified_gain"]["alpha"] == cert["gain"]["alpha_star"]
     assert cert["falsifier"]["counterexamples"] == 0
+    wc = cert["worst_case"]
+    assert wc["ran"] and wc["certified_everywhere"] and wc["stopped_by"] == "complete"
+    assert wc["counterexamples"] == 0 and wc["volume_certified"]["overall"] == 1.0
+    margin = CertifyConfig().worst_case_margin
+    assert cert["certified_gain"]["alpha"] == wc["alpha"] == pytest.approx(
+        cert["gain"]["alpha_star"] * (1 + margin), rel=1e-15)
+    assert cert["certified_gain"]["basis"].startswith("worst case")
+    for name in ("Ccm", "R1", "R2"):
+        claim = next(c for c in cert["claims"] if c["name"] == name)
+        assert "worst_case" in claim["checks"], claim
 
 
 def test_the_search_beats_the_sampled_gain_and_its_states_raise_it(certified) -> None:

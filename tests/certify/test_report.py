@@ -565,7 +565,7 @@ def test_cli_refuses_an_unsealed_or_edited_certificate(tmp_path: Path,
     (None, "not found"),
     ("{not json", "cannot read"),
     ('{"schema_version": 1, "verdict": "VIOLATED"}', "schema_version 1, expected 2"),
-    ('{"schema_version": 2, "verdict": "CERTIFIED"}', "unknown verdict 'CERTIFIED'"),
+    ('{"schema_version": 2, "verdict": "PROVED"}', "unknown verdict 'PROVED'"),
     ("[1, 2]", "expected a JSON object"),
 ])
 def test_cli_bad_input_is_a_one_line_input_error(tmp_path: Path, content: str | None,

@@ -122,7 +122,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
-                        "four-case spiral simulation)")
+                        "four-case spiral simulation; the planar quadrotor: its tracking manoeuvre)")
     parser.add_argument("--ccm", metavar="CKPT",
                         help="CCM checkpoint for the simulation's CCM case")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")

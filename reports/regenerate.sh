@@ -14,6 +14,11 @@ certify_run checkpoints/quadrotor_rccm.pt --out reports/quadrotor_rccm --simulat
 certify_run checkpoints/quadrotor_ccm.pt --out reports/quadrotor_ccm
 certify_run checkpoints/quadrotor_rccm_paper.pt --out reports/quadrotor_rccm_paper
 
+# Ours for the planar quadrotor (the peer's domain and output), with its tracking manoeuvre.
+certify_run checkpoints/pvtol_rccm.pt --out reports/pvtol_rccm --simulate \
+    --ccm checkpoints/pvtol_ccm.pt
+certify_run checkpoints/pvtol_ccm.pt --out reports/pvtol_ccm
+
 # The published reference model (needs ../shared/fixtures/reference_cdc2026).
 mkdir -p runs
 python -m certify import-reference ../shared/fixtures/reference_cdc2026/rccm_model_best.pth.tar \

@@ -21,6 +21,8 @@ REPORTS = REPO_ROOT / "reports"
 SHIPPED = {
     "quadrotor_rccm": "checkpoints/quadrotor_rccm.pt",
     "quadrotor_ccm": "checkpoints/quadrotor_ccm.pt",
+    "pvtol_rccm": "checkpoints/pvtol_rccm.pt",
+    "pvtol_ccm": "checkpoints/pvtol_ccm.pt",
 }
 
 
@@ -72,7 +74,8 @@ def _readme_shipped_table() -> dict[str, dict[str, str]]:
     return rows
 
 
-@pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_paper"])
+@pytest.mark.parametrize("name", ["quadrotor_rccm", "quadrotor_ccm", "quadrotor_rccm_paper",
+                                  "pvtol_rccm", "pvtol_ccm"])
 def test_shipped_reports_say_what_the_readme_says(name):
     """Each shipped report ran every check at default strength (never INCOMPLETE), its claims
     agree with its violations, and the README's table quotes its verdict, alpha* and lambda*."""
@@ -80,7 +83,7 @@ def test_shipped_reports_say_what_the_readme_says(name):
     assert cert["incomplete"] == [], cert["incomplete"]
     refuted = {v["claim"] for v in cert["violations"]}
     assert all((c["status"] == "violated") == (c["name"] in refuted) for c in cert["claims"])
-    if cert["verdict"] == "CERTIFIED_ON_SAMPLES":
+    if cert["verdict"] in ("CERTIFIED", "CERTIFIED_ON_SAMPLES"):
         assert all(c["status"] == "held" for c in cert["claims"])
     else:
         assert cert["verdict"] == "VIOLATED" and cert["certified_gain"] is None
@@ -170,6 +173,8 @@ def test_shipped_rccm_stays_in_its_domain_in_the_benchmark():
     ("quadrotor_rccm", "checkpoints/quadrotor_rccm.pt"),
     ("quadrotor_ccm", "checkpoints/quadrotor_ccm.pt"),
     ("quadrotor_rccm_paper", "checkpoints/quadrotor_rccm_paper.pt"),
+    ("pvtol_rccm", "checkpoints/pvtol_rccm.pt"),
+    ("pvtol_ccm", "checkpoints/pvtol_ccm.pt"),
 ])
 def test_shipped_certificates_verify_against_their_checkpoints(name, ckpt):
     """Digests, checkpoint hash, consistency, a recomputation of 500 re-drawn points (plus

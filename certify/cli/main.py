@@ -46,7 +46,7 @@ _DESCRIPTION = (
 # refuse (1) one that fails its checks or is VIOLATED.
 _JUDGING = ("run",)
 _VERDICT_EXITS = """exit codes:
-  0    CERTIFIED_ON_SAMPLES
+  0    CERTIFIED (worst case over every cell) or CERTIFIED_ON_SAMPLES
   1    VIOLATED (a counterexample to a claim was found)
   2    bad input (unreadable or corrupt file, wrong shapes, bad flags)
   3    INCOMPLETE (no counterexample, but a check was skipped or ran below default strength)

@@ -103,9 +103,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"random box corners as falsifier starts (default "
                         f"{_D.falsify_corners})")
     parser.add_argument("--falsify-rounds", type=int, metavar="N",
-                        help=f"times the gain is recomputed with the search's R1/R2 "
-                        f"counterexamples added to its points and searched again (default "
-                        f"{_D.falsify_rounds}; 0: the gain over the samples only)")
+                        help=f"times the rate (on the design sample) and the gain are "
+                        f"chosen again with the search's counterexample states added to their "
+                        f"points and searched again (default {_D.falsify_rounds}; 0: the "
+                        f"samples alone)")
     parser.add_argument("--no-worst-case", action="store_true",
                         help="skip the branch and bound over the domain (the verdict then "
                         "stops at CERTIFIED_ON_SAMPLES)")

@@ -157,7 +157,8 @@ def test_run_help_shows_defaults_and_exit_codes(capsys):
     for default in (d.points, d.seed, d.vertex_states, f"{d.grid_time_s:g}",
                     f"{d.metric_grid_time_s:g}", f"{d.max_scenario_eps:g}"):
         assert f"(default {default})" in text
-    for code in ("0 CERTIFIED_ON_SAMPLES", "1 VIOLATED", "2 bad input", "3 INCOMPLETE",
+    for code in ("0 CERTIFIED (worst case over every cell) or CERTIFIED_ON_SAMPLES",
+                 "1 VIOLATED", "2 bad input", "3 INCOMPLETE", "4 internal error",
                  "130 interrupted"):
         assert code in text
     assert "python -m certify run CKPT" not in text  # the module's developer docstring

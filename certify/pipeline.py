@@ -18,12 +18,12 @@ import numpy as np
 import torch
 
 from certify.sampling.evaluate import PointData, VertexData, evaluate_points, evaluate_vertices
-from certify.gridding.metric_bound import metric_saturation_bound
 from certify.evidence import PointChecks, decide_verdict
 from certify.falsification.refine import refine_gain, refine_rate
 from certify.gain.floor import floor_summary
 from certify.gain.stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
+from certify.stages import run_gridding, run_tube_and_simulation, run_worst_case
 from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
 from certify.verdict import VerdictReport
@@ -37,8 +37,6 @@ __all__ = ["SCENARIO_D", "METRIC_BOUND_RTOL", "CertifyResult", "certify_checkpoi
 
 SCENARIO_D = 3  # decision variables (c, mu, alpha) for a fixed lambda
 DESIGN_SEED_OFFSET = 2  # the lambda design sample uses the certification seed + 2
-WORST_CASE_SEED_OFFSET = 5  # the branch and bound's probes: seed + 5 modulo WORST_CASE_SEEDS
-WORST_CASE_SEEDS = 2**23  # the seeds `certify.worst_case` accepts
 # W >= I/m_up holds by construction; eigvalsh of a 9x9 symmetric matrix is accurate to about
 # 9 * 2.2e-16 * ||W||, so the bounds are checked with a relative slack of 1e-12 of the bound.
 METRIC_BOUND_RTOL = 1e-12
@@ -225,7 +223,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     not_applicable: dict[str, str] = {}
     chart = has_gridding_chart(ckpt.system)
     if chart:
-        c1_grid, metric_grid, global_bound = _run_gridding(ckpt, config, domain, gain.lam,
+        c1_grid, metric_grid, global_bound = run_gridding(ckpt, config, domain, gain.lam,
                                                            timings)
     else:
         c1_grid = metric_grid = global_bound = None
@@ -263,7 +261,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     worst = skipped = None
     if config.worst_case:
         t0 = time.perf_counter()
-        worst, skipped, reason = _run_worst_case(ckpt, config, domain, gain, report)
+        worst, skipped, reason = run_worst_case(ckpt, config, domain, gain, report)
         if reason is not None:
             not_applicable["worst_case"] = reason
         if worst is not None:
@@ -277,94 +275,5 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                            rate_refinement=rate_refinement, worst_case=worst,
                            worst_case_skipped=skipped,
                            backend=getattr(executor, "name", "serial"))
-    _run_tube_and_simulation(result, ccm_path)
+    run_tube_and_simulation(result, ccm_path)
     return result
-
-
-def _run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
-                    gain: GainStageResult, report: VerdictReport
-                    ) -> tuple[Any, str | None, str | None]:
-    """The branch and bound (`certify.worst_case`) at the rate and the closed-form gain with
-    mu and alpha raised by `config.worst_case_margin` (at the exact optimum R1 and R2 are tight
-    at the worst point, so no cell around it can be proved): `(result, skipped, not_applicable)`,
-    two of them None. It runs only where it can lift the verdict: on a run that is
-    CERTIFIED_ON_SAMPLES without it (not VIOLATED, not INCOMPLETE) with a finite gain."""
-    from certify.worst_case import not_applicable_reason, worst_case
-
-    reason = not_applicable_reason(ckpt, domain)
-    if reason is not None:
-        return None, None, reason
-    if report.verdict is not Verdict.CERTIFIED_ON_SAMPLES:  # CERTIFIED is out of reach
-        return None, f"the verdict is already {report.verdict.value}", None
-    closed = gain.closed
-    if ckpt.robust:
-        if not (closed.all_ccm_ok and np.isfinite(closed.alpha_star)
-                and np.isfinite(closed.c_star) and closed.c_star > 0):
-            return None, "no finite gain to prove", None
-        up = 1.0 + config.worst_case_margin
-        c, mu, alpha = float(closed.c_star), float(closed.mu_star) * up, \
-            float(closed.alpha_star) * up
-    else:
-        c = mu = alpha = 1.0  # a plain CCM: Ccm alone, which reads only the rate
-    res = worst_case(ckpt, domain, gain.lam, c, mu, alpha, max_cells=config.worst_case_cells,
-                     time_cap_s=config.worst_case_time_s,
-                     seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS)
-    return res, None, None
-
-
-def _run_simulation(result: CertifyResult, study: Any, ccm_path: str | None) -> None:
-    """The case study registered for the checkpoint's system (`certify.plugins`)."""
-    result.simulation, result.simulation_arrays = study.run(result, ccm_path)
-
-
-def _run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: float,
-                  timings: dict[str, float]) -> tuple[Any, Any, float | None]:
-    """C1 and metric-bound gridding over the domain's state box: `(c1, metric, global_bound)`;
-    the metric grid runs only when the weight-only bound does not already prove the bound."""
-    if not config.grid:
-        return None, None, None
-    from certify.gridding.run import grid_c1, grid_metric_upper
-
-    t0 = time.perf_counter()
-    c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, max_cells=config.grid_cells,
-                 time_budget_s=config.grid_time_s, seed=config.seed,
-                 progress=config.progress, desc="[4/5] grid: C1")
-    timings["c1_grid"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    bound = metric_saturation_bound(ckpt.metric)
-    metric = None
-    if not bound <= 1.0 / ckpt.m_low:
-        metric = grid_metric_upper(ckpt.metric, ckpt.m_low, domain,
-                                   max_cells=config.metric_grid_cells,
-                                   time_budget_s=config.metric_grid_time_s, seed=config.seed,
-                                   progress=config.progress,
-                                   desc="[5/5] grid: metric bound")
-    timings["metric_grid"] = time.perf_counter() - t0
-    return c1, metric, bound
-
-
-def _run_tube_and_simulation(result: CertifyResult, ccm_path: str | None) -> None:
-    """Tube and simulation (each optional, each timed), only with a certified gain: a VIOLATED
-    certificate has no gain to draw a tube with. A plant without the tube's hooks, or without a
-    registered case study, has the stage "not applicable"."""
-    from certify.plugins import case_study_for
-    from certify.tube import stage as tube_stage
-    config, ckpt, timings = result.config, result.ckpt, result.timings
-    tube_reason = tube_stage.not_applicable_reason(ckpt.system, result.domain, ckpt.metric)
-    study = case_study_for(ckpt.system.name) if config.simulate else None
-    if config.tube and tube_reason is not None:
-        result.not_applicable["tube"] = tube_reason
-    if config.simulate and study is None:
-        result.not_applicable["simulation"] = (f"no case study is registered for system "
-                                               f"{ckpt.system.name!r} (entry points "
-                                               "rccm_verify.case_studies)")
-    if not (result.report.gain_certified and np.isfinite(result.gain.closed.alpha_star)):
-        return
-    if config.tube and tube_reason is None:
-        t0 = time.perf_counter()
-        result.tube = tube_stage.run_tube_stage(result)
-        timings["tube"] = time.perf_counter() - t0
-    if study is not None:
-        t0 = time.perf_counter()
-        _run_simulation(result, study, ccm_path)
-        timings["simulation"] = time.perf_counter() - t0

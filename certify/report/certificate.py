@@ -21,6 +21,8 @@ from certify.gain.scenario import eps as scenario_eps
 from certify.report.digest import DIGEST_KEY, content_digest, file_digest
 from certify.pipeline import CertifyResult
 from certify.report.schema import SCHEMA_VERSION
+from certify.report.search_blocks import (falsifier_block, rate_refinement_block,
+                                           search_states_block, worst_case_block)
 from certify.tube.bound import disturbance_bound
 from rccm_verify.io.atomic import atomic_path, write_text_atomic
 from rccm_verify.io.provenance import git_commit, package_versions
@@ -120,7 +122,7 @@ def _gain(res: CertifyResult) -> dict[str, Any]:
             "n_evaluated": 1 if search is None else search.n_tried,
             "bracket": None if search is None else list(search.bracket),
             "feasible": None if search is None else search.feasible,
-            "search_states": _rate_refinement(res),
+            "search_states": rate_refinement_block(res),
         },
     }
 
@@ -149,37 +151,6 @@ def _points(res: CertifyResult) -> dict[str, Any]:
         "mu0_quantiles": quantiles(g.closed.mu0[:n]) if res.ckpt.robust else None,
         "alpha0_quantiles": quantiles(g.closed.alpha0[:n]),
     }
-
-
-def _rate_refinement(res: CertifyResult) -> dict[str, Any] | None:
-    """`gain.lambda_search.search_states`: the design side's search (`refine_rate`), its
-    rounds (rate, design alpha*, counterexamples, states added); None when none ran."""
-    ref = getattr(res, "rate_refinement", None)
-    if ref is None:
-        return None
-    return {"n": ref.n_states, "max_rounds": ref.max_rounds,
-            "rounds": [dataclasses.asdict(r) for r in ref.rounds]}
-
-
-def search_states_block(res: CertifyResult) -> dict[str, Any] | None:
-    """`gain.search_states`: the states the search for counterexamples added to the gain's
-    pool (`certify.falsification.refine`), each with its worst-vertex `mu0` and `alpha0` at
-    the certificate's rate, the rounds (gain tested, counterexamples found, states added) and
-    why the loop ended; None when no search ran."""
-    ref = getattr(res, "refinement", None)
-    if ref is None:
-        return None
-    pool, closed = res.gain.pool, res.gain.closed
-    first = pool.n_random + pool.n_vertex_samples
-    rows = []
-    if ref.states is not None and pool.n_search == ref.n_states:
-        for i in range(ref.n_states):
-            rows.append({"x": ref.states.x[i].tolist(), "x_star": ref.states.x_star[i].tolist(),
-                         "u_star": ref.states.u_star[i].tolist(), "w": ref.states.w[i].tolist(),
-                         "mu0": float(closed.mu0[first + i]),
-                         "alpha0": float(closed.alpha0[first + i])})
-    return {"n": ref.n_states, "stopped_by": ref.stopped_by, "max_rounds": ref.max_rounds,
-            "rounds": [dataclasses.asdict(r) for r in ref.rounds], "states": rows}
 
 
 def _vertices(res: CertifyResult) -> dict[str, Any] | None:
@@ -267,30 +238,6 @@ def certified_gain(res: CertifyResult) -> dict[str, Any] | None:
                      "samples, box vertices and the search for counterexamples"}
 
 
-def _worst_case(res: CertifyResult) -> dict[str, Any] | None:
-    """The `worst_case` block: the branch and bound's result with the margin it proved, or why
-    it did not run; None when it was switched off (`--no-worst-case`)."""
-    if not res.config.worst_case:
-        return None
-    skipped = getattr(res, "worst_case_skipped", None)
-    wc = getattr(res, "worst_case", None)
-    if wc is None:
-        return {"applicable": True, "ran": False,
-                "reason": skipped or "it did not run"}
-    return {"applicable": True, "ran": True, "margin": res.config.worst_case_margin,
-            "backend": "serial", **wc.to_dict()}
-
-
-def _falsifier(res: CertifyResult) -> dict[str, Any] | None:
-    """The falsifier's block (`certify.falsification.stage.falsifier_summary`), or None when
-    it was skipped."""
-    if res.falsification is None:
-        return None
-    from certify.falsification.stage import falsifier_summary
-
-    return falsifier_summary(res.falsification, res.domain.chart().names)
-
-
 def _output(res: CertifyResult) -> dict[str, Any]:
     """The performance output z behind alpha: `{description, l}`."""
     system = res.ckpt.system
@@ -328,8 +275,8 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "metric_grid": _not_applicable(res, "metric_grid") or _metric_grid(res),
         "tube": _not_applicable(res, "tube") or res.tube,
         "simulation": _not_applicable(res, "simulation") or res.simulation,
-        "falsifier": _not_applicable(res, "falsification") or _falsifier(res),
-        "worst_case": _not_applicable(res, "worst_case") or _worst_case(res),
+        "falsifier": _not_applicable(res, "falsification") or falsifier_block(res),
+        "worst_case": _not_applicable(res, "worst_case") or worst_case_block(res),
         "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),
         "domain_units": res.domain.units() if hasattr(res.domain, "units") else None,

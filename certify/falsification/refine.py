@@ -36,7 +36,7 @@ from certify.falsification.search import falsify
 from certify.falsification.stage import run_falsification, worst_samples
 from certify.gain.closed_form import closed_form_gain
 from certify.gain.stage import build_pool
-from certify.sampling.evaluate import VertexData, evaluate_vertices
+from certify.sampling.evaluate import VertexData, concat_vertex_data, evaluate_vertices
 from rccm_verify.systems.domain import Samples
 
 __all__ = ["RATE_SEED_OFFSET", "RateRound", "RateRefinement", "RefinementRound", "Refinement",
@@ -96,6 +96,12 @@ def _gain_round(gain: Any, fals: FalsificationResult, added: int) -> RefinementR
                            _counts(fals), added)
 
 
+def _vertex_data(ckpt: Any, states: Samples, lam: float, domain: Any) -> VertexData:
+    """Vertex data of `states` at `lam` (each round assembles only the states it adds)."""
+    return evaluate_vertices(ckpt, states, torch.arange(states.x.shape[0]), lam,
+                             progress=False, domain=domain)
+
+
 def _join(old: Samples | None, new: Samples) -> Samples:
     if old is None:
         return new
@@ -116,6 +122,7 @@ def refine_gain(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any
     if fals is None:
         return gain, None, reason, Refinement((), None, "not_applicable", max_rounds)
     states: Samples | None = None
+    vd: VertexData | None = None
     rounds: list[RefinementRound] = []
     for _ in range(max_rounds):
         if _stop_reason(fals) is not None:
@@ -123,9 +130,9 @@ def refine_gain(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any
         found = [p for r in fals.conditions if r.condition in GAIN_CONDITIONS
                  for p in r.counterexamples]
         rounds.append(_gain_round(gain, fals, len(found)))
-        states = _join(states, search_samples(found))
-        vd = evaluate_vertices(ckpt, states, torch.arange(states.x.shape[0]), vertex_lam,
-                               progress=False, domain=domain)
+        new = search_samples(found)
+        states = _join(states, new)
+        vd = concat_vertex_data(vd, _vertex_data(ckpt, new, vertex_lam, domain))
         gain = regain(vd)
         fals, _ = run_falsification(ckpt, config, domain, samples, gain)
     rounds.append(_gain_round(gain, fals, 0))
@@ -199,9 +206,9 @@ def refine_rate(ckpt: Any, config: Any, domain: Any, design: Samples, pd: Any, v
                                 _counts(fals), len(found)))
         if not found:
             break
-        states = _join(states, search_samples(found))
-        extra = evaluate_vertices(ckpt, states, torch.arange(states.x.shape[0]), pd.lam,
-                                  progress=False, domain=domain)
+        new = search_samples(found)
+        states = _join(states, new)
+        extra = concat_vertex_data(extra, _vertex_data(ckpt, new, pd.lam, domain))
         lam, search = choose(extra)
     n = 0 if states is None else int(states.x.shape[0])
     return lam, search, RateRefinement(tuple(rounds), n, int(config.falsify_rounds))

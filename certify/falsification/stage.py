@@ -18,8 +18,8 @@ from certify.falsification.result import FalsificationResult, FoundPoint
 from certify.falsification.search import falsify
 from rccm_verify.systems.domain import Samples
 
-__all__ = ["FALSIFY_SEED_OFFSET", "NO_CHART_REASON", "CLAIM_OF", "run_falsification", "worst_samples",
-           "falsifier_summary", "where"]
+__all__ = ["FALSIFY_SEED_OFFSET", "NO_CHART_REASON", "CLAIM_OF", "run_falsification",
+           "worst_samples", "falsifier_summary", "where"]
 
 FALSIFY_SEED_OFFSET = 3
 NO_CHART_REASON = "the domain has no chart (`chart()`), so the falsifier cannot move in it"
@@ -48,7 +48,7 @@ def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gai
                     if has_gain else (1.0, 1.0, 1.0))  # unread: Ccm needs only the rate
     result = falsify(ckpt, domain, gain.lam, c, mu, alpha,
                      worst_points=worst_samples(samples, closed.ccm_max_eig,
-                                                 config.falsify_worst),
+                                                config.falsify_worst),
                      n_random=config.falsify_random, n_corners=config.falsify_corners,
                      steps=config.falsify_steps, seed=config.seed + FALSIFY_SEED_OFFSET,
                      conditions=conditions, progress=config.progress)

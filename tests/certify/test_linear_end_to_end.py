@@ -73,6 +73,7 @@ def test_linear_system_is_certified_in_the_worst_case(certified) -> None:
     assert cert["certified_gain"]["alpha"] == wc["alpha"] == pytest.approx(
         cert["gain"]["alpha_star"] * (1 + margin), rel=1e-15)
     assert cert["certified_gain"]["basis"].startswith("worst case")
+    assert cert["tube"]["alpha"] == wc["alpha"]  # the tube uses the proved gain
     for name in ("Ccm", "R1", "R2"):
         claim = next(c for c in cert["claims"] if c["name"] == name)
         assert "worst_case" in claim["checks"], claim

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -163,12 +164,15 @@ def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
 
 def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                        domain: Domain | None = None,
-                       ccm_path: str | None = None, executor: Any = None) -> CertifyResult:
+                       ccm_path: str | None = None, executor: Any = None,
+                       frontier: str | Path | None = None,
+                       resume: bool = False) -> CertifyResult:
     """Run every stage of the certification of `ckpt` (float64) and return the result.
 
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
-    `executor` (`certify.executor`; default: this process) evaluates the points and the design
-    sample; every backend gives the same result.
+    `executor` (`certify.executor`; default: this process) evaluates the points, the design
+    sample and the branch and bound's cells; every backend gives the same result. `frontier`:
+    where the branch and bound keeps its tree when it stops short (`resume`: go on from it).
     """
     commit = git_commit()
     if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
@@ -261,7 +265,9 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     worst = skipped = None
     if config.worst_case:
         t0 = time.perf_counter()
-        worst, skipped, reason = run_worst_case(ckpt, config, domain, gain, report)
+        worst, skipped, reason = run_worst_case(ckpt, config, domain, gain, report,
+                                                executor=executor, frontier=frontier,
+                                                resume=resume)
         if reason is not None:
             not_applicable["worst_case"] = reason
         if worst is not None:

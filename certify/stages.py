@@ -5,6 +5,7 @@ the run's settings and earlier results; none writes files."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,13 +26,16 @@ WORST_CASE_SEEDS = 2**23  # the seeds `certify.worst_case` accepts
 
 
 def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
-                    gain: GainStageResult, report: VerdictReport
-                    ) -> tuple[Any, str | None, str | None]:
+                   gain: GainStageResult, report: VerdictReport, *, executor: Any = None,
+                   frontier: str | Path | None = None, resume: bool = False
+                   ) -> tuple[Any, str | None, str | None]:
     """The branch and bound (`certify.worst_case`) at the rate and the closed-form gain with
     mu and alpha raised by `config.worst_case_margin` (at the exact optimum R1 and R2 are tight
     at the worst point, so no cell around it can be proved): `(result, skipped, not_applicable)`,
     two of them None. It runs only where it can lift the verdict: on a run that is
-    CERTIFIED_ON_SAMPLES without it (not VIOLATED, not INCOMPLETE) with a finite gain."""
+    CERTIFIED_ON_SAMPLES without it (not VIOLATED, not INCOMPLETE) with a finite gain.
+    `executor` maps its cells; `frontier` keeps its tree when it stops short, and `resume`
+    goes on from it (`certify.worst_case.search`)."""
     from certify.worst_case import not_applicable_reason, worst_case
 
     reason = not_applicable_reason(ckpt, domain)
@@ -51,7 +55,9 @@ def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
         c = mu = alpha = 1.0  # a plain CCM: Ccm alone, which reads only the rate
     res = worst_case(ckpt, domain, gain.lam, c, mu, alpha, max_cells=config.worst_case_cells,
                      time_cap_s=config.worst_case_time_s,
-                     seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS)
+                     seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS,
+                     executor=executor, frontier=frontier, resume=resume,
+                     progress=config.progress, desc="[5/5] worst case: cells")
     return res, None, None
 
 

@@ -28,8 +28,8 @@ from rccm_verify.config import dataclass_from_dict, load_dataclass, load_toml, m
 from rccm_verify.systems.domain import domain_of_system
 from rccm_verify.errors import ConfigError, UserError
 
-__all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "add_arguments", "default_out", "executor_spec",
-           "main"]
+__all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "FRONTIER_NAME", "add_arguments", "default_out",
+           "executor_spec", "main"]
 
 DESCRIPTION = (
     "Certify a checkpoint: draw fresh samples from its domain, check every condition in float64 "
@@ -40,6 +40,7 @@ DESCRIPTION = (
 )
 DEFAULT_OUT_ROOT = Path("certify-out")
 _CERTIFICATE = "certificate.json"
+FRONTIER_NAME = "worst_case.frontier.npz"  # the branch and bound's tree of a stopped run
 # CertifyConfig field -> the flag that sets it (errors name the flag the user typed).
 _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-states",
           "grid_time_s": "--grid-time", "metric_grid_time_s": "--metric-grid-time",
@@ -120,6 +121,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--worst-case-time", type=float, metavar="S",
                         help=f"wall-time cap of the branch and bound, seconds (default "
                         f"{_D.worst_case_time_s:g}; recorded as stopped by time)")
+    parser.add_argument("--resume", action="store_true",
+                        help=f"go on with the branch and bound from the frontier file "
+                        f"{FRONTIER_NAME} that a run stopped short (time cap, Ctrl-C, a lost "
+                        "worker) left in --out (needs --out; the same settings give the result "
+                        "of a run never stopped; the certificate there is replaced)")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
@@ -128,14 +134,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="CCM checkpoint for the simulation's CCM case")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--workers", type=int, metavar="N",
-                        help="evaluate the points in N local processes, or N Dask workers with "
-                        "--dask local (default: in this process; with --dask local: 2); the "
-                        "result is the same for every N and backend")
+                        help="run the parallel stages (points, branch and bound) in N local "
+                        "processes, or N Dask workers with --dask local (default: in this "
+                        "process; with --dask local: 2); the result is the same for every N "
+                        "and backend")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--dask", choices=("local",),
-                       help="evaluate the points on a Dask LocalCluster bound to 127.0.0.1")
+                       help="run the parallel stages on a Dask LocalCluster bound to 127.0.0.1")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                       help="evaluate the points on an existing Dask cluster")
+                       help="run the parallel stages on an existing Dask cluster")
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -251,17 +258,24 @@ def main(args: argparse.Namespace) -> int:
     from certify.pipeline import certify_checkpoint
 
     config = _config(args)
+    if args.resume and not args.out:
+        raise UserError("--resume needs --out: the folder of the run to go on with")
+    if args.resume and not config.worst_case:
+        raise UserError("--resume goes on with the branch and bound: drop --no-worst-case")
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
     domain = _domain(args.domain, ckpt.system) if args.domain else None
     out = Path(args.out) if args.out else default_out(args.checkpoint)
-    created = _prepare_out(out, args.force)
+    if args.resume and not (out / FRONTIER_NAME).is_file():
+        raise UserError(f"--resume: {out} holds no {FRONTIER_NAME} (nothing to resume)")
+    created = _prepare_out(out, args.force or args.resume)
     command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])
     spec = executor_spec(args)
     t0 = time.perf_counter()
     try:
         with make_executor(spec) as executor:
             result = certify_checkpoint(ckpt, config, domain, ccm_path=args.ccm,
-                                        executor=executor)
+                                        executor=executor, frontier=out / FRONTIER_NAME,
+                                        resume=args.resume)
     except BaseException:
         if created and not any(out.iterdir()):
             out.rmdir()  # leave no empty folder behind a failed or interrupted run

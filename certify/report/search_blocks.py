@@ -53,7 +53,7 @@ def worst_case_block(res: Any) -> dict[str, Any] | None:
         return {"applicable": True, "ran": False,
                 "reason": skipped or "it did not run"}
     return {"applicable": True, "ran": True, "margin": res.config.worst_case_margin,
-            "backend": "serial", **wc.to_dict()}
+            **wc.to_dict()}
 
 
 def falsifier_block(res: Any) -> dict[str, Any] | None:

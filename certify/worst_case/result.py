@@ -72,7 +72,9 @@ class WorstCaseResult:
     `stopped_by`: "complete" (every cell decided), "cells" (the budget `max_cells` ran out) or
     "time" (the wall-time cap stopped it early); `cells`: counts (`evaluated`, `leaves`,
     `certified`, `counterexample`, `undecided`, `budget`, `rounds`); `unread`: chart coordinates
-    no block reads (never split); `names`: the chart's coordinate names.
+    no block reads (never split); `names`: the chart's coordinate names; `backend`: the
+    executor that evaluated the cells (every backend gives the same cells); `resumed_cells`:
+    the cells read back from a frontier file (0: the run started from the whole box).
     """
 
     lam: float
@@ -92,9 +94,11 @@ class WorstCaseResult:
     seed: int
     certified_everywhere: bool
     seconds: float = field(default=0.0, compare=False)
+    backend: str = field(default="serial", compare=False)
+    resumed_cells: int = field(default=0, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (`seconds` is the only entry that depends on the machine)."""
+        """JSON-ready dict (`seconds`, `backend` and `resumed_cells` say how it ran, not what)."""
         return {
             "lambda": self.lam, "scale_c": self.scale_c, "mu": self.mu, "alpha": self.alpha,
             "volume_certified": {"overall": self.volume_certified,
@@ -107,5 +111,6 @@ class WorstCaseResult:
             "worst_counterexamples": [p.to_dict() for p in self.worst_counterexamples],
             "stopped_by": self.stopped_by, "cells": dict(self.cells),
             "unread": list(self.unread), "names": list(self.names), "seed": self.seed,
-            "seconds": self.seconds,
+            "seconds": self.seconds, "backend": self.backend,
+            "resumed_cells": self.resumed_cells,
         }

@@ -1,36 +1,48 @@
 """Branch and bound over the chart box for Ccm, R1 and R2: `worst_case(...) -> WorstCaseResult`.
 
 Cells are boxes of the chart coordinates `(x_star, err)` (`certify.worst_case.model`). Each new
-cell gets, per condition, a sound bound (`certify.worst_case.bounds.cell_bounds`): negative
-certifies the condition on the whole cell and the whole `(u*, w)` box. A cell with a condition
-left undecided is checked by the plain evaluator at its centre and at one seeded probe point
-(both at every `(u*, w)` vertex); a violation there, in the domain, makes it a counterexample
-cell for that condition. Refinement runs in rounds: the leaves with an undecided condition are
-ordered worst first (their largest undecided bound, then creation order), the first
-`ROUND_PARENTS` of them (fewer when the budget is short) are halved along their widest read
-coordinate (width relative to the box), and the children are evaluated in batches of at least
-`batch` cells. Children inherit their parent's certified and counterexample statuses. The run
-ends when every cell is decided ("complete"), when `max_cells` evaluations are spent ("cells"),
-or, between batches, when the wall-time cap passes ("time": the pairs of children evaluated so
-far are kept). The order, the rounds and the probes depend on the settings alone (probes come
-from a counter-based hash of the seed and the cell's creation index), so the result does not
-depend on `batch` or on time unless the cap stopped the run.
+cell is decided per condition by `certify.worst_case.units.evaluate_unit` (a sound bound, then
+the plain evaluator at its centre and one seeded probe). Refinement runs in rounds: the leaves
+with an undecided condition are ordered worst first (their largest undecided bound, then
+creation order), the first `ROUND_PARENTS` of them (fewer when the budget is short) are halved
+along their widest read coordinate (width relative to the box), and the round's children are
+cut into work units of `batch` cells (rounded up to even) that `executor` maps (serially in this
+process by default, or on local processes or a dask cluster: `certify.executor`). Children
+inherit their parent's certified and counterexample statuses. The run ends when every cell is
+decided ("complete"), when `max_cells` evaluations are spent ("cells"), or, between rounds,
+when the wall-time cap passes ("time": every round evaluated so far is kept). The order, the
+rounds, the units and the probes depend on the settings alone, and every unit computes its
+cells from its own inputs, so the result is the same, bit for bit, on every backend, and does
+not depend on time unless the cap stopped the run.
+
+With a `frontier` path the tree is written there (`certify.worst_case.frontier`) at least every
+`save_every_s` seconds between rounds and whenever the run stops short of completion (the cap,
+the budget, Ctrl-C, a lost worker); a completed run removes it. `resume=True` loads it and goes
+on from the round it holds, which gives the same result as a run never stopped.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
+from tqdm.auto import tqdm
 
-from certify.worst_case.bounds import CONDITIONS, Gain, cell_bounds, plain_values
+from certify.executor.base import Executor
+from certify.executor.payload import checkpoint_payload
+from certify.executor.serial import SerialExecutor
+from certify.worst_case.bounds import CONDITIONS, Gain
+from certify.worst_case.frontier import load_frontier, run_settings, save_frontier
 from certify.worst_case.model import LinearModel
-from certify.worst_case.result import ConditionVolume, CounterexamplePoint, WorstCaseResult
+from certify.worst_case.result import ConditionVolume, WorstCaseResult
+from certify.worst_case.units import (
+    CERTIFIED, COUNTEREXAMPLE, UNDECIDED, CellUnit, FoundPoint, UnitContext, evaluate_unit)
 from rccm_verify.errors import InputError
 
 __all__ = ["worst_case", "ROUND_PARENTS", "WORST_KEPT"]
@@ -38,35 +50,23 @@ __all__ = ["worst_case", "ROUND_PARENTS", "WORST_KEPT"]
 ROUND_PARENTS = 2048  # leaves halved per round (worst first)
 WORST_KEPT = 10  # counterexample points kept in the result
 _DT = torch.float64
-UNDECIDED, CERTIFIED, COUNTEREXAMPLE = 0, 1, 2
-
-
-def _probe_uniforms(seed: int, ids: Tensor, d: int) -> Tensor:
-    """`(B, d)` uniforms in [0, 1) from splitmix64 of `(seed, cell id, coordinate)`."""
-    with np.errstate(over="ignore"):
-        key = (np.uint64(seed) << np.uint64(40)) + ids.numpy().astype(np.uint64)[:, None] \
-            * np.uint64(d) + np.arange(d, dtype=np.uint64)[None, :]
-        z = key + np.uint64(0x9E3779B97F4A7C15)
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
-    return torch.from_numpy((z >> np.uint64(11)).astype(np.float64) * 2.0**-53)
 
 
 @dataclass
 class _Run:
-    """One search's fixed context and the counterexample points found (creation order)."""
+    """One search's fixed context, its executor and the counterexample points found."""
 
-    ckpt: Any
-    domain: Any
-    model: LinearModel
-    gain: Gain
-    active: Tensor  # (3,) bool: the conditions judged (a plain CCM: Ccm alone)
-    seed: int
+    context: UnitContext
+    executor: Any
+    chunk: int
     start: float
     time_cap_s: float | None
-    points: list[tuple[int, CounterexamplePoint]] = field(default_factory=list)
-    counts: list[int] = field(default_factory=lambda: [0, 0, 0])
+    bar: Any
+    points: list[FoundPoint] = field(default_factory=list)
+
+    @property
+    def model(self) -> LinearModel:
+        return self.context.model
 
     def out_of_time(self) -> bool:
         """Whether the wall-time cap has passed."""
@@ -74,39 +74,17 @@ class _Run:
 
     def evaluate(self, lo: Tensor, hi: Tensor, inherited: Tensor,
                  ids: Tensor) -> tuple[Tensor, Tensor]:
-        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)`."""
-        bound = cell_bounds(self.model, lo, hi, self.gain)
-        status = inherited.clone()
-        fresh = (inherited == UNDECIDED) & self.active
-        status[fresh & (bound < 0.0)] = CERTIFIED
-        status[:, ~self.active] = CERTIFIED  # conditions of no claim (a plain CCM's R1, R2)
-        rows = (status == UNDECIDED).any(dim=1).nonzero().flatten()
-        if rows.numel() > 0:
-            self._probe(lo[rows], hi[rows], ids[rows], rows, status)
-        return status, bound
-
-    def _probe(self, lo: Tensor, hi: Tensor, ids: Tensor, rows: Tensor, status: Tensor) -> None:
-        """The plain evaluator at the centres and seeded probes of cells `rows` of `status`:
-        a violation in the domain makes the condition a counterexample there (in place)."""
-        k = rows.numel()
-        pts = torch.cat([0.5 * (lo + hi), lo + (hi - lo) * _probe_uniforms(self.seed, ids,
-                                                                            lo.shape[1])])
-        pv = plain_values(self.ckpt, self.domain, self.model, pts, self.gain)
-        both = lambda t: torch.cat([t[:k], t[k:]], dim=1)  # noqa: E731  (k, 2V, ...)
-        value, tol, inside = both(pv.value), both(pv.tol), both(pv.inside)
-        score = torch.where((value > tol) & inside[..., None], value,
-                            torch.full_like(value, -math.inf))
-        best = score.argmax(dim=1)  # (k, 3)
-        for j in range(3):
-            hit = torch.isfinite(score[:, :, j]).any(dim=1) & (status[rows, j] == UNDECIDED)
-            for r in hit.nonzero().flatten().tolist():
-                v = int(best[r, j])
-                status[rows[r], j] = COUNTEREXAMPLE
-                self.counts[j] += 1
-                pick = lambda t: tuple(both(t)[r, v].tolist())  # noqa: E731
-                self.points.append((len(self.points), CounterexamplePoint(
-                    CONDITIONS[j], float(value[r, v, j]), float(tol[r, v, j]), pick(pv.x),
-                    pick(pv.x_star), pick(pv.u_star), pick(pv.w))))
+        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)`, in units
+        of `chunk` cells mapped by the executor; the points found join `points`."""
+        units = [CellUnit(lo[s:s + self.chunk].clone(), hi[s:s + self.chunk].clone(),
+                          inherited[s:s + self.chunk].clone(), ids[s:s + self.chunk].clone())
+                 for s in range(0, lo.shape[0], self.chunk)]
+        sizes = iter([u.lo.shape[0] for u in units])
+        results = self.executor.map(evaluate_unit, units, shared=self.context,
+                                    on_done=lambda: self.bar.update(next(sizes)))
+        for r in results:
+            self.points.extend(r.points)
+        return torch.cat([r.status for r in results]), torch.cat([r.bound for r in results])
 
 
 @dataclass
@@ -168,58 +146,110 @@ def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any) -> N
 
 def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: float, *,
                max_cells: int, time_cap_s: float | None = None, seed: int = 0,
-               batch: int = 1000) -> WorstCaseResult:
+               batch: int = 1000, executor: Executor | None = None,
+               frontier: str | Path | None = None, resume: bool = False,
+               save_every_s: float = 60.0, progress: bool = False,
+               desc: str = "worst case: cells") -> WorstCaseResult:
     """Branch and bound of Ccm, R1 and R2 at `(lam, c, mu, alpha)` (metric `c M`) over the
     chart box of `domain` (module docstring); `InputError` ("not applicable: ...") for plants
-    other than `linear` (`certify.worst_case.model.not_applicable_reason`) or bad settings."""
+    other than `linear` (`certify.worst_case.model.not_applicable_reason`), bad settings, or
+    a frontier that cannot be resumed."""
     _check_settings(max_cells, time_cap_s, seed, batch)
+    if resume and frontier is None:
+        raise InputError("resume needs a frontier file")
     start = time.monotonic()
     gain = Gain(lam, c, mu, alpha)
     model = LinearModel.from_checkpoint(ckpt, domain)
-    run = _Run(ckpt, domain, model, gain, torch.tensor([True, model.robust, model.robust]),
-               seed, start, time_cap_s)
-    with torch.no_grad():
-        lo, hi = model.lower[None].clone(), model.upper[None].clone()
-        status, bound = run.evaluate(lo, hi, torch.zeros(1, 3, dtype=torch.int8),
-                                     torch.zeros(1, dtype=torch.int64))
-        tree = _Tree(lo, hi, status, bound, torch.ones(1, dtype=torch.bool))
-        evaluated, rounds, stopped = _refine(run, tree, max_cells, batch + batch % 2)
-    return _result(run, tree, stopped, evaluated, rounds, max_cells, time.monotonic() - start)
+    runner = executor if executor is not None else SerialExecutor()
+    source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
+    context = UnitContext(source, domain, model, gain,
+                          torch.tensor([True, model.robust, model.robust]), seed)
+    chunk = batch + batch % 2
+    settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=chunk,
+                            round_parents=ROUND_PARENTS)
+    dims = (model.n, model.m, model.p)
+    path = None if frontier is None else Path(frontier)
+    with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc,
+                               disable=not progress, leave=False) as bar:
+        run = _Run(context, runner, chunk, start, time_cap_s, bar)
+        if resume:
+            fr = load_frontier(path, settings, dims)
+            tree = _Tree(fr.lo, fr.hi, fr.status, fr.bound, fr.leaf)
+            run.points.extend(fr.points)
+            counts = (fr.evaluated, fr.rounds)
+            bar.update(fr.evaluated)
+        else:
+            lo, hi = model.lower[None].clone(), model.upper[None].clone()
+            status, bound = run.evaluate(lo, hi, torch.zeros(1, 3, dtype=torch.int8),
+                                         torch.zeros(1, dtype=torch.int64))
+            tree, counts = _Tree(lo, hi, status, bound, torch.ones(1, dtype=torch.bool)), (1, 0)
+        saver = _Saver(path, settings, dims, save_every_s)
+        evaluated, rounds, stopped = _refine(run, tree, max_cells, counts, saver)
+    return _result(run, tree, stopped, evaluated, rounds, max_cells, time.monotonic() - start,
+                   resumed_cells=counts[0] if resume else 0)
 
 
-def _refine(run: _Run, tree: _Tree, max_cells: int, chunk: int) -> tuple[int, int, str]:
+@dataclass
+class _Saver:
+    """Writes the frontier (when a path is set) every `every_s` seconds and on early stops."""
+
+    path: Path | None
+    settings: dict[str, Any]
+    dims: tuple[int, int, int]
+    every_s: float
+    last: float = field(default_factory=time.monotonic)
+
+    def save(self, run: _Run, tree: _Tree, evaluated: int, rounds: int, *,
+             force: bool = False) -> None:
+        if self.path is None or not (force or time.monotonic() - self.last >= self.every_s):
+            return
+        save_frontier(self.path, self.settings, tree, run.points, evaluated, rounds, self.dims)
+        self.last = time.monotonic()
+
+    def done(self) -> None:
+        """A complete run needs no frontier: remove a stale one."""
+        if self.path is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+
+
+def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
+            saver: _Saver) -> tuple[int, int, str]:
     """Rounds of halving (module docstring) until done; `(evaluated, rounds, stopped_by)`.
-    `chunk` (even) children are evaluated per batch, so a time stop keeps whole pairs."""
+    A round is evaluated whole or not at all, so the tree is always at a round's end."""
     width = run.model.upper - run.model.lower
     splittable = torch.tensor(run.model.read()) & (width > 0)
     rel = torch.where(width > 0, 1.0 / width.clamp_min(1e-300), torch.zeros_like(width))
-    evaluated, rounds = 1, 0
-    while True:
-        pending = tree.pending()
-        if pending.numel() == 0:
-            return evaluated, rounds, "complete"
-        if run.out_of_time():
-            return evaluated, rounds, "time"
-        room = min(ROUND_PARENTS, (max_cells - evaluated) // 2)
-        if room < 1 or not bool(splittable.any()):
-            return evaluated, rounds, "cells"
-        parents = tree.worst_first(pending)[:room]
-        c_lo, c_hi = _split(tree.lo[parents], tree.hi[parents], rel, splittable)
-        c_inh = tree.status[parents].repeat_interleave(2, dim=0)  # decided statuses carry over
-        c_ids = torch.arange(tree.lo.shape[0], tree.lo.shape[0] + c_lo.shape[0])
-        parts, done, timed_out = [], 0, False
-        for s in range(0, c_lo.shape[0], chunk):
-            sl = slice(s, s + chunk)
-            parts.append(run.evaluate(c_lo[sl], c_hi[sl], c_inh[sl], c_ids[sl]))
-            done = min(s + chunk, c_lo.shape[0])
-            if run.out_of_time():
-                timed_out = True
+    evaluated, rounds = counts
+    stopped = None
+    try:
+        while stopped is None:
+            pending = tree.pending()
+            room = min(ROUND_PARENTS, (max_cells - evaluated) // 2)
+            if pending.numel() == 0:
+                stopped = "complete"
+            elif run.out_of_time():
+                stopped = "time"
+            elif room < 1 or not bool(splittable.any()):
+                stopped = "cells"
+            if stopped is not None:
                 break
-        tree.grow(parents, c_lo[:done], c_hi[:done], torch.cat([p[0] for p in parts]),
-                  torch.cat([p[1] for p in parts]))
-        evaluated, rounds = evaluated + done, rounds + 1
-        if timed_out:
-            return evaluated, rounds, "time" if tree.pending().numel() else "complete"
+            parents = tree.worst_first(pending)[:room]
+            c_lo, c_hi = _split(tree.lo[parents], tree.hi[parents], rel, splittable)
+            c_inh = tree.status[parents].repeat_interleave(2, dim=0)  # decided statuses carry
+            c_ids = torch.arange(tree.lo.shape[0], tree.lo.shape[0] + c_lo.shape[0])
+            status, bound = run.evaluate(c_lo, c_hi, c_inh, c_ids)
+            tree.grow(parents, c_lo, c_hi, status, bound)
+            evaluated, rounds = evaluated + c_lo.shape[0], rounds + 1
+            saver.save(run, tree, evaluated, rounds)
+    except BaseException:  # Ctrl-C or a lost worker: keep every finished round for --resume
+        saver.save(run, tree, evaluated, rounds, force=True)
+        raise
+    if stopped == "complete":
+        saver.done()
+    else:
+        saver.save(run, tree, evaluated, rounds, force=True)
+    return evaluated, rounds, stopped
 
 
 def _finite_or_none(value: Tensor) -> float | None:
@@ -228,36 +258,40 @@ def _finite_or_none(value: Tensor) -> float | None:
 
 
 def _result(run: _Run, tree: _Tree, stopped: str, evaluated: int, rounds: int,
-            max_cells: int, seconds: float) -> WorstCaseResult:
+            max_cells: int, seconds: float, resumed_cells: int) -> WorstCaseResult:
     model = run.model
     width = model.upper - model.lower
     frac = torch.where(width > 0, (tree.hi - tree.lo) / width.clamp_min(1e-300),
                        torch.ones_like(tree.lo))
     vol = frac[tree.leaf].prod(dim=1)
     st, bd = tree.status[tree.leaf], tree.bound[tree.leaf]
-    ranked = [p for _, p in sorted(run.points, key=lambda t: (-t[1].value, t[0]))]
+    # Largest value first, then the cell's creation index and the condition: no backend order.
+    ranked = [p for _, _, p in sorted(run.points, key=lambda t: (-t[2].value, t[0], t[1]))]
+    counts = [sum(1 for _, j, _ in run.points if j == k) for k in range(3)]
+    active = run.context.active
     conds = []
     for j, name in enumerate(CONDITIONS):
-        if not bool(run.active[j]):
+        if not bool(active[j]):
             continue
         und = st[:, j] == UNDECIDED
         conds.append(ConditionVolume(
             name, float(vol[st[:, j] == CERTIFIED].sum()),
             float(vol[st[:, j] == COUNTEREXAMPLE].sum()), float(vol[und].sum()),
-            run.counts[j], _finite_or_none(bd[und, j].max()) if bool(und.any()) else None,
+            counts[j], _finite_or_none(bd[und, j].max()) if bool(und.any()) else None,
             next((p for p in ranked if p.condition == name), None)))
-    on = st[:, run.active]
+    on = st[:, active]
     cert, cex = (on == CERTIFIED).all(dim=1), (on == COUNTEREXAMPLE).any(dim=1)
     und = ~cert & ~cex
     cells = {"evaluated": evaluated, "leaves": int(tree.leaf.sum()),
              "certified": int(cert.sum()), "counterexample": int(cex.sum()),
              "undecided": int(und.sum()), "budget": max_cells, "rounds": rounds}
     unread = tuple(nm for nm, r in zip(model.names, model.read()) if not r)
-    g = run.gain
+    g = run.context.gain
     return WorstCaseResult(
         lam=g.lam, scale_c=g.c, mu=g.mu, alpha=g.alpha,
         volume_certified=float(vol[cert].sum()), volume_counterexample=float(vol[cex].sum()),
         undecided_volume=float(vol[und].sum()), conditions=tuple(conds),
-        counterexamples=sum(run.counts), worst_counterexamples=tuple(ranked[:WORST_KEPT]),
-        stopped_by=stopped, cells=cells, unread=unread, names=model.names, seed=run.seed,
-        certified_everywhere=bool(cert.all()), seconds=seconds)
+        counterexamples=sum(counts), worst_counterexamples=tuple(ranked[:WORST_KEPT]),
+        stopped_by=stopped, cells=cells, unread=unread, names=model.names,
+        seed=run.context.seed, certified_everywhere=bool(cert.all()), seconds=seconds,
+        backend=getattr(run.executor, "name", "serial"), resumed_cells=resumed_cells)

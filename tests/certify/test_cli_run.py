@@ -34,7 +34,8 @@ def pipeline(monkeypatch):
     """Replace the computation by a recorder that stops the command with exit 2."""
     calls: list[CertifyConfig] = []
 
-    def stand_in(ckpt, config, domain=None, ccm_path=None, executor=None):
+    def stand_in(ckpt, config, domain=None, ccm_path=None, executor=None, frontier=None,
+                 resume=False):
         calls.append(config)
         raise _Stop("stand-in pipeline reached")
 

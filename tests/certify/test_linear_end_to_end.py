@@ -203,3 +203,33 @@ def test_alpha_star_matches_an_independent_sdp_over_every_pool_block(certified) 
     assert alpha == pytest.approx(cert["gain"]["alpha_star"], rel=AGREEMENT_RTOL)
     # alpha(c) = max(c U0, A0 / c) has a kink at c*, so c is pinned down about as well as alpha
     assert c == pytest.approx(cert["gain"]["scale_c"], rel=1e-4)
+
+
+def _worst_case_numbers(cert: dict) -> dict:
+    """The worst-case block without how it ran (time, backend, cells read back)."""
+    return {k: v for k, v in cert["worst_case"].items()
+            if k not in ("seconds", "backend", "resumed_cells")}
+
+
+def test_a_run_stopped_by_its_time_cap_resumes_to_the_unstopped_certificate(
+        certified, tmp_path) -> None:
+    """`--worst-case-time` stops the branch and bound after a few of its ~40 rounds (it takes
+    about 30 s here) and leaves its frontier; `--resume` on two local processes goes on from it
+    and reaches the same cells, bounds and CERTIFIED verdict as the run never stopped."""
+    from certify.cli.run import FRONTIER_NAME
+
+    ckpt, _, full = certified
+    out = tmp_path / "stopped"
+    common = ["run", str(ckpt), "--out", str(out), "--no-progress"]
+    assert certify_main([*common, "--worst-case-time", "3"]) == 0
+    stopped = json.loads((out / "certificate.json").read_text())
+    assert stopped["verdict"] == "CERTIFIED_ON_SAMPLES"
+    assert stopped["worst_case"]["stopped_by"] == "time"
+    assert (out / FRONTIER_NAME).is_file()
+    assert certify_main([*common, "--resume", "--workers", "2"]) == 0
+    resumed = json.loads((out / "certificate.json").read_text())
+    assert resumed["verdict"] == "CERTIFIED" and not (out / FRONTIER_NAME).exists()
+    assert resumed["worst_case"]["backend"] == "processes"
+    assert 1 < resumed["worst_case"]["resumed_cells"] < full["worst_case"]["cells"]["evaluated"]
+    assert _worst_case_numbers(resumed) == _worst_case_numbers(full)
+    assert resumed["certified_gain"] == full["certified_gain"]

@@ -61,8 +61,9 @@ def quad_ckpt(tmp_path_factory) -> Checkpoint:
 
 @pytest.fixture(scope="module")
 def linear_refs(linear_ckpt) -> dict:
-    """The serial results at both rates, in units of 6 starts (4 units per condition)."""
-    return {g["lam"]: falsify(linear_ckpt, None, **g, **BUDGET, unit_starts=6)
+    """The serial results at both rates, in units of 7 starts (4 per condition, the last
+    shorter)."""
+    return {g["lam"]: falsify(linear_ckpt, None, **g, **BUDGET, unit_starts=7)
             for g in (LOW_RATE, MID_RATE)}
 
 
@@ -112,7 +113,7 @@ class _Recording(SerialExecutor):
 def test_linear_result_is_bitwise_equal_on_every_backend(linear_ckpt, linear_refs,
                                                          parallel) -> None:
     for gain in (LOW_RATE, MID_RATE):
-        got = falsify(linear_ckpt, None, **gain, **BUDGET, unit_starts=6, executor=parallel)
+        got = falsify(linear_ckpt, None, **gain, **BUDGET, unit_starts=7, executor=parallel)
         assert _bits(got.to_dict()) == _bits(linear_refs[gain["lam"]].to_dict())
     low, mid = linear_refs[LOW_RATE["lam"]], linear_refs[MID_RATE["lam"]]
     assert all(low.condition(c).counterexamples for c in ("ccm", "r1", "r2"))
@@ -131,8 +132,8 @@ def test_quadrotor_result_is_bitwise_equal_on_every_backend(quad_ckpt, parallel)
 def test_a_domain_given_apart_from_the_checkpoint_reaches_the_workers(
         linear_ckpt, linear_refs, processes) -> None:
     narrow = replace(linear_ckpt.domain, err=Box(low=(-0.1, -0.1), high=(0.1, 0.1)))
-    ref = falsify(linear_ckpt, narrow, **LOW_RATE, **BUDGET, unit_starts=6)
-    got = falsify(linear_ckpt, narrow, **LOW_RATE, **BUDGET, unit_starts=6, executor=processes)
+    ref = falsify(linear_ckpt, narrow, **LOW_RATE, **BUDGET, unit_starts=7)
+    got = falsify(linear_ckpt, narrow, **LOW_RATE, **BUDGET, unit_starts=7, executor=processes)
     assert _bits(got.to_dict()) == _bits(ref.to_dict())
     assert got.to_dict() != linear_refs[LOW_RATE["lam"]].to_dict()
     for r in got.conditions:  # every final point lies in the narrow error box
@@ -142,9 +143,9 @@ def test_a_domain_given_apart_from_the_checkpoint_reaches_the_workers(
 
 def test_every_condition_and_unit_goes_to_one_map(linear_ckpt) -> None:
     rec = _Recording()
-    res = falsify(linear_ckpt, None, **LOW_RATE, **BUDGET, unit_starts=6, executor=rec)
+    res = falsify(linear_ckpt, None, **LOW_RATE, **BUDGET, unit_starts=7, executor=rec)
     n = res.condition("ccm").n_starts
-    assert n == 24 and rec.calls == [3 * math.ceil(n / 6)]
+    assert n == 24 and rec.calls == [3 * math.ceil(n / 7)]
 
 
 def _one_batch(ckpt: Checkpoint, condition: str, gain: dict, theta0: torch.Tensor, steps: int):

@@ -1,7 +1,8 @@
 """Bookkeeping of the gridding refinement (`certify.gridding.run`): cell queues, halving, Ctrl-C.
 
 Cells are `(c, h) (N, 6)` centres and half-widths in `xi` (`certify.gridding.box`); `_Tally`
-collects leaves (centre, extent, `CellStatus`, value, bound), counterexamples and statistics.
+collects leaves (centre, extent, `CellStatus`, value, bound), counterexamples and statistics
+of the batches the work units (`certify.gridding.units`) evaluated.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import math
 import signal
 import threading
 from collections import deque
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import torch
 from torch import Tensor
@@ -19,6 +20,9 @@ from torch import Tensor
 from certify.gridding.box import XI_WEIGHTS
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus
+
+if TYPE_CHECKING:
+    from certify.gridding.units import BatchOutcome
 
 _DT = torch.float64
 
@@ -57,9 +61,53 @@ def _take(pending: deque, k: int) -> tuple[Tensor, Tensor]:
     return torch.cat(cs), torch.cat(hs)
 
 
+class _Queues:
+    """The cells still to evaluate, in two queues of `(c, h)` chunks: `pending` (may hold
+    domain states) before `pending_out` (proved free of them), and the current round.
+
+    A round is the cells one queue holds when the round starts (`pending` while it has any);
+    `take` hands them out in order and never past the round's end, and the children of a
+    round's cells wait for the next one. So the batches, cut from the start of each round,
+    are the same whether they are taken one at a time or many in one go."""
+
+    def __init__(self, c: Tensor, h: Tensor) -> None:
+        self.pending: deque = deque([(c, h)])
+        self.pending_out: deque = deque()
+        self._left, self._out = 0, False  # cells left in the round; its queue
+
+    def __bool__(self) -> bool:
+        return bool(self.pending or self.pending_out)
+
+    def _queue(self) -> deque:
+        return self.pending_out if self._out else self.pending
+
+    def take(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Up to `k >= 1` cells `(c, h) (N, 6)` of the current round (a new one if it is over)
+        and whether each is known to be free of domain states `(N,) bool`."""
+        if self._left == 0:
+            self._out = not self.pending
+            self._left = sum(len(c) for c, _ in self._queue())
+        c, h = _take(self._queue(), min(k, self._left))
+        self._left -= len(c)
+        return c, h, torch.full((len(c),), self._out, dtype=torch.bool)
+
+    def put_back(self, c: Tensor, h: Tensor) -> None:
+        """Return the cells last taken, unevaluated, to the front of their round."""
+        self._queue().appendleft((c, h))
+        self._left += len(c)
+
+    def add(self, c: Tensor, h: Tensor, out: Tensor) -> None:
+        """Queue cells `(c, h)` for the next rounds, by whether each is free of domain states."""
+        for target, rows in ((self.pending, ~out), (self.pending_out, out)):
+            if bool(rows.any()):
+                target.append((c[rows], h[rows]))
+
+
 def _split(c: Tensor, h: Tensor, out: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Halve each cell along its longest `w`-scaled side: `2N` children (a child of a cell
-    without domain states, `out`, has none either)."""
+    """Halve each cell along its longest `w`-scaled side: `2N` children, the two of each cell
+    next to each other in the cells' order (so the queue's order, breadth first, does not
+    depend on how the cells were batched); a child of a cell without domain states, `out`,
+    has none either."""
     dim = (h * torch.tensor(XI_WEIGHTS, dtype=_DT)).argmax(dim=1)
     rows = torch.arange(len(c))
     h = h.clone()
@@ -67,7 +115,8 @@ def _split(c: Tensor, h: Tensor, out: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     left, right = c.clone(), c.clone()
     left[rows, dim] -= h[rows, dim]
     right[rows, dim] += h[rows, dim]
-    return torch.cat([left, right]), torch.cat([h, h]), torch.cat([out, out])
+    pair = lambda a, b: torch.stack([a, b], dim=1).reshape(-1, *a.shape[1:])  # noqa: E731
+    return pair(left, right), pair(h, h), pair(out, out)
 
 
 class _Tally:
@@ -104,12 +153,23 @@ class _Tally:
         self.leaves.append((c, h, status.to(torch.int8), value, bound))
         self.certified_volume += float(self.volume(h[status == CellStatus.CERTIFIED]).sum())
 
+    def record(self, batch: BatchOutcome) -> None:
+        """Add one evaluated batch (`certify.gridding.units.BatchOutcome`)."""
+        self.leaf(*batch.leaves)
+        self.cex.append(batch.cex)
+        self.bounds.append(batch.bounds)
+        self.lips.append(batch.lips)
+        self.won += batch.won
+        self.evaluated += batch.evaluated
+        self.outside_violated += batch.outside_violated
+        self.max_upper = max(self.max_upper, batch.max_upper)
+        self.max_value = max(self.max_value, batch.max_value)
 
-def _leave_pending(tally: _Tally, pending: deque, pending_out: deque,
-                   outside: OutsideTest | None) -> None:
+
+def _leave_pending(tally: _Tally, queues: _Queues, outside: OutsideTest | None) -> None:
     """Record the cells left when the budget ran out: `OUTSIDE_DOMAIN` where proved free of
     domain states, `UNCERTIFIED` otherwise (NaN value and bound: never evaluated)."""
-    for queue, known in ((pending, False), (pending_out, True)):
+    for queue, known in ((queues.pending, False), (queues.pending_out, True)):
         for c, h in queue:
             out = torch.full((len(c),), known, dtype=torch.bool)
             if not known and outside is not None:

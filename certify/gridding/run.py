@@ -2,15 +2,22 @@
 
 The box is in `xi = (v, roll, pitch, yaw)` (`certify.gridding.box`, also from a `QuadrotorDomain`),
 the conditions and their rigorous bound over one cell are in `certify.gridding.conditions`, and the
-result types in `certify.gridding.result`, the queues and tally of cells in `certify.gridding.cells`;
-this module runs the refinement. Cells whose bound does not certify them and that hold no
-provable counterexample at the centre get one random probe (seeded) and are halved along their
-longest side in the `w`-norm; cells are processed breadth first in vectorized batches until
-every cell is decided or the cell budget `max_cells` runs out. The run is defined by the cells:
-the queue order, the batches and the probes' random stream depend on the settings alone, never
-on the clock, so the same settings give the same cells and numbers on any machine. A wall-time
-cap (`time_budget_s`) or Ctrl-C only stops a run early, between batches (`GridResult.stopped_by`
-says "time" or "interrupted"). When the box is a domain's cover, `certify.gridding.outside`
+result types in `certify.gridding.result`, the queues and tally of cells in `certify.gridding.cells`,
+the evaluation of cells (a pure work unit) in `certify.gridding.units`; this module runs the
+refinement and keeps the queues, the tally and the budget. Cells whose bound does not certify
+them and that hold no provable counterexample at the centre get one random probe and are halved
+along their longest side in the `w`-norm; cells are processed breadth first (the two halves of
+a cell next to each other in the queue) in vectorized batches until every cell is decided or
+the cell budget `max_cells` runs out. The run is defined by the cells: the queue order depends
+on the settings alone, and the probe of the cell at place `k` of that order is
+`counter_uniforms(seed, k)` (`certify.gridding.probes`), never a stream's next numbers, so the
+same settings give the same cells and numbers on any machine, with any executor, any wave and
+any batch size. Waves: without an executor each wave is one batch evaluated in this process;
+with one (`certify.executor`), a wave takes the next `wave_units * ceil(1000 / batch_cells)`
+batches of one queue, never more cells than the budget has left, maps them as units and
+records the outcomes in unit order. A wall-time cap (`time_budget_s`) or Ctrl-C only stops a
+run early, between waves (`GridResult.stopped_by` says "time" or "interrupted"). When the box
+is a domain's cover, `certify.gridding.outside`
 asks of each cell that does not certify whether it is free of the domain's states, where the
 conditions are not needed: such cells are refined only after every other cell is decided, a
 violation found in one is counted (`outside_violated`) but is no counterexample, and one left
@@ -25,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections import deque
 from typing import Any
 
 import torch
@@ -35,7 +41,6 @@ from tqdm.auto import tqdm
 from certify.gridding import interval as iv
 from certify.gridding.box import (
     XI_NAMES,
-    XI_WEIGHTS,
     StateBox,
     box_from_domain,
     domain_witness,
@@ -43,9 +48,11 @@ from certify.gridding.box import (
     finite_number,
 )
 from certify.gridding.conditions import C1Condition, Condition, MetricCondition
-from certify.gridding.cells import _leave_pending, _sigint_flag, _split, _take, _Tally
+from certify.executor.base import Executor
+from certify.gridding.cells import _leave_pending, _Queues, _sigint_flag, _split, _Tally
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus, GridResult, StopReason
+from certify.gridding.units import BatchOutcome, CellUnit, GridContext, cells_unit, evaluate_batch
 from rccm_verify.errors import InputError
 from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
 
@@ -63,83 +70,71 @@ __all__ = [
 ]
 
 _DT = torch.float64
+MIN_UNIT_CELLS = 1000  # smallest work unit handed to an executor (cells)
 
 
 def _batch(cond: Condition, c: Tensor, h: Tensor, known_out: Tensor, tally: _Tally,
            gen: torch.Generator, outside: OutsideTest | None) -> tuple[Tensor, Tensor, Tensor]:
-    """Evaluate one batch, record its leaves; return the cells to split further and whether
-    each is proved free of domain states (`known_out (N,)`: proved for the parent already,
-    else `outside` is asked about every cell that does not certify).
-
-    A violation (at the centre, or else at one random probe) makes a counterexample leaf,
-    except where `outside` proves it irrelevant: in a cell free of domain states the cell is an
-    `OUTSIDE_DOMAIN` leaf; at a point free of them in another cell the cell is split further.
-    Both are counted in `tally.outside_violated`, neither is a counterexample."""
-    value, err, bound, won, mats = cond.evaluate(c, h)
-    ok = value + bound < cond.limits()[0]
-    bad = cond.violated(c, value, err, mats)
-    rest = ~ok & ~bad
-    point, point_value = c.clone(), value.clone()  # the violating point of each cell
-    point[rest] = c[rest] + h[rest] * (
-        2.0 * torch.rand(h[rest].shape, generator=gen, dtype=_DT) - 1.0)
-    p_value, p_err, p_mats = cond.values(point[rest])
-    point_value[rest] = p_value
-    hit = bad.clone()
-    hit[rest] = cond.violated(point[rest], p_value, p_err, p_mats)
-    out, irrelevant = known_out.clone(), torch.zeros_like(ok)
-    if outside is not None:
-        ask = ~ok & ~known_out
-        if bool(ask.any()):
-            out[ask] = outside(c[ask], tally.extent(h[ask]))
-        ask = hit & ~out
-        if bool(ask.any()):
-            irrelevant[ask] = outside(point[ask], tally.extent(torch.zeros_like(h[ask])))
-    cex = hit & ~out & ~irrelevant
-    split = ~ok & ~cex & ~(hit & out) & ((h * torch.tensor(XI_WEIGHTS, dtype=_DT)).amax(dim=1) > 0)
-    status = torch.full_like(value, float(CellStatus.UNCERTIFIED))
-    status[ok] = float(CellStatus.CERTIFIED)
-    status[cex] = float(CellStatus.COUNTEREXAMPLE)
-    status[~ok & ~cex & out] = float(CellStatus.OUTSIDE_DOMAIN)
-    keep = ~split
-    tally.leaf(c[keep], h[keep], status[keep], value[keep], bound[keep])
-    tally.outside_violated += int((hit & (out | irrelevant)).sum())
-    tally.cex.append((point[cex], point_value[cex]))
-    finite = torch.isfinite(bound)
-    rho = torch.linalg.vector_norm(h * torch.tensor(XI_WEIGHTS, dtype=_DT), dim=1)
-    tally.bounds.append(bound[finite])
-    tally.lips.append((bound / rho)[finite & (rho > 0)])
-    tally.won += int(won.sum())
-    tally.evaluated += len(c)
-    if bool(ok.any()):
-        tally.max_upper = max(tally.max_upper, float((value + bound)[ok].max()))
-    if bool(torch.isfinite(value).any()):
-        tally.max_value = max(tally.max_value, float(value[torch.isfinite(value)].max()))
-    return c[split], h[split], out[split]
+    """Evaluate one batch in this process with its probes drawn from `gen`, record it in
+    `tally`, and return the cells to refine further and whether each is proved free of
+    domain states, `(c, h, out)` (the step
+    `certify.gridding.units.evaluate_batch` describes, for driving the refinement by hand; the
+    refinement itself draws counter-based probes, `certify.gridding.probes`)."""
+    ctx = GridContext(cond, outside, tally.active, tally.h_full)
+    batch = evaluate_batch(ctx, c, h, known_out, torch.rand(c.shape, generator=gen, dtype=_DT))
+    tally.record(batch)
+    return batch.refine
 
 
-def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
-            batch_cells: int, progress: bool, domain: Any = None,
-            outside_test: bool = True, desc: str | None = None) -> GridResult:
-    """Breadth-first adaptive refinement of the box within the budget (see module docstring)."""
+def _check_settings(time_budget_s: float, **counts: tuple[int, int]) -> float:
+    """`time_budget_s` as a positive float; each `name=(value, least)` an integer >= least."""
     time_budget_s = finite_number(time_budget_s, "time_budget_s")
-    for name, value, least in (("max_cells", max_cells, 1), ("batch_cells", batch_cells, 1),
-                               ("seed", seed, 0)):
+    for name, (value, least) in counts.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise InputError(f"{name} must be an integer >= {least}, got {value!r}")
     if time_budget_s <= 0:
         raise InputError(f"time_budget_s must be positive, got {time_budget_s}")
+    return time_budget_s
+
+
+def _wave(ctx: GridContext, units: list[CellUnit], executor: Executor | None,
+          bar: Any) -> list[BatchOutcome]:
+    """The outcomes of every batch of `units`, in order: in this process without an
+    executor (no copies), else mapped by it (the context travels to its workers)."""
+    done = lambda u: bar.update(len(u.c))  # noqa: E731
+    if executor is None:
+        outcomes = []
+        for unit in units:
+            outcomes.append(cells_unit(ctx, unit))
+            done(unit)
+        return [b for batches in outcomes for b in batches]
+    sizes = iter(units)
+    mapped = executor.map(cells_unit, units, shared=ctx, on_done=lambda: done(next(sizes)))
+    return [b for batches in mapped for b in batches]
+
+
+def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
+            batch_cells: int, progress: bool, domain: Any = None,
+            outside_test: bool = True, desc: str | None = None, *,
+            executor: Executor | None = None, wave_units: int = 8) -> GridResult:
+    """Breadth-first adaptive refinement of the box within the budget (see module docstring):
+    one batch at a time without `executor`, else `wave_units` units per wave."""
+    time_budget_s = _check_settings(time_budget_s, max_cells=(max_cells, 1), seed=(seed, 0),
+                                    batch_cells=(batch_cells, 1), wave_units=(wave_units, 1))
     lo, hi = box.tensors()
     active = torch.tensor(cond.active, dtype=torch.bool)
     h0 = (hi - lo) / 2
     # Cells that may hold domain states first; cells proved free of them only after those.
-    pending: deque = deque([(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])])
-    pending_out: deque = deque()
-    tally, gen = _Tally(h0, active), torch.Generator().manual_seed(seed)
+    queues = _Queues(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])
+    tally = _Tally(h0, active)
     outside = OutsideTest.from_domain(domain) if domain is not None and outside_test else None
+    ctx = GridContext(cond, outside, active, h0)
+    per_unit = batch_cells * -(-MIN_UNIT_CELLS // batch_cells)  # whole batches, >= 1000 cells
+    wave = batch_cells if executor is None else per_unit * wave_units
     start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=desc or f"grid: {cond.name}",
                                              disable=not progress, leave=False) as bar:
-        while pending or pending_out:
+        while queues:
             # The cell budget defines the run; the wall-time cap and Ctrl-C only stop it early.
             if tally.evaluated >= max_cells:
                 stopped = StopReason.MAX_CELLS
@@ -149,26 +144,27 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
                 stopped = StopReason.TIME_BUDGET
             if stopped is not StopReason.COMPLETE:
                 break
-            queue = pending if pending else pending_out
-            c, h = _take(queue, min(batch_cells, max_cells - tally.evaluated))
-            known = torch.full((len(c),), queue is pending_out, dtype=torch.bool)
+            c, h, known = queues.take(min(wave, max_cells - tally.evaluated))
+            units = [CellUnit(seed, tally.evaluated + s, c[s:s + per_unit].clone(),
+                              h[s:s + per_unit].clone(), known[s:s + per_unit].clone(),
+                              batch_cells) for s in range(0, len(c), per_unit)]
             try:
-                c2, h2, out2 = _split(*_batch(cond, c, h, known, tally, gen, outside))
-            except KeyboardInterrupt:  # no handler (not the main thread): keep the batch pending
-                queue.appendleft((c, h))
+                outcomes = _wave(ctx, units, executor, bar)
+            except KeyboardInterrupt:  # no handler (not the main thread): keep the wave pending
+                queues.put_back(c, h)
                 stopped = StopReason.INTERRUPTED
                 break
-            for target, rows in ((pending, ~out2), (pending_out, out2)):
-                if bool(rows.any()):
-                    target.append((c2[rows], h2[rows]))
-            bar.update(len(c))
+            for batch in outcomes:
+                tally.record(batch)
+                queues.add(*_split(*batch.refine))
             bar.set_postfix(certified=f"{tally.certified_volume:.4f}")
-    _leave_pending(tally, pending, pending_out, outside)
+    _leave_pending(tally, queues, outside)
     result = _result(cond, box, tally, time.perf_counter() - start, stopped,
                      None if outside is None else outside.slack, max_cells)
     if domain is None:
         return result
-    inside = domain_witness(domain, result.counterexample_states, gen)
+    witness_gen = torch.Generator().manual_seed(seed)
+    inside = domain_witness(domain, result.counterexample_states, witness_gen)
     return dataclasses.replace(result, counterexample_in_domain=inside)
 
 
@@ -186,7 +182,7 @@ def _result(cond: Condition, box: StateBox, tally: _Tally, elapsed: float,
     share = lambda s: float(tally.volume(h[status == s]).sum())  # noqa: E731
     return GridResult(
         condition=cond.name, threshold=cond.threshold, box=box,
-        certified_volume_fraction=tally.certified_volume,
+        certified_volume_fraction=share(CellStatus.CERTIFIED),
         counterexample_volume_fraction=share(CellStatus.COUNTEREXAMPLE),
         n_certified=count(CellStatus.CERTIFIED), n_uncertified=count(CellStatus.UNCERTIFIED),
         n_counterexample=count(CellStatus.COUNTEREXAMPLE), n_evaluated=tally.evaluated,
@@ -214,17 +210,21 @@ def _as_box(box: Any) -> tuple[StateBox, Any]:
 
 def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: float = 600.0,
             max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
-            progress: bool = True, outside_test: bool = True,
-            desc: str = "grid: C1") -> GridResult:
+            progress: bool = True, outside_test: bool = True, desc: str = "grid: C1",
+            executor: Executor | None = None, wave_units: int = 8) -> GridResult:
     """Certify `C1 < 0` on the whole `box` (`StateBox` or `QuadrotorDomain`) for the quadrotor.
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
-    decided or after `max_cells` cell evaluations (the budget that defines the run), or early
-    at the wall-time cap `time_budget_s` or at Ctrl-C (partial result; `stopped` says which).
-    `seed` drives the random probes of failing cells (and the domain-membership witnesses of
-    counterexamples when `box` is a domain). When `box` is a domain and `outside_test`, cells
-    proved free of its states (`certify.gridding.outside`) come last, and a violation in one or
-    its being undecided makes it an `OUTSIDE_DOMAIN` leaf. `desc` labels the progress bar.
+    decided or after `max_cells` cell evaluations (the budget that defines the run, exact), or
+    early at the wall-time cap `time_budget_s` or at Ctrl-C, both read between waves (partial
+    result; `stopped` says which). `seed` drives the random probes of failing cells (and the
+    domain-membership witnesses of counterexamples when `box` is a domain). When `box` is a
+    domain and `outside_test`, cells proved free of its states (`certify.gridding.outside`)
+    come last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN`
+    leaf. `desc` labels the progress bar. Cells are evaluated `batch_cells` at a time; with an
+    `executor` (`certify.executor`) each wave maps `wave_units` units of whole batches (at
+    least 1000 cells each), without one a wave is one batch in this process. The cells, the
+    probes and the result are the same for every executor, `wave_units` and `batch_cells`.
     """
     if not has_gridding_chart(system):
         raise InputError(f"C1 gridding is not applicable to system "
@@ -233,17 +233,18 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
         state_box, domain = _as_box(box)
         cond = C1Condition(metric, system, lam, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test, desc)
+                       domain, outside_test, desc, executor=executor, wave_units=wave_units)
 
 
 def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: float = 600.0,
                       max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
                       progress: bool = True, outside_test: bool = True,
-                      desc: str = "grid: metric bound") -> GridResult:
+                      desc: str = "grid: metric bound", executor: Executor | None = None,
+                      wave_units: int = 8) -> GridResult:
     """Certify `lambda_max(W) <= 1/m_low` on the whole `box` (the lower bound `W >= I/m_up`
     holds by construction). Options as in `grid_c1`."""
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = MetricCondition(metric, m_low, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test, desc)
+                       domain, outside_test, desc, executor=executor, wave_units=wave_units)

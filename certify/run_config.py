@@ -52,6 +52,8 @@ class CertifyConfig:
     worst_case_cells: int = 200_000  # its cell budget (units of work; ~35 s for the linear plant)
     worst_case_margin: float = 0.01  # it proves (mu, alpha) x (1 + margin): tight ones never end
     worst_case_time_s: float = 1800.0  # wall-time cap of the branch and bound (seconds)
+    worst_case_batch: int = 1000  # cells per work unit handed to the executor
+    worst_case_round: int = 2048  # leaves halved per round: a round's units run in parallel
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the case study registered for the plant (certify.plugins)
@@ -67,7 +69,7 @@ class CertifyConfig:
 
 
 _POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells",
-                 "worst_case_cells")
+                 "worst_case_cells", "worst_case_batch", "worst_case_round")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
                      "lambda_design_vertex_states", "falsify_random", "falsify_corners",
                      "falsify_worst", "falsify_steps", "falsify_rounds")

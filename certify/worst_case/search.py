@@ -4,8 +4,9 @@ Cells are boxes of the chart coordinates `(x_star, err)` (`certify.worst_case.mo
 cell is decided per condition by `certify.worst_case.units.evaluate_unit` (a sound bound, then
 the plain evaluator at its centre and one seeded probe). Refinement runs in rounds: the leaves
 with an undecided condition are ordered worst first (their largest undecided bound, then
-creation order), the first `ROUND_PARENTS` of them (fewer when the budget is short) are halved
-along their widest read coordinate (width relative to the box), and the round's children are
+creation order), the first `round_parents` (default `ROUND_PARENTS`) of them (fewer when the
+budget is short) are halved along their widest read coordinate (width relative to the box),
+and the round's children are
 cut into work units of `batch` cells (rounded up to even) that `executor` maps (serially in this
 process by default, or on local processes or a dask cluster: `certify.executor`). Children
 inherit their parent's certified and counterexample statuses. The run ends when every cell is
@@ -47,7 +48,7 @@ from rccm_verify.errors import InputError
 
 __all__ = ["worst_case", "ROUND_PARENTS", "WORST_KEPT"]
 
-ROUND_PARENTS = 2048  # leaves halved per round (worst first)
+ROUND_PARENTS = 2048  # leaves halved per round (worst first), unless `round_parents` says
 WORST_KEPT = 10  # counterexample points kept in the result
 _DT = torch.float64
 
@@ -59,6 +60,7 @@ class _Run:
     context: UnitContext
     executor: Any
     chunk: int
+    round_parents: int
     start: float
     time_cap_s: float | None
     bar: Any
@@ -132,8 +134,10 @@ def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Ten
             torch.stack([hi_a, hi_b], 1).reshape(-1, lo.shape[1]))
 
 
-def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any) -> None:
-    for name, value in (("max_cells", max_cells), ("batch", batch)):
+def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any,
+                    round_parents: Any) -> None:
+    for name, value in (("max_cells", max_cells), ("batch", batch),
+                        ("round_parents", round_parents)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InputError(f"{name} must be a positive integer, got {value!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**23:
@@ -146,7 +150,8 @@ def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any) -> N
 
 def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: float, *,
                max_cells: int, time_cap_s: float | None = None, seed: int = 0,
-               batch: int = 1000, executor: Executor | None = None,
+               batch: int = 1000, round_parents: int = ROUND_PARENTS,
+               executor: Executor | None = None,
                frontier: str | Path | None = None, resume: bool = False,
                save_every_s: float = 60.0, progress: bool = False,
                desc: str = "worst case: cells") -> WorstCaseResult:
@@ -154,7 +159,7 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     chart box of `domain` (module docstring); `InputError` ("not applicable: ...") for plants
     other than `linear` (`certify.worst_case.model.not_applicable_reason`), bad settings, or
     a frontier that cannot be resumed."""
-    _check_settings(max_cells, time_cap_s, seed, batch)
+    _check_settings(max_cells, time_cap_s, seed, batch, round_parents)
     if resume and frontier is None:
         raise InputError("resume needs a frontier file")
     start = time.monotonic()
@@ -166,12 +171,12 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
                           torch.tensor([True, model.robust, model.robust]), seed)
     chunk = batch + batch % 2
     settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=chunk,
-                            round_parents=ROUND_PARENTS)
+                            round_parents=round_parents)
     dims = (model.n, model.m, model.p)
     path = None if frontier is None else Path(frontier)
     with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc,
                                disable=not progress, leave=False) as bar:
-        run = _Run(context, runner, chunk, start, time_cap_s, bar)
+        run = _Run(context, runner, chunk, round_parents, start, time_cap_s, bar)
         if resume:
             fr = load_frontier(path, settings, dims)
             tree = _Tree(fr.lo, fr.hi, fr.status, fr.bound, fr.leaf)
@@ -225,13 +230,13 @@ def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
     try:
         while stopped is None:
             pending = tree.pending()
-            room = min(ROUND_PARENTS, (max_cells - evaluated) // 2)
+            room = min(run.round_parents, (max_cells - evaluated) // 2)
             if pending.numel() == 0:
                 stopped = "complete"
+            elif room < 1 or not bool(splittable.any()):
+                stopped = "cells"  # the budget is spent: the time cap did not shorten the run
             elif run.out_of_time():
                 stopped = "time"
-            elif room < 1 or not bool(splittable.any()):
-                stopped = "cells"
             if stopped is not None:
                 break
             parents = tree.worst_first(pending)[:room]

@@ -288,7 +288,8 @@ def test_not_applicable_for_other_plants(tmp_path: Path):
 def test_bad_settings_are_input_errors(random_linear):
     ckpt, _ = random_linear
     for kwargs in ({"max_cells": 0}, {"max_cells": 10, "batch": 0},
-                   {"max_cells": 10, "time_cap_s": -1.0}):
+                   {"max_cells": 10, "time_cap_s": -1.0},
+                   {"max_cells": 10, "round_parents": 0}):
         with pytest.raises(InputError):
             worst_case(ckpt, ckpt.domain, LAM, C, MU, ALPHA, **kwargs)
     with pytest.raises(InputError, match="lam"):

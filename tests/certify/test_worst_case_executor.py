@@ -172,3 +172,11 @@ def test_load_checks_that_the_leaves_tile_the_box(models, stopped, tmp_path):
     model_dims = (2, 1, 1)
     with pytest.raises(InputError, match="do not tile the box"):
         load_frontier(stopped, json.loads(settings), model_dims)
+
+
+
+def test_a_frontier_of_another_round_size_is_refused(models, stopped):
+    """The round size orders the refinement, so it is part of the run's settings."""
+    with pytest.raises(InputError) as excinfo:
+        _run(models, frontier=stopped, resume=True, round_parents=64)
+    assert "other settings (round_parents)" in _one_line(excinfo)

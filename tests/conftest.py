@@ -1,7 +1,9 @@
-"""Test-wide settings: float64 by default, one torch thread, fixed seeds."""
+"""Test-wide settings: float64 by default, one torch thread, fixed seeds, `certify run` in
+the test's own process unless a test asks for workers."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,9 @@ import torch
 
 torch.set_default_dtype(torch.float64)
 torch.set_num_threads(1)
+# `certify run` defaults to one worker process per core; the suite runs in this process unless a
+# test asks for workers (starting them costs seconds per run; every backend gives the same bits).
+os.environ.setdefault("RCCM_VERIFY_WORKERS", "1")
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 REFERENCE_FIXTURES = REPO_ROOT.parent / "shared" / "fixtures" / "reference_cdc2026"

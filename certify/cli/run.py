@@ -29,7 +29,7 @@ from rccm_verify.systems.domain import domain_of_system
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["DESCRIPTION", "DEFAULT_OUT_ROOT", "FRONTIER_NAME", "add_arguments", "default_out",
-           "executor_spec", "main"]
+           "WORKERS_ENV", "default_workers", "executor_spec", "main"]
 
 DESCRIPTION = (
     "Certify a checkpoint: draw fresh samples from its domain, check every condition in float64 "
@@ -134,10 +134,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="CCM checkpoint for the simulation's CCM case")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--workers", type=int, metavar="N",
-                        help="run the parallel stages (points, branch and bound) in N local "
-                        "processes, or N Dask workers with --dask local (default: in this "
-                        "process; with --dask local: 2); the result is the same for every N "
-                        "and backend")
+                        help="run the parallel stages (points, falsifier, gridding, branch and "
+                        "bound) in N local processes (default: one per core, or "
+                        f"${WORKERS_ENV}; 1: in this process), or N Dask workers with --dask "
+                        "local (default 2); the result is the same for every N and backend")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--dask", choices=("local",),
                        help="run the parallel stages on a Dask LocalCluster bound to 127.0.0.1")
@@ -236,17 +236,38 @@ def _prepare_out(out: Path, force: bool) -> bool:
     return not existed
 
 
+WORKERS_ENV = "RCCM_VERIFY_WORKERS"  # the default worker count, when set (the tests set 1)
+
+
+def default_workers() -> int:
+    """Workers when `--workers` is not given: `$RCCM_VERIFY_WORKERS` if set, else the cores this
+    process may run on."""
+    text = os.environ.get(WORKERS_ENV)
+    if text is None:
+        return max(len(os.sched_getaffinity(0)), 1) if hasattr(os, "sched_getaffinity") \
+            else max(os.cpu_count() or 1, 1)
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ConfigError(f"{WORKERS_ENV}: expected a positive integer, got {text!r}")
+    return value
+
+
 def executor_spec(args: argparse.Namespace) -> ExecutorSpec:
-    """Where the points are evaluated: `--workers N` local processes, `--dask local`, or
-    `--scheduler ADDR`; in this process by default (every backend gives the same result)."""
+    """Where the parallel stages run: `--workers N` local processes (default: every core, see
+    `default_workers`; one means this process), `--dask local`, or `--scheduler ADDR`. Every
+    backend gives the same result."""
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
     if args.scheduler is not None:
         return ExecutorSpec("dask", scheduler=args.scheduler)
     if args.dask == "local":
         return ExecutorSpec("dask-local", workers=args.workers or 2)
-    if args.workers is not None and args.workers > 1:
-        return ExecutorSpec("processes", workers=args.workers)
+    workers = args.workers if args.workers is not None else default_workers()
+    if workers > 1:
+        return ExecutorSpec("processes", workers=workers)
     return ExecutorSpec()
 
 

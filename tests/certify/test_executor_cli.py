@@ -36,6 +36,28 @@ def test_flags_choose_the_backend(argv, backend, workers):
     assert (spec.backend, spec.workers) == (backend, workers)
 
 
+def test_without_flags_every_core_gets_a_worker(monkeypatch):
+    from certify.cli.run import WORKERS_ENV
+
+    monkeypatch.delenv(WORKERS_ENV, raising=False)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    monkeypatch.setattr("os.cpu_count", lambda: 3)
+    spec = executor_spec(_args())
+    assert (spec.backend, spec.workers) == ("processes", 3)
+    monkeypatch.setenv(WORKERS_ENV, "1")
+    assert executor_spec(_args()).backend == "serial"
+    assert executor_spec(_args("--workers", "2")).workers == 2  # the flag wins
+
+
+@pytest.mark.parametrize("value", ["0", "two", "-3"])
+def test_a_bad_worker_count_in_the_environment_is_one_line(monkeypatch, value):
+    from certify.cli.run import WORKERS_ENV
+
+    monkeypatch.setenv(WORKERS_ENV, value)
+    with pytest.raises(ConfigError, match=f"{WORKERS_ENV}: expected a positive integer"):
+        executor_spec(_args())
+
+
 def test_bad_values_are_refused():
     with pytest.raises(ConfigError, match="--workers"):
         executor_spec(_args("--workers", "0"))

@@ -133,7 +133,7 @@ def _design_lambda(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
     if not (config.falsify and callable(getattr(domain, "chart", None))):
         lam, search = choose(None)
         return lam, search, None
-    return refine_rate(ckpt, config, domain, design, pd, vd, choose)
+    return refine_rate(ckpt, config, domain, design, pd, vd, choose, executor)
 
 
 SEARCH_STATES_ASSUMPTION = (
@@ -171,7 +171,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
 
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
     `executor` (`certify.executor`; default: this process) evaluates the points, the design
-    sample and the branch and bound's cells; every backend gives the same result. `frontier`:
+    sample, the falsifier's starts, the gridding's and the branch and bound's cells; every
+    backend gives the same result. `frontier`:
     where the branch and bound keeps its tree when it stops short (`resume`: go on from it).
     """
     commit = git_commit()
@@ -228,7 +229,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     chart = has_gridding_chart(ckpt.system)
     if chart:
         c1_grid, metric_grid, global_bound = run_gridding(ckpt, config, domain, gain.lam,
-                                                           timings)
+                                                           timings, executor)
     else:
         c1_grid = metric_grid = global_bound = None
         not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
@@ -237,7 +238,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
         t0 = time.perf_counter()
         gain, falsification, reason, refinement = refine_gain(
             ckpt, config, domain, samples, gain, lambda st: gain_stage(st, full=False),
-            vertex_lam=ckpt.lam)
+            vertex_lam=ckpt.lam, executor=executor)
         if reason is not None:
             not_applicable["falsification"] = reason
         timings["falsification"] = time.perf_counter() - t0

@@ -68,9 +68,11 @@ def run_simulation(result: Any, study: Any, ccm_path: str | None) -> None:
 
 
 def run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: float,
-                  timings: dict[str, float]) -> tuple[Any, Any, float | None]:
+                 timings: dict[str, float], executor: Any = None
+                 ) -> tuple[Any, Any, float | None]:
     """C1 and metric-bound gridding over the domain's state box: `(c1, metric, global_bound)`;
-    the metric grid runs only when the weight-only bound does not already prove the bound."""
+    the metric grid runs only when the weight-only bound does not already prove the bound.
+    `executor` evaluates the cells (`certify.gridding.run`)."""
     if not config.grid:
         return None, None, None
     from certify.gridding.run import grid_c1, grid_metric_upper
@@ -78,7 +80,7 @@ def run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: f
     t0 = time.perf_counter()
     c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, max_cells=config.grid_cells,
                  time_budget_s=config.grid_time_s, seed=config.seed,
-                 progress=config.progress, desc="[4/5] grid: C1")
+                 progress=config.progress, desc="[4/5] grid: C1", executor=executor)
     timings["c1_grid"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bound = metric_saturation_bound(ckpt.metric)
@@ -88,7 +90,7 @@ def run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: f
                                    max_cells=config.metric_grid_cells,
                                    time_budget_s=config.metric_grid_time_s, seed=config.seed,
                                    progress=config.progress,
-                                   desc="[5/5] grid: metric bound")
+                                   desc="[5/5] grid: metric bound", executor=executor)
     timings["metric_grid"] = time.perf_counter() - t0
     return c1, metric, bound
 

@@ -109,16 +109,18 @@ def _join(old: Samples | None, new: Samples) -> Samples:
 
 
 def refine_gain(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any,
-                regain: Callable[[VertexData], Any], *, vertex_lam: float
+                regain: Callable[[VertexData], Any], *, vertex_lam: float,
+                executor: Any = None
                 ) -> tuple[Any, FalsificationResult | None, str | None, Refinement]:
     """Run the falsifier and grow the gain's pool with its R1/R2 counterexamples, at most
     `config.falsify_rounds` times. `regain(search_states)` returns the gain stage's result
     (closed form) on the pool with the given search states; `vertex_lam` is the rate at which
-    the vertex data of the pool is assembled. Returns `(gain, falsification, reason,
+    the vertex data of the pool is assembled; `executor` runs the searches' starts. Returns
+    `(gain, falsification, reason,
     refinement)`: the last gain and falsifier result, and `reason` when the falsifier does not
     apply to the domain (then both other results are the inputs and None)."""
     max_rounds = int(config.falsify_rounds)
-    fals, reason = run_falsification(ckpt, config, domain, samples, gain)
+    fals, reason = run_falsification(ckpt, config, domain, samples, gain, executor)
     if fals is None:
         return gain, None, reason, Refinement((), None, "not_applicable", max_rounds)
     states: Samples | None = None
@@ -134,7 +136,7 @@ def refine_gain(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any
         states = _join(states, new)
         vd = concat_vertex_data(vd, _vertex_data(ckpt, new, vertex_lam, domain))
         gain = regain(vd)
-        fals, _ = run_falsification(ckpt, config, domain, samples, gain)
+        fals, _ = run_falsification(ckpt, config, domain, samples, gain, executor)
     rounds.append(_gain_round(gain, fals, 0))
     stopped = _stop_reason(fals) or "rounds"
     return gain, fals, None, Refinement(tuple(rounds), states, stopped, max_rounds)
@@ -173,8 +175,8 @@ class RateRefinement:
 
 
 def refine_rate(ckpt: Any, config: Any, domain: Any, design: Samples, pd: Any, vd: Any,
-                choose: Callable[[VertexData | None], tuple[float, Any]]
-                ) -> tuple[float, Any, RateRefinement]:
+                choose: Callable[[VertexData | None], tuple[float, Any]],
+                executor: Any = None) -> tuple[float, Any, RateRefinement]:
     """Choose the rate on the design sample and the states a search finds there.
 
     `choose(search_states)` is the rate choice (`certify.gain.stage.choose_lambda`) on the
@@ -183,7 +185,8 @@ def refine_rate(ckpt: Any, config: Any, domain: Any, design: Samples, pd: Any, v
     design sample's worst states, faces, corners and random points (seed + `RATE_SEED_OFFSET`),
     adds the counterexamples' states and chooses again, at most `config.falsify_rounds`
     times. The certification points take no part, so the rate stays independent of them (the
-    scenario bound needs no union bound over the rate). Returns `(lam, search, record)`.
+    scenario bound needs no union bound over the rate). `executor` runs the searches' starts.
+    Returns `(lam, search, record)`.
     """
     lam, search = choose(None)
     states: Samples | None = None
@@ -200,7 +203,8 @@ def refine_rate(ckpt: Any, config: Any, domain: Any, design: Samples, pd: Any, v
                                                   config.falsify_worst),
                        n_random=config.falsify_random, n_corners=config.falsify_corners,
                        steps=config.falsify_steps, seed=config.seed + RATE_SEED_OFFSET,
-                       conditions=("ccm", "r1", "r2") if has_gain else ("ccm",))
+                       conditions=("ccm", "r1", "r2") if has_gain else ("ccm",),
+                       executor=executor)
         found = [p for r in fals.conditions for p in r.counterexamples]
         rounds.append(RateRound(float(lam), float(alpha) if has_gain else math.inf,
                                 _counts(fals), len(found)))

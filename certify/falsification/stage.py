@@ -35,9 +35,10 @@ def worst_samples(samples: Samples, ccm_max_eig: torch.Tensor, k: int) -> Sample
     return Samples(*(t[idx] for t in samples))
 
 
-def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any
-                      ) -> tuple[FalsificationResult | None, str | None]:
-    """`(result, None)`, or `(None, reason)` when the stage does not apply to the domain."""
+def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gain: Any,
+                      executor: Any = None) -> tuple[FalsificationResult | None, str | None]:
+    """`(result, None)`, or `(None, reason)` when the stage does not apply to the domain;
+    `executor` runs the starts (`certify.falsification.search.falsify`)."""
     if not callable(getattr(domain, "chart", None)):
         return None, NO_CHART_REASON
     closed = gain.closed
@@ -51,7 +52,7 @@ def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gai
                                                 config.falsify_worst),
                      n_random=config.falsify_random, n_corners=config.falsify_corners,
                      steps=config.falsify_steps, seed=config.seed + FALSIFY_SEED_OFFSET,
-                     conditions=conditions, progress=config.progress)
+                     conditions=conditions, progress=config.progress, executor=executor)
     return result, None
 
 

@@ -124,7 +124,8 @@ class _Tally:
 
     Cells are refined with zero width in the coordinates the condition does not read
     (`active` False); a recorded leaf gets the box's full half-width `h0` there instead, since its
-    bound holds along that whole range. Volumes are shares of the box (degenerate sides count 1).
+    bound holds along that whole range. Volumes are shares of the box (degenerate sides count 1);
+    `certified_volume` is a running sum for the progress bar (the result sums its leaves once).
     """
 
     def __init__(self, h0: Tensor, active: Tensor) -> None:

@@ -1,27 +1,31 @@
 """C1 and the metric upper bound over a whole state box, by rigorous cell bounds and refinement.
 
-The box is in `xi = (v, roll, pitch, yaw)` (`certify.gridding.box`, also from a `QuadrotorDomain`),
-the conditions and their rigorous bound over one cell are in `certify.gridding.conditions`, and the
-result types in `certify.gridding.result`, the queues and tally of cells in `certify.gridding.cells`,
-the evaluation of cells (a pure work unit) in `certify.gridding.units`; this module runs the
-refinement and keeps the queues, the tally and the budget. Cells whose bound does not certify
-them and that hold no provable counterexample at the centre get one random probe and are halved
-along their longest side in the `w`-norm; cells are processed breadth first (the two halves of
-a cell next to each other in the queue) in vectorized batches until every cell is decided or
-the cell budget `max_cells` runs out. The run is defined by the cells: the queue order depends
-on the settings alone, and the probe of the cell at place `k` of that order is
-`counter_uniforms(seed, k)` (`certify.gridding.probes`), never a stream's next numbers, so the
-same settings give the same cells and numbers on any machine, with any executor, any wave and
-any batch size. Waves: without an executor each wave is one batch evaluated in this process;
-with one (`certify.executor`), a wave takes the next `wave_units * ceil(1000 / batch_cells)`
-batches of one queue, never more cells than the budget has left, maps them as units and
-records the outcomes in unit order. A wall-time cap (`time_budget_s`) or Ctrl-C only stops a
-run early, between waves (`GridResult.stopped_by` says "time" or "interrupted"). When the box
-is a domain's cover, `certify.gridding.outside`
-asks of each cell that does not certify whether it is free of the domain's states, where the
-conditions are not needed: such cells are refined only after every other cell is decided, a
-violation found in one is counted (`outside_violated`) but is no counterexample, and one left
-undecided is `OUTSIDE_DOMAIN`, not `UNCERTIFIED`. Everything runs in float64 under `no_grad`.
+The box is in `xi = (v, roll, pitch, yaw)` (`certify.gridding.box`, also from a
+`QuadrotorDomain`), the conditions and their rigorous bound over one cell are in
+`certify.gridding.conditions`, the result types in `certify.gridding.result`, the queues and
+tally of cells in `certify.gridding.cells`, and the evaluation of cells, a pure work unit, in
+`certify.gridding.units`; this module runs the refinement and keeps the queues, the tally and
+the budget. Cells whose bound does not certify them and that hold no provable counterexample at
+the centre get one random probe and are halved along their longest side in the `w`-norm.
+
+Order. Cells are processed breadth first in rounds (a round: the cells one queue holds when it
+starts; the two halves of a cell next to each other) and each round is cut into batches of
+`batch_cells`, until every cell is decided or the cell budget `max_cells` runs out. The probe of
+the cell at place `k` of that order is `counter_uniforms(seed, k)` (`certify.gridding.probes`),
+not a stream's next numbers. So the cells, batches and numbers depend on the settings alone,
+never on the clock or on who evaluates them: without an executor each wave is one batch in this
+process; with one (`certify.executor`) a wave is the next `wave_units` units of whole batches
+(at least 1000 cells each) of the current round, never more cells than the budget has left,
+mapped and recorded in unit order, with the same bits on every backend. (The cells and statuses
+do not depend on `batch_cells` either, but the eigensolver's last bits do: they depend on a
+matrix's place in its batch.) A wall-time cap (`time_budget_s`) or Ctrl-C only stops a run
+early, between waves (`GridResult.stopped_by` says "time" or "interrupted").
+
+Outside cells. When the box is a domain's cover, `certify.gridding.outside` asks of each cell
+that does not certify whether it is free of the domain's states, where the conditions are not
+needed: such cells are refined only after every other cell is decided, a violation found in one
+is counted (`outside_violated`) but is no counterexample, and one left undecided is
+`OUTSIDE_DOMAIN`, not `UNCERTIFIED`. Everything runs in float64 under `no_grad`.
 
 The public names of the gridding modules are re-exported here (`from certify.gridding.run import
 grid_c1, StateBox, ...`).
@@ -49,6 +53,7 @@ from certify.gridding.box import (
 )
 from certify.gridding.conditions import C1Condition, Condition, MetricCondition
 from certify.executor.base import Executor
+from certify.executor.serial import SerialExecutor
 from certify.gridding.cells import _leave_pending, _Queues, _sigint_flag, _split, _Tally
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus, GridResult, StopReason
@@ -76,10 +81,10 @@ MIN_UNIT_CELLS = 1000  # smallest work unit handed to an executor (cells)
 def _batch(cond: Condition, c: Tensor, h: Tensor, known_out: Tensor, tally: _Tally,
            gen: torch.Generator, outside: OutsideTest | None) -> tuple[Tensor, Tensor, Tensor]:
     """Evaluate one batch in this process with its probes drawn from `gen`, record it in
-    `tally`, and return the cells to refine further and whether each is proved free of
-    domain states, `(c, h, out)` (the step
-    `certify.gridding.units.evaluate_batch` describes, for driving the refinement by hand; the
-    refinement itself draws counter-based probes, `certify.gridding.probes`)."""
+    `tally`, and return the cells to refine further and whether each is proved free of domain
+    states, `(c, h, out)`: the step `certify.gridding.units.evaluate_batch` describes, for
+    driving the refinement by hand (the refinement itself draws counter-based probes,
+    `certify.gridding.probes`)."""
     ctx = GridContext(cond, outside, tally.active, tally.h_full)
     batch = evaluate_batch(ctx, c, h, known_out, torch.rand(c.shape, generator=gen, dtype=_DT))
     tally.record(batch)
@@ -99,18 +104,13 @@ def _check_settings(time_budget_s: float, **counts: tuple[int, int]) -> float:
 
 def _wave(ctx: GridContext, units: list[CellUnit], executor: Executor | None,
           bar: Any) -> list[BatchOutcome]:
-    """The outcomes of every batch of `units`, in order: in this process without an
-    executor (no copies), else mapped by it (the context travels to its workers)."""
-    done = lambda u: bar.update(len(u.c))  # noqa: E731
-    if executor is None:
-        outcomes = []
-        for unit in units:
-            outcomes.append(cells_unit(ctx, unit))
-            done(unit)
-        return [b for batches in outcomes for b in batches]
-    sizes = iter(units)
-    mapped = executor.map(cells_unit, units, shared=ctx, on_done=lambda: done(next(sizes)))
-    return [b for batches in mapped for b in batches]
+    """The outcomes of every batch of `units`, in order: in this process without an executor
+    (no copies), else mapped by it (the context travels to its workers). The bar advances by
+    whole units, in the order they finish (sizes in unit order: exact at the wave's end)."""
+    runner = SerialExecutor() if executor is None else executor
+    sizes = iter([len(u.c) for u in units])
+    mapped = runner.map(cells_unit, units, shared=ctx, on_done=lambda: bar.update(next(sizes)))
+    return [batch for outcomes in mapped for batch in outcomes]
 
 
 def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
@@ -121,6 +121,8 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     one batch at a time without `executor`, else `wave_units` units per wave."""
     time_budget_s = _check_settings(time_budget_s, max_cells=(max_cells, 1), seed=(seed, 0),
                                     batch_cells=(batch_cells, 1), wave_units=(wave_units, 1))
+    if seed >= 2**64:
+        raise InputError(f"seed must be below 2^64, got {seed}")
     lo, hi = box.tensors()
     active = torch.tensor(cond.active, dtype=torch.bool)
     h0 = (hi - lo) / 2
@@ -223,8 +225,8 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     come last, and a violation in one or its being undecided makes it an `OUTSIDE_DOMAIN`
     leaf. `desc` labels the progress bar. Cells are evaluated `batch_cells` at a time; with an
     `executor` (`certify.executor`) each wave maps `wave_units` units of whole batches (at
-    least 1000 cells each), without one a wave is one batch in this process. The cells, the
-    probes and the result are the same for every executor, `wave_units` and `batch_cells`.
+    least 1000 cells each), without one a wave is one batch in this process. The result is the
+    same, bit for bit, for every executor and `wave_units` (module docstring).
     """
     if not has_gridding_chart(system):
         raise InputError(f"C1 gridding is not applicable to system "

@@ -234,7 +234,7 @@ def test_a_bad_unit_size_is_refused(linear_ckpt, bad) -> None:
         falsify(linear_ckpt, None, **LOW_RATE, unit_starts=bad)
 
 
-@pytest.mark.slow  # about a minute on one core per backend
+@pytest.mark.slow  # about 20 s per backend
 def test_fixture_corner_violation_is_bitwise_equal_on_every_backend(parallel) -> None:
     import json
 

@@ -12,7 +12,9 @@ block (`certify.worst_case.enclosure`: congruent to the primal, so of the same s
 every block is affine in `(u*, w)` at a fixed state and `lambda_max` is convex, so its maximum
 over the box is at a vertex, and each vertex's bound holds over the cell. The bound of one
 enclosure is `certify.gridding.conditions.lambda_max_upper` (vertex bound or Weyl at the
-midpoint, with eigensolver and rounding errors), the gridding's own test.
+midpoint, with eigensolver and rounding errors), the gridding's own test; the vertex form
+enumerates `2^k` sign vertices of `k` cell symbols, so an enclosure over many chart coordinates
+(`CellBlocks.vertex_symbols`, e.g. the pvtol plant's 12) asks for the Weyl form alone.
 
 `plain_values` evaluates the primal conditions at given states and every `(u*, w)` vertex with
 the plain float64 evaluator (`certify.sampling.evaluate.evaluate_points` and
@@ -34,8 +36,8 @@ from certify.gain.problem import GainProblem
 from certify.gridding import interval as iv
 from certify.gridding.conditions import lambda_max_upper
 from certify.sampling.evaluate import evaluate_points
-from certify.worst_case.enclosure import enclose_cells
-from certify.worst_case.model import LinearModel
+from certify.worst_case.enclosure import CellBlocks
+from certify.worst_case.model import CellModel
 from rccm_verify.errors import InputError
 from rccm_verify.systems.domain import Samples
 
@@ -94,15 +96,22 @@ def balance(enc: iv.Interval) -> tuple[iv.Interval, Tensor]:
 
 def _upper(enc: iv.Interval, symbols: int) -> Tensor:
     """A float `> 0` wherever some member of `enc` has a positive eigenvalue, `< 0` only where
-    none has one (the gridding's `lambda_max_upper` on the balanced enclosure)."""
+    none has one (the gridding's `lambda_max_upper` on the balanced enclosure; its vertex form
+    enumerates the first `symbols` symbols, the others count in its remainder)."""
     return lambda_max_upper(balance(enc)[0], symbols)
 
 
-def cell_bounds(model: LinearModel, lo: Tensor, hi: Tensor, gain: Gain) -> Tensor:
+def _vertex_symbols(blk: CellBlocks) -> int:
+    """The symbols the vertex form enumerates: all the cell's (`2^k` eigensolves per block) or
+    as few as the enclosure asks (0: the Weyl form alone, for many chart coordinates)."""
+    return blk.symbols if blk.vertex_symbols is None else blk.vertex_symbols
+
+
+def cell_bounds(model: CellModel, lo: Tensor, hi: Tensor, gain: Gain) -> Tensor:
     """`(B, 3)` floats `>=` each condition's violation value (module docstring) over the cells
-    `[lo, hi] (B, 2 n)` and the whole `(u*, w)` box; `-inf` for `r1`, `r2` of a plain CCM."""
-    blk = enclose_cells(model, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)
-    k = blk.symbols
+    `[lo, hi] (B, d)` and the whole `(u*, w)` box; `-inf` for `r1`, `r2` of a plain CCM."""
+    blk = model.enclose(lo, hi, gain)
+    k = _vertex_symbols(blk)
     ccm = torch.stack([_upper(e, k) for e in blk.dual_ccm]).amax(dim=0)
     if not model.robust:
         gone = torch.full_like(ccm, -math.inf)
@@ -129,15 +138,14 @@ class PlainValues:
     w: Tensor
 
 
-def plain_values(ckpt: Any, domain: Any, model: LinearModel, theta: Tensor,
+def plain_values(ckpt: Any, domain: Any, model: CellModel, theta: Tensor,
                  gain: Gain) -> PlainValues:
-    """The plain evaluator at chart points `theta (N, 2 n)` and every `(u*, w)` vertex."""
+    """The plain evaluator at chart points `theta (N, d)` and every `(u*, w)` vertex."""
     n, m = model.n, model.m
     verts = model.input_vertices()
     N, V = theta.shape[0], verts.shape[0]
     rows = theta.to(_DT).repeat_interleave(V, dim=0)
-    x_star, err = rows[:, :n], rows[:, n:]
-    x = x_star + err  # as the chart maps it (BoxDomain.chart)
+    x, x_star = model.to_states(rows)  # as the chart maps it (`CellModel.to_states`)
     inputs = verts.repeat(N, 1)
     u_star, w = inputs[:, :m].contiguous(), inputs[:, m:].contiguous()
     pd = evaluate_points(ckpt, Samples(x, x_star, u_star, w), gain.lam, progress=False)

@@ -30,15 +30,19 @@ their box; `u*, w` are exact points there (`iv.Interval.point`). Float64; no mat
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from certify.gridding import interval as iv
 from certify.gridding.interval.rounding import UNIT_ROUNDOFF
-from certify.worst_case.model import LinearModel, NetLayers
 
-__all__ = ["CellBlocks", "enclose_cells", "cell_interval", "net_and_jacobian", "block"]
+if TYPE_CHECKING:  # annotations only: `model` builds on this module
+    from certify.worst_case.model import LinearModel, NetLayers
+
+__all__ = ["CellBlocks", "enclose_cells", "cell_interval", "net_and_jacobian", "net_and_tangent",
+           "block"]
 
 _DT = torch.float64
 
@@ -58,8 +62,15 @@ def net_and_jacobian(layers: NetLayers, z: iv.Value, r: int) -> tuple[iv.Value, 
     """Output `(B, out)` of a tanh MLP at `z (B, k)` and its derivative `(B, r, out)` along the
     first `r` inputs' unit vectors (`dz_k = e_k`, so the first layer's tangent is exactly the
     columns `W1[:, k]`)."""
+    weight = layers[0][0]
+    return net_and_tangent(layers, z, weight[:, :r].T.contiguous())  # (r, out): exact
+
+
+def net_and_tangent(layers: NetLayers, z: iv.Value, dz: iv.Value) -> tuple[iv.Value, iv.Value]:
+    """Output `(B, out)` of a tanh MLP at `z (B, k)` and its tangents `(B, r, out)` given the
+    first layer's pre-activation tangents `dz ((B,) r, out_1)` (`dz_j = W1 dz_in_j` for input
+    tangents `dz_in_j`); the tangents then follow the chain rule layer by layer."""
     weight, bias = layers[0]
-    dz: iv.Value = weight[:, :r].T.contiguous()  # (r, out): exact, no rounding
     if len(layers) == 1:
         return iv.linear(z, weight, bias), dz
     a = iv.linear(z, weight, bias)
@@ -105,7 +116,9 @@ class CellBlocks:
     """Enclosures over `B` cells, `V = 2^(m+p)` input vertices (`LinearModel.input_vertices`):
     `W (B, q, q)`, `K (B, m, n)`, `u_net = K1 tanh(K2 eps) (B, m)`, `Wdot` and `dual_ccm`, `dual_r1`
     lists of `V` enclosures `(B, q, q)`, `(B, q + p, q + p)`; `r2_schur (B, q + l, q + l)` (all at
-    the gain given to `enclose_cells`). `symbols` = `2 n`, the cell's coordinates."""
+    the gain given to `enclose_cells`). `symbols` = `2 n`, the cell's coordinates;
+    `vertex_symbols`: how many of them the bound's vertex form enumerates (None: all;
+    `certify.worst_case.bounds`)."""
 
     W: iv.Interval
     K: iv.Interval
@@ -115,6 +128,7 @@ class CellBlocks:
     dual_r1: list[iv.Interval]
     r2_schur: iv.Interval
     symbols: int
+    vertex_symbols: int | None = None
 
 
 def _metric(model: LinearModel, x: iv.Interval) -> tuple[iv.Value, iv.Value, iv.Interval]:

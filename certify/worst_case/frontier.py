@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from certify.worst_case.model import LinearModel
+from certify.worst_case.model import CellModel
 from certify.worst_case.result import CounterexamplePoint
 from certify.worst_case.units import FoundPoint
 from rccm_verify.errors import InputError
@@ -42,7 +42,7 @@ _POINTS = ("p_cell", "p_cond", "p_value", "p_tol", "p_x", "p_x_star", "p_u_star"
 _CONDITIONS = ("ccm", "r1", "r2")
 
 
-def model_digest(model: LinearModel) -> str:
+def model_digest(model: CellModel) -> str:
     """SHA-256 of every tensor and number of `model` (plant, networks, boxes), in field order."""
     h = hashlib.sha256()
     for name, value in vars(model).items():
@@ -62,7 +62,7 @@ def _chunks(value: Any) -> list[bytes]:
     return [repr(value).encode()]
 
 
-def run_settings(model: LinearModel, gain: Any, *, seed: int, max_cells: int, batch: int,
+def run_settings(model: CellModel, gain: Any, *, seed: int, max_cells: int, batch: int,
                  round_parents: int) -> dict[str, Any]:
     """What defines a run (the frontier must match it to resume): floats as exact hex."""
     return {"format": FORMAT, "model_sha256": model_digest(model),
@@ -125,8 +125,10 @@ def _refuse(path: Path, why: str) -> InputError:
     return InputError(f"frontier file {path}: {why}; delete it or run without --resume")
 
 
-def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, int]) -> Frontier:
-    """The frontier at `path`, checked (module docstring); `InputError` (one line) otherwise."""
+def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, int], *,
+                  chart_dim: int | None = None) -> Frontier:
+    """The frontier at `path`, checked (module docstring); `InputError` (one line) otherwise.
+    `dims = (n, m, p)`; the cells have `chart_dim` coordinates (None: `2 n`)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -149,14 +151,15 @@ def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, in
     if json.dumps(stored, sort_keys=True) != wanted:
         diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))
         raise _refuse(path, f"it was written by a run with other settings ({', '.join(diff)})")
-    return _frontier(path, arrays, dims)
+    return _frontier(path, arrays, dims, 2 * dims[0] if chart_dim is None else chart_dim)
 
 
-def _frontier(path: Path, a: dict[str, np.ndarray], dims: tuple[int, int, int]) -> Frontier:
+def _frontier(path: Path, a: dict[str, np.ndarray], dims: tuple[int, int, int],
+              d: int) -> Frontier:
     n, m, p = dims
     N = a["lo"].shape[0] if a["lo"].ndim == 2 else -1
     P = a["p_cell"].shape[0] if a["p_cell"].ndim == 1 else -1
-    shapes = {"lo": ((N, 2 * n), np.float64), "hi": ((N, 2 * n), np.float64),
+    shapes = {"lo": ((N, d), np.float64), "hi": ((N, d), np.float64),
               "status": ((N, 3), np.int8), "bound": ((N, 3), np.float64),
               "leaf": ((N,), np.bool_), "p_cell": ((P,), np.int64), "p_cond": ((P,), np.int64),
               "p_value": ((P,), np.float64), "p_tol": ((P,), np.float64),

@@ -1,12 +1,20 @@
 """What the worst-case search reads of a checkpoint: float64 weights, plant matrices, boxes.
 
+`CellModel` is what the search, the units, the bounds and the frontier use of a plant: the
+chart box `lower, upper (d,)` and its `names`, `read()`, `input_vertices()`, `robust`, the
+dimensions `n, m, p` of the states and inputs, `to_states(theta) -> (x, x_star)` (the chart, for
+the plain evaluator) and `enclose(lo, hi, gain) -> CellBlocks` (`certify.worst_case.enclosure`).
+`LinearModel` (here) and `certify.worst_case.pvtol_model.PvtolModel` implement it;
+`certify.worst_case.plants` picks one by the plant's name.
+
 `LinearModel.from_checkpoint(ckpt, domain)` copies, once, everything the enclosures need: the
 `linear` plant's constant matrices `A (n, n)`, `B (n, m)`, `B_w (n, p)`, `C (l, n)`, `D (l, m)`
 (exact float64 copies of the stored ones), the layers of the metric's Theta net and of the
 controller's K1, K2 nets (`rccm_verify.networks`: tanh MLPs fed `x[in]`, or `cat(x[in], x*[in])`
 when paired), `m_up`, and the domain's boxes: the chart box of `theta = (x_star, err) (2 n,)`
 (`BoxDomain.chart()`) and the `(u*, w)` box. `not_applicable_reason` says why a checkpoint is
-out of scope (other plants, other network types, chart-input networks).
+out of scope (other plants, other network types, chart-input networks); `network_reason` is
+the part on the networks, shared with the other plants.
 
 Read coordinates (`LinearModel.read`): `err_i` is always read (the controller's `K2 eps`,
 `eps = err`); `x_star_i` is read when `x_i` or `x*_i` feeds a network, or when the metric reads
@@ -19,14 +27,16 @@ its whole range (the enclosure is taken over it and does not depend on it).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor
 
+from certify.worst_case.enclosure import CellBlocks, enclose_cells
 from rccm_verify.errors import InputError
 
-__all__ = ["LinearModel", "NetLayers", "not_applicable_reason"]
+__all__ = ["CellModel", "LinearModel", "NetLayers", "network_reason", "not_applicable_reason",
+           "net_layers"]
 
 _DT = torch.float64
 NetLayers = tuple[tuple[Tensor, Tensor | None], ...]  # (weight (out, in), bias (out,) | None)
@@ -43,15 +53,21 @@ def _net_reason(spec: Any, name: str) -> str | None:
 
 
 def not_applicable_reason(ckpt: Any, domain: Any) -> str | None:
-    """Why `worst_case` cannot run on `ckpt` over `domain` ("not applicable: ..."), or None."""
+    """Why `LinearModel` cannot hold `ckpt` over `domain` ("not applicable: ..."), or None."""
     system = getattr(ckpt, "system", None)
     name = getattr(system, "name", None)
     if name != "linear":
-        return (f"not applicable: the worst case over cells supports the linear plant only, "
-                f"got {name!r}")
+        return (f"not applicable: the worst case over cells supports the linear and pvtol "
+                f"plants only, got {name!r}")
     if not all(hasattr(domain, k) for k in ("x_star", "err", "u_star", "w", "chart")):
         return ("not applicable: needs a box domain (x_star, err, u_star, w), "
                 f"got {type(domain).__name__}")
+    return network_reason(ckpt)
+
+
+def network_reason(ckpt: Any) -> str | None:
+    """Why the enclosures cannot hold the networks of `ckpt` ("not applicable: ..."), or None:
+    they need a `DualMetric` on state entries (unpaired) and a `Controller`, all tanh MLPs."""
     metric, ctrl = getattr(ckpt, "metric", None), getattr(ckpt, "controller", None)
     if getattr(getattr(metric, "theta", None), "layers", None) is None:
         return f"not applicable: the metric is no DualMetric ({type(metric).__name__})"
@@ -67,7 +83,9 @@ def not_applicable_reason(ckpt: Any, domain: Any) -> str | None:
     return None
 
 
-def _layers(net: Any, what: str) -> NetLayers:
+def net_layers(net: Any, what: str) -> NetLayers:
+    """Float64 copies `((weight (out, in), bias (out,) | None), ...)` of an MLP's layers;
+    `InputError` when a weight is not finite."""
     layers = tuple((lin.weight.detach().to(_DT).clone(),
                     None if lin.bias is None else lin.bias.detach().to(_DT).clone())
                    for lin in net.layers)
@@ -79,6 +97,32 @@ def _layers(net: Any, what: str) -> NetLayers:
 
 def _matrix(value: Any) -> Tensor:
     return torch.tensor(value, dtype=_DT)
+
+
+class CellModel(Protocol):
+    """What the branch and bound uses of a plant (module docstring); `d` chart coordinates."""
+
+    names: tuple[str, ...]  # (d,)
+    lower: Tensor  # (d,) chart box
+    upper: Tensor  # (d,)
+    robust: bool
+
+    @property
+    def n(self) -> int: ...  # entries of a state x (and x*)
+
+    @property
+    def m(self) -> int: ...
+
+    @property
+    def p(self) -> int: ...
+
+    def read(self) -> tuple[bool, ...]: ...  # (d,): the chart coordinates some block reads
+
+    def input_vertices(self) -> Tensor: ...  # (2^(m+p), m + p)
+
+    def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]: ...  # (N, d) -> x, x* (N, n)
+
+    def enclose(self, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks: ...  # lo, hi (B, d)
 
 
 @dataclass(frozen=True)
@@ -137,10 +181,10 @@ class LinearModel:
         u_box, w_box = domain.input_boxes()
         return LinearModel(
             A=A, B=B, Bw=Bw, C=C, D=D, m_up=float(metric.m_up),
-            metric=_layers(metric.theta, "metric"), metric_in=tuple(metric.spec.in_indices),
-            k1=_layers(ctrl.k1, "K1"), k1_in=tuple(ctrl.k1.spec.in_indices),
+            metric=net_layers(metric.theta, "metric"), metric_in=tuple(metric.spec.in_indices),
+            k1=net_layers(ctrl.k1, "K1"), k1_in=tuple(ctrl.k1.spec.in_indices),
             k1_paired=bool(ctrl.k1.spec.paired),
-            k2=_layers(ctrl.k2, "K2"), k2_in=tuple(ctrl.k2.spec.in_indices),
+            k2=net_layers(ctrl.k2, "K2"), k2_in=tuple(ctrl.k2.spec.in_indices),
             k2_paired=bool(ctrl.k2.spec.paired), hidden=int(ctrl.hidden_dim),
             robust=bool(ckpt.robust), names=tuple(chart.names),
             lower=chart.lower.to(_DT).clone(), upper=chart.upper.to(_DT).clone(),
@@ -161,3 +205,14 @@ class LinearModel:
         idx = torch.arange(2 ** k)
         bits = ((idx[:, None] >> torch.arange(k)[None, :]) & 1).to(torch.bool)
         return torch.where(bits, self.input_upper, self.input_lower)
+
+    def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]:
+        """`(x, x_star) (N, n)` at chart points `theta = (x_star, err) (N, 2 n)`: `x = x_star +
+        err`, as the chart maps it (`BoxDomain.chart`)."""
+        n = self.n
+        x_star, err = theta[:, :n], theta[:, n:]
+        return x_star + err, x_star
+
+    def enclose(self, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks:
+        """`certify.worst_case.enclosure.enclose_cells` at `gain` (`lam, c, mu, alpha`)."""
+        return enclose_cells(self, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)

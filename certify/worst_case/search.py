@@ -1,6 +1,7 @@
 """Branch and bound over the chart box for Ccm, R1 and R2: `worst_case(...) -> WorstCaseResult`.
 
-Cells are boxes of the chart coordinates `(x_star, err)` (`certify.worst_case.model`). Each new
+Cells are boxes of the chart coordinates (`certify.worst_case.model.CellModel`; for the linear
+plant `(x_star, err)`). Each new
 cell is decided per condition by `certify.worst_case.units.evaluate_unit` (a sound bound, then
 the plain evaluator at its centre and one seeded probe). Refinement runs in rounds: the leaves
 with an undecided condition are ordered worst first (their largest undecided bound, then
@@ -40,7 +41,8 @@ from certify.executor.payload import checkpoint_payload
 from certify.executor.serial import SerialExecutor
 from certify.worst_case.bounds import CONDITIONS, Gain
 from certify.worst_case.frontier import load_frontier, run_settings, save_frontier
-from certify.worst_case.model import LinearModel
+from certify.worst_case.model import CellModel
+from certify.worst_case.plants import model_for
 from certify.worst_case.result import ConditionVolume, WorstCaseResult
 from certify.worst_case.units import (
     CERTIFIED, COUNTEREXAMPLE, UNDECIDED, CellUnit, FoundPoint, UnitContext, evaluate_unit)
@@ -67,7 +69,7 @@ class _Run:
     points: list[FoundPoint] = field(default_factory=list)
 
     @property
-    def model(self) -> LinearModel:
+    def model(self) -> CellModel:
         return self.context.model
 
     def out_of_time(self) -> bool:
@@ -76,7 +78,7 @@ class _Run:
 
     def evaluate(self, lo: Tensor, hi: Tensor, inherited: Tensor,
                  ids: Tensor) -> tuple[Tensor, Tensor]:
-        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)`, in units
+        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, d)`, in units
         of `chunk` cells mapped by the executor; the points found join `points`."""
         units = [CellUnit(lo[s:s + self.chunk].clone(), hi[s:s + self.chunk].clone(),
                           inherited[s:s + self.chunk].clone(), ids[s:s + self.chunk].clone())
@@ -91,7 +93,7 @@ class _Run:
 
 @dataclass
 class _Tree:
-    """Every cell evaluated so far (creation order): `lo, hi (N, 2 n)`, `status (N, 3) int8`,
+    """Every cell evaluated so far (creation order): `lo, hi (N, d)`, `status (N, 3) int8`,
     `bound (N, 3)`, `leaf (N,) bool`."""
 
     lo: Tensor
@@ -157,14 +159,14 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
                desc: str = "worst case: cells") -> WorstCaseResult:
     """Branch and bound of Ccm, R1 and R2 at `(lam, c, mu, alpha)` (metric `c M`) over the
     chart box of `domain` (module docstring); `InputError` ("not applicable: ...") for plants
-    other than `linear` (`certify.worst_case.model.not_applicable_reason`), bad settings, or
-    a frontier that cannot be resumed."""
+    other than `linear` and `pvtol` (`certify.worst_case.plants.not_applicable_reason`), bad
+    settings, or a frontier that cannot be resumed."""
     _check_settings(max_cells, time_cap_s, seed, batch, round_parents)
     if resume and frontier is None:
         raise InputError("resume needs a frontier file")
     start = time.monotonic()
     gain = Gain(lam, c, mu, alpha)
-    model = LinearModel.from_checkpoint(ckpt, domain)
+    model = model_for(ckpt, domain)
     runner = executor if executor is not None else SerialExecutor()
     source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
     context = UnitContext(source, domain, model, gain,
@@ -178,7 +180,7 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
                                disable=not progress, leave=False) as bar:
         run = _Run(context, runner, chunk, round_parents, start, time_cap_s, bar)
         if resume:
-            fr = load_frontier(path, settings, dims)
+            fr = load_frontier(path, settings, dims, chart_dim=len(model.names))
             tree = _Tree(fr.lo, fr.hi, fr.status, fr.bound, fr.leaf)
             run.points.extend(fr.points)
             counts = (fr.evaluated, fr.rounds)

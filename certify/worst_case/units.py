@@ -24,7 +24,7 @@ from torch import Tensor
 
 from certify.executor.payload import CheckpointPayload
 from certify.worst_case.bounds import CONDITIONS, Gain, cell_bounds, plain_values
-from certify.worst_case.model import LinearModel
+from certify.worst_case.model import CellModel
 from certify.worst_case.result import CounterexamplePoint
 
 __all__ = ["CellUnit", "FoundPoint", "UnitContext", "UnitResult", "evaluate_unit",
@@ -54,7 +54,7 @@ class UnitContext:
 
     source: Any
     domain: Any
-    model: LinearModel
+    model: CellModel
     gain: Gain
     active: Tensor
     seed: int
@@ -67,7 +67,7 @@ class UnitContext:
 
 @dataclass(frozen=True)
 class CellUnit:
-    """New cells `[lo, hi] (B, 2 n)`, the statuses they inherit `(B, 3) int8` and their creation
+    """New cells `[lo, hi] (B, d)`, the statuses they inherit `(B, 3) int8` and their creation
     indices `ids (B,) int64`."""
 
     lo: Tensor

@@ -110,7 +110,7 @@ def _shipped_domain(domain: Any, ckpt: Checkpoint) -> Any:
         return None
     try:
         pickle.dumps(domain)
-    except Exception as exc:  # noqa: BLE001 - any failure means it cannot travel
+    except Exception as exc:  # whatever pickling raises, the domain cannot travel
         raise InputError(f"the domain ({type(domain).__name__}) cannot be sent to the "
                          f"executor's workers ({type(exc).__name__}): use the serial "
                          "executor") from None

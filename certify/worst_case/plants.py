@@ -1,0 +1,40 @@
+"""Which `CellModel` holds a checkpoint: by the plant's name (`linear`, `pvtol`).
+
+`not_applicable_reason(ckpt, domain) -> str | None` says why no model holds it ("not applicable:
+..."), `model_for(ckpt, domain) -> CellModel` builds the model (`InputError` otherwise).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from certify.worst_case.model import CellModel, LinearModel
+from certify.worst_case.model import not_applicable_reason as linear_reason
+from certify.worst_case.pvtol_model import PvtolModel, pvtol_reason
+from rccm_verify.errors import InputError
+
+__all__ = ["PLANTS", "model_for", "not_applicable_reason"]
+
+PLANTS = {"linear": (linear_reason, LinearModel.from_checkpoint),
+          "pvtol": (pvtol_reason, PvtolModel.from_checkpoint)}
+
+
+def _name(ckpt: Any) -> Any:
+    return getattr(getattr(ckpt, "system", None), "name", None)
+
+
+def not_applicable_reason(ckpt: Any, domain: Any) -> str | None:
+    """Why `worst_case` cannot run on `ckpt` over `domain` ("not applicable: ..."), or None."""
+    entry = PLANTS.get(_name(ckpt))
+    if entry is None:
+        return (f"not applicable: the worst case over cells supports the linear and pvtol "
+                f"plants only, got {_name(ckpt)!r}")
+    return entry[0](ckpt, domain)
+
+
+def model_for(ckpt: Any, domain: Any) -> CellModel:
+    """The plant's model of `ckpt` over `domain`; `InputError` ("not applicable: ...")."""
+    reason = not_applicable_reason(ckpt, domain)
+    if reason is not None:
+        raise InputError(reason)
+    return PLANTS[_name(ckpt)][1](ckpt, domain)

@@ -16,10 +16,11 @@ not a stream's next numbers. So the cells, batches and numbers depend on the set
 never on the clock or on who evaluates them: without an executor each wave is one batch in this
 process; with one (`certify.executor`) a wave is the next `wave_units` units of whole batches
 (at least 1000 cells each) of the current round, never more cells than the budget has left,
-mapped and recorded in unit order, with the same bits on every backend. (The cells and statuses
-do not depend on `batch_cells` either, but the eigensolver's last bits do: they depend on a
-matrix's place in its batch.) A wall-time cap (`time_budget_s`) or Ctrl-C only stops a run
-early, between waves (`GridResult.stopped_by` says "time" or "interrupted").
+mapped and recorded in unit order, with the same bits on every backend. (The order and the
+probes do not depend on `batch_cells` either, but the eigensolver's last bits do, through a
+matrix's place in its batch, so `batch_cells` is one of the settings.) A wall-time cap
+(`time_budget_s`) or Ctrl-C only stops a run early, between waves (`GridResult.stopped_by`
+says "time" or "interrupted").
 
 Outside cells. When the box is a domain's cover, `certify.gridding.outside` asks of each cell
 that does not certify whether it is free of the domain's states, where the conditions are not

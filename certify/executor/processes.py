@@ -24,9 +24,14 @@ R = TypeVar("R")
 
 
 def _init_worker() -> None:
-    """Worker start-up: one torch thread (the workers share the machine's cores)."""
+    """Worker start-up: one torch thread (the workers share the machine's cores), and Ctrl-C
+    ignored: a terminal's SIGINT reaches the whole process group, and the parent, not its
+    workers, decides how a run stops (between batches, its finished work kept)."""
+    import signal
+
     import torch
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
 
 

@@ -15,6 +15,7 @@ and `M` holds to float64 rounding of an inverse of `M` (1e-8 relative to the blo
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -38,6 +39,7 @@ from tests.certify.test_every_system import example_checkpoint
 DT = torch.float64
 LAM, C, MU, ALPHA = 0.5, 0.8, 1.2, 2.0
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "pvtol_rccm.pt"
+CERTIFICATE = SHIPPED.parents[1] / "reports" / "pvtol_rccm" / "certificate.json"
 
 
 @pytest.fixture(scope="module")
@@ -220,8 +222,9 @@ def test_r2_certifies_on_small_cells_at_the_shipped_gain(shipped):
     """Not vacuous: at the certificate's gain raised by 1 %, small cells around the hover
     reference certify R2 (`certify.worst_case.bounds`), and `evaluate_unit` says so."""
     ckpt, model = shipped
-    lam, c, a = 0.17924133156374644, 1.0216459986862012, 2.5326363023241654 * 1.01
-    gain = Gain(lam, c, a, a)
+    cert = json.loads(CERTIFICATE.read_text())["certified_gain"]
+    a = 1.01 * cert["alpha"]
+    gain = Gain(cert["lambda"], cert["c"], 1.01 * cert["mu"], a)
     centre = 0.5 * (model.lower + model.upper)
     lo, hi = centre - 1e-4 * (model.upper - model.lower), centre + 1e-4 * (
         model.upper - model.lower)

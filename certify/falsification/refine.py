@@ -204,7 +204,7 @@ def refine_rate(ckpt: Any, config: Any, domain: Any, design: Samples, pd: Any, v
                        n_random=config.falsify_random, n_corners=config.falsify_corners,
                        steps=config.falsify_steps, seed=config.seed + RATE_SEED_OFFSET,
                        conditions=("ccm", "r1", "r2") if has_gain else ("ccm",),
-                       executor=executor)
+                       executor=executor, unit_starts=config.falsify_unit_starts)
         found = [p for r in fals.conditions for p in r.counterexamples]
         rounds.append(RateRound(float(lam), float(alpha) if has_gain else math.inf,
                                 _counts(fals), len(found)))

@@ -52,7 +52,8 @@ def run_falsification(ckpt: Any, config: Any, domain: Any, samples: Samples, gai
                                                 config.falsify_worst),
                      n_random=config.falsify_random, n_corners=config.falsify_corners,
                      steps=config.falsify_steps, seed=config.seed + FALSIFY_SEED_OFFSET,
-                     conditions=conditions, progress=config.progress, executor=executor)
+                     conditions=conditions, progress=config.progress, executor=executor,
+                     unit_starts=config.falsify_unit_starts)
     return result, None
 
 
@@ -90,7 +91,8 @@ def falsifier_summary(result: FalsificationResult, chart_names: tuple[str, ...]
             "conditions": per, "lambda": result.lam,
             "scale_c": result.c if gain_searched else None,
             "mu": result.mu if gain_searched else None,
-            "alpha": result.alpha if gain_searched else None, "seed": result.seed, "random_starts": result.n_random,
+            "alpha": result.alpha if gain_searched else None, "seed": result.seed,
+            "random_starts": result.n_random,
             "corner_starts": result.n_corners, "steps": result.steps,
             "step_size": result.step_size, "chart": list(chart_names),
             "method": "projected sign-gradient ascent over the domain's chart box, (u*, w) at "

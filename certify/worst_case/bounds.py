@@ -38,6 +38,7 @@ from certify.gridding.conditions import lambda_max_upper
 from certify.sampling.evaluate import evaluate_points
 from certify.worst_case.enclosure import CellBlocks
 from certify.worst_case.model import CellModel
+from certify.worst_case.plants import enclose
 from rccm_verify.errors import InputError
 from rccm_verify.systems.domain import Samples
 
@@ -110,7 +111,7 @@ def _vertex_symbols(blk: CellBlocks) -> int:
 def cell_bounds(model: CellModel, lo: Tensor, hi: Tensor, gain: Gain) -> Tensor:
     """`(B, 3)` floats `>=` each condition's violation value (module docstring) over the cells
     `[lo, hi] (B, d)` and the whole `(u*, w)` box; `-inf` for `r1`, `r2` of a plain CCM."""
-    blk = model.enclose(lo, hi, gain)
+    blk = enclose(model, lo, hi, gain)
     k = _vertex_symbols(blk)
     ccm = torch.stack([_upper(e, k) for e in blk.dual_ccm]).amax(dim=0)
     if not model.robust:

@@ -30,16 +30,13 @@ their box; `u*, w` are exact points there (`iv.Interval.point`). Float64; no mat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from certify.gridding import interval as iv
 from certify.gridding.interval.rounding import UNIT_ROUNDOFF
-
-if TYPE_CHECKING:  # annotations only: `model` builds on this module
-    from certify.worst_case.model import LinearModel, NetLayers
+from certify.worst_case.model import LinearModel, NetLayers
 
 __all__ = ["CellBlocks", "enclose_cells", "cell_interval", "net_and_jacobian", "net_and_tangent",
            "block"]

@@ -2,10 +2,11 @@
 
 `CellModel` is what the search, the units, the bounds and the frontier use of a plant: the
 chart box `lower, upper (d,)` and its `names`, `read()`, `input_vertices()`, `robust`, the
-dimensions `n, m, p` of the states and inputs, `to_states(theta) -> (x, x_star)` (the chart, for
-the plain evaluator) and `enclose(lo, hi, gain) -> CellBlocks` (`certify.worst_case.enclosure`).
-`LinearModel` (here) and `certify.worst_case.pvtol_model.PvtolModel` implement it;
-`certify.worst_case.plants` picks one by the plant's name.
+dimensions `n, m, p` of the states and inputs and `to_states(theta) -> (x, x_star)` (the chart,
+for the plain evaluator). `LinearModel` (here) and `certify.worst_case.pvtol_model.PvtolModel`
+implement it; `certify.worst_case.plants` picks one by the plant's name and its enclosure
+(`plants.enclose(model, lo, hi, gain) -> CellBlocks`: the enclosure modules read the models, so
+a method here would make each pair of modules import the other).
 
 `LinearModel.from_checkpoint(ckpt, domain)` copies, once, everything the enclosures need: the
 `linear` plant's constant matrices `A (n, n)`, `B (n, m)`, `B_w (n, p)`, `C (l, n)`, `D (l, m)`
@@ -32,7 +33,6 @@ from typing import Any, Protocol
 import torch
 from torch import Tensor
 
-from certify.worst_case.enclosure import CellBlocks, enclose_cells
 from rccm_verify.errors import InputError
 
 __all__ = ["CellModel", "LinearModel", "NetLayers", "network_reason", "not_applicable_reason",
@@ -122,8 +122,6 @@ class CellModel(Protocol):
 
     def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]: ...  # (N, d) -> x, x* (N, n)
 
-    def enclose(self, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks: ...  # lo, hi (B, d)
-
 
 @dataclass(frozen=True)
 class LinearModel:
@@ -212,7 +210,3 @@ class LinearModel:
         n = self.n
         x_star, err = theta[:, :n], theta[:, n:]
         return x_star + err, x_star
-
-    def enclose(self, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks:
-        """`certify.worst_case.enclosure.enclose_cells` at `gain` (`lam, c, mu, alpha`)."""
-        return enclose_cells(self, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)

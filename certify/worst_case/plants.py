@@ -1,19 +1,25 @@
 """Which `CellModel` holds a checkpoint: by the plant's name (`linear`, `pvtol`).
 
 `not_applicable_reason(ckpt, domain) -> str | None` says why no model holds it ("not applicable:
-..."), `model_for(ckpt, domain) -> CellModel` builds the model (`InputError` otherwise).
+..."), `model_for(ckpt, domain) -> CellModel` builds the model (`InputError` otherwise) and
+`enclose(model, lo, hi, gain) -> CellBlocks` encloses its dual blocks over cells `[lo, hi]
+(B, d)` (`certify.worst_case.enclosure`, `certify.worst_case.pvtol_enclosure`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from torch import Tensor
+
+from certify.worst_case.enclosure import CellBlocks, enclose_cells
 from certify.worst_case.model import CellModel, LinearModel
 from certify.worst_case.model import not_applicable_reason as linear_reason
+from certify.worst_case.pvtol_enclosure import enclose_pvtol
 from certify.worst_case.pvtol_model import PvtolModel, pvtol_reason
 from rccm_verify.errors import InputError
 
-__all__ = ["PLANTS", "model_for", "not_applicable_reason"]
+__all__ = ["PLANTS", "enclose", "model_for", "not_applicable_reason"]
 
 PLANTS = {"linear": (linear_reason, LinearModel.from_checkpoint),
           "pvtol": (pvtol_reason, PvtolModel.from_checkpoint)}
@@ -38,3 +44,12 @@ def model_for(ckpt: Any, domain: Any) -> CellModel:
     if reason is not None:
         raise InputError(reason)
     return PLANTS[_name(ckpt)][1](ckpt, domain)
+
+
+def enclose(model: CellModel, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks:
+    """The dual blocks' enclosures over `[lo, hi] (B, d)` at `gain` (`lam, c, mu, alpha`)."""
+    if isinstance(model, LinearModel):
+        return enclose_cells(model, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)
+    if isinstance(model, PvtolModel):
+        return enclose_pvtol(model, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)
+    raise InputError(f"no enclosure for {type(model).__name__}")

@@ -32,23 +32,18 @@ The constants `g` and `E` are the plant's float64 values, as the evaluator uses 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import Tensor
 
 from certify.gridding import interval as iv
 from certify.gridding.interval.rounding import UNIT_ROUNDOFF
 from certify.worst_case.enclosure import CellBlocks, block, cell_interval, net_and_tangent
+from certify.worst_case.model import NetLayers
+from certify.worst_case.pvtol_model import ANGLE, PvtolModel
 
-if TYPE_CHECKING:  # annotations only: `pvtol_model` builds on this module
-    from certify.worst_case.model import NetLayers
-    from certify.worst_case.pvtol_model import PvtolModel
-
-__all__ = ["ANGLE", "enclose_pvtol", "chart_states"]
+__all__ = ["enclose_pvtol", "chart_states"]
 
 _DT = torch.float64
-ANGLE = 4  # the angle's column in each half of the chart, (p_x, p_z, v_x, v_z, phi, phi_dot)
 Col = iv.Interval  # one coordinate over the batch, (B,)
 
 

@@ -25,14 +25,13 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from certify.worst_case.enclosure import CellBlocks
 from certify.worst_case.model import NetLayers, net_layers, network_reason
-from certify.worst_case.pvtol_enclosure import ANGLE, enclose_pvtol
 from rccm_verify.errors import InputError
 
 __all__ = ["PvtolModel", "pvtol_reason", "ANGLE"]
 
 _DT = torch.float64
+ANGLE = 4  # the angle's column in each half of the chart, (p_x, p_z, v_x, v_z, phi, phi_dot)
 
 
 def _boxes(domain: Any) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
@@ -161,7 +160,3 @@ class PvtolModel:
     def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]:
         """`(x, x_star) (N, 9)` at chart points `theta (N, 12)`: the domain's own chart map."""
         return self.domain.chart().to_states(theta)
-
-    def enclose(self, lo: Tensor, hi: Tensor, gain: Any) -> CellBlocks:
-        """`certify.worst_case.pvtol_enclosure.enclose_pvtol` at `gain`."""
-        return enclose_pvtol(self, lo, hi, gain.lam, gain.c, gain.mu, gain.alpha)

@@ -26,6 +26,7 @@ from certify.gridding import interval as iv
 from certify.sampling.evaluate import evaluate_points
 from certify.worst_case import (
     Gain, PvtolModel, cell_bounds, not_applicable_reason, plain_values, worst_case)
+from certify.worst_case.plants import enclose
 from certify.worst_case.pvtol_enclosure import chart_states
 from certify.worst_case.units import (
     CERTIFIED, COUNTEREXAMPLE, CellUnit, UnitContext, evaluate_unit)
@@ -102,7 +103,7 @@ def test_the_enclosures_contain_the_assembled_blocks(random_pvtol, shipped, whic
     k, P = 6, 30
     lo, hi = _cells(model, k, rel, gen)
     gain = Gain(LAM, C, MU, ALPHA)
-    blk = model.enclose(lo, hi, gain)
+    blk = enclose(model, lo, hi, gain)
     bound = cell_bounds(model, lo, hi, gain)
     pts = _points(lo, hi, P, gen).reshape(-1, 12)
     per_cell = lambda t: t.reshape(k, P + 2, *t.shape[1:])  # noqa: E731

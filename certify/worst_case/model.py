@@ -108,19 +108,25 @@ class CellModel(Protocol):
     robust: bool
 
     @property
-    def n(self) -> int: ...  # entries of a state x (and x*)
+    def n(self) -> int:
+        """Entries of a state `x` (and `x*`)."""
 
     @property
-    def m(self) -> int: ...
+    def m(self) -> int:
+        """Input dimension."""
 
     @property
-    def p(self) -> int: ...
+    def p(self) -> int:
+        """Disturbance dimension."""
 
-    def read(self) -> tuple[bool, ...]: ...  # (d,): the chart coordinates some block reads
+    def read(self) -> tuple[bool, ...]:
+        """`(d,)`: the chart coordinates some block reads (the others are never split)."""
 
-    def input_vertices(self) -> Tensor: ...  # (2^(m+p), m + p)
+    def input_vertices(self) -> Tensor:
+        """`(2^(m+p), m + p)` vertices of the `(u*, w)` box, in a fixed order."""
 
-    def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]: ...  # (N, d) -> x, x* (N, n)
+    def to_states(self, theta: Tensor) -> tuple[Tensor, Tensor]:
+        """`(x, x_star) (N, n)` at chart points `theta (N, d)`, as the domain's chart maps them."""
 
 
 @dataclass(frozen=True)

@@ -264,3 +264,21 @@ def test_a_stopped_pvtol_search_resumes_to_the_same_result(random_pvtol, tmp_pat
     again = worst_case(ckpt, ckpt.domain, LAM, C, MU, ALPHA, max_cells=61, batch=10,
                        round_parents=10, frontier=frontier, resume=True)
     assert again == full
+
+
+def test_a_small_domain_around_the_box_centre_is_certified_everywhere(shipped):
+    """The whole chain on the shipped model at its certificate's gain raised by 1 %: on the
+    domain of 1 % of each side of the shipped boxes around their centres (clip inactive) the
+    search completes with every cell certified (measured: 4095 cells, 11 rounds)."""
+    ckpt, _ = shipped
+    cert = json.loads(CERTIFICATE.read_text())["certified_gain"]
+    dom = ckpt.domain
+    mid = [0.5 * (lo + hi) for lo, hi in zip(dom.ref.low, dom.ref.high)]
+    half = [0.005 * (hi - lo) for lo, hi in zip(dom.ref.low, dom.ref.high)]
+    ref = Box(tuple(m - h for m, h in zip(mid, half)), tuple(m + h for m, h in zip(mid, half)))
+    small = dataclasses.replace(dom, ref=ref, err=Box(tuple(0.01 * v for v in dom.err.low),
+                                                      tuple(0.01 * v for v in dom.err.high)))
+    res = worst_case(ckpt, small, cert["lambda"], cert["c"], 1.01 * cert["mu"],
+                     1.01 * cert["alpha"], max_cells=8000, seed=5)
+    assert res.stopped_by == "complete" and res.certified_everywhere
+    assert res.cells["rounds"] > 3 and res.counterexamples == 0

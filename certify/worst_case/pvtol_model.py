@@ -45,12 +45,15 @@ def _boxes(domain: Any) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
 
 
 def _largest_angle_error(domain: Any) -> float:
-    """An upper bound of `|phi - phi*|` over the chart box (`phi` clipped to the state box)."""
+    """An upper bound of `|phi - phi*|` over the chart box, `phi = clip(phi* + e_phi)`: `|e_phi|`
+    when nothing clips or the state box holds every `phi*` (a clip onto an interval holding
+    `phi*` moves no point away from it), else from the clipped range's ends."""
     ref, err, low, high = _boxes(domain)
-    a_lo, a_hi = ref[0, ANGLE] + err[0, ANGLE], ref[1, ANGLE] + err[1, ANGLE]
-    if low is not None:
-        a_lo = torch.clamp(a_lo, float(low[ANGLE]), float(high[ANGLE]))
-        a_hi = torch.clamp(a_hi, float(low[ANGLE]), float(high[ANGLE]))
+    by_err = float(err[:, ANGLE].abs().max())
+    if low is None or (low[ANGLE] <= ref[0, ANGLE] and ref[1, ANGLE] <= high[ANGLE]):
+        return by_err
+    a_lo = torch.clamp(ref[0, ANGLE] + err[0, ANGLE], float(low[ANGLE]), float(high[ANGLE]))
+    a_hi = torch.clamp(ref[1, ANGLE] + err[1, ANGLE], float(low[ANGLE]), float(high[ANGLE]))
     return float(torch.maximum(a_hi - ref[0, ANGLE], ref[1, ANGLE] - a_lo).abs())
 
 

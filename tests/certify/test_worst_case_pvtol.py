@@ -241,12 +241,15 @@ def test_dispatch_and_scope(random_pvtol, tmp_path):
     assert model.read() == (True,) * 12  # the state box clips p too
     free = dataclasses.replace(ckpt.domain, state=None)
     assert PvtolModel.from_checkpoint(ckpt, free).read() == (False, False) + (True,) * 10
-    third = math.pi / 3
     wide = dataclasses.replace(ckpt.domain, state=None, err=Box(
-        (-1.0,) * 4 + (-2.5, -1.0), (1.0,) * 4 + (2.5, 1.0)))  # |phi - phi*| up to 2.5 + pi/3
-    assert wide.ref.high[4] == pytest.approx(third)
+        (-1.0,) * 4 + (-3.2, -1.0), (1.0,) * 4 + (3.2, 1.0)))  # |phi - phi*| up to 3.2 > pi
     reason = not_applicable_reason(ckpt, wide)
     assert reason is not None and "angle error" in reason
+    circle = dataclasses.replace(free, ref=Box(ckpt.domain.ref.low[:4] + (-3.1, -1.0),
+                                               ckpt.domain.ref.high[:4] + (3.1, 1.0)))
+    assert not_applicable_reason(ckpt, circle) is None  # phi - phi* = e_phi in [-1, 1]
+    outside = dataclasses.replace(circle, state=ckpt.domain.state)  # phi* beyond the state box
+    assert "angle error" in not_applicable_reason(ckpt, outside)
     with pytest.raises(InputError, match="not applicable"):
         worst_case(ckpt, wide, LAM, C, MU, ALPHA, max_cells=4)
     _, quad = example_checkpoint("quadrotor", tmp_path)

@@ -286,8 +286,12 @@ def main(args: argparse.Namespace) -> int:
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
     domain = _domain(args.domain, ckpt.system) if args.domain else None
     out = Path(args.out) if args.out else default_out(args.checkpoint)
-    if args.resume and not (out / FRONTIER_NAME).is_file():
-        raise UserError(f"--resume: {out} holds no {FRONTIER_NAME} (nothing to resume)")
+    if args.resume:
+        if not (out / FRONTIER_NAME).is_file():
+            raise UserError(f"--resume: {out} holds no {FRONTIER_NAME} (nothing to resume)")
+        from certify.worst_case.frontier import read_frontier
+
+        read_frontier(out / FRONTIER_NAME)  # a damaged file is refused before any work
     created = _prepare_out(out, args.force or args.resume)
     command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])
     spec = executor_spec(args)

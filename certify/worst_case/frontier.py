@@ -34,7 +34,8 @@ from certify.worst_case.units import FoundPoint
 from rccm_verify.errors import InputError
 from rccm_verify.io.atomic import atomic_path
 
-__all__ = ["FORMAT", "Frontier", "load_frontier", "run_settings", "save_frontier"]
+__all__ = ["FORMAT", "Frontier", "load_frontier", "read_frontier", "run_settings",
+           "save_frontier"]
 
 FORMAT = "rccm-verify worst-case frontier 1"
 _TREE = ("lo", "hi", "status", "bound", "leaf")
@@ -125,10 +126,10 @@ def _refuse(path: Path, why: str) -> InputError:
     return InputError(f"frontier file {path}: {why}; delete it or run without --resume")
 
 
-def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, int], *,
-                  chart_dim: int | None = None) -> Frontier:
-    """The frontier at `path`, checked (module docstring); `InputError` (one line) otherwise.
-    `dims = (n, m, p)`; the cells have `chart_dim` coordinates (None: `2 n`)."""
+def read_frontier(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """`(settings, arrays)` of the frontier at `path`, its SHA-256 checked; `InputError` (one
+    line) when it is missing, unreadable, incomplete or corrupt. `certify run --resume` calls it
+    before any computation, so a damaged file is refused at once."""
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -147,6 +148,16 @@ def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, in
         stored = json.loads(text)
     except ValueError:
         raise _refuse(path, "its settings are not JSON") from None
+    if not isinstance(stored, dict) or stored.get("format") != FORMAT:
+        raise _refuse(path, "it is not a frontier of this format")
+    return stored, arrays
+
+
+def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, int], *,
+                  chart_dim: int | None = None) -> Frontier:
+    """The frontier at `path`, checked (module docstring); `InputError` (one line) otherwise.
+    `dims = (n, m, p)`; the cells have `chart_dim` coordinates (None: `2 n`)."""
+    stored, arrays = read_frontier(path)
     wanted = json.dumps(settings, sort_keys=True)
     if json.dumps(stored, sort_keys=True) != wanted:
         diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))

@@ -170,3 +170,35 @@ def test_run_help_shows_defaults_and_exit_codes(capsys):
 def test_version_flag_prints_the_package_version(capsys):
     out = _help(["--version"], capsys)
     assert out.strip() == f"python -m certify {importlib.metadata.version('rccm-verify')}"
+
+
+@pytest.mark.parametrize("case, message", [
+    ("no_out", "--resume needs --out"),
+    ("no_worst_case", "--resume goes on with the branch and bound"),
+    ("no_frontier", "nothing to resume"),
+    ("truncated", "unreadable"),
+    ("not_a_frontier", "missing"),
+])
+def test_resume_refuses_before_any_computation(tmp_path, capsys, ckpt_path, pipeline, case,
+                                               message):
+    """`--resume` reads its frontier first: a missing or damaged one is one line, exit 2, and
+    the certificate in the folder is left as it was."""
+    import numpy as np
+
+    from certify.cli.run import FRONTIER_NAME
+
+    out = tmp_path / "stopped"
+    out.mkdir()
+    (out / "certificate.json").write_text('{"verdict": "CERTIFIED_ON_SAMPLES"}')
+    frontier = out / FRONTIER_NAME
+    if case == "truncated":
+        frontier.write_bytes(b"PK\x03\x04 not a whole archive")
+    elif case == "not_a_frontier":
+        with open(frontier, "wb") as fh:
+            np.savez(fh, lo=np.zeros((1, 2)))
+    argv = ["run", str(ckpt_path), "--resume"]
+    argv += [] if case == "no_out" else ["--out", str(out)]
+    argv += ["--no-worst-case"] if case == "no_worst_case" else []
+    assert main(argv) == 2
+    assert message in _error(capsys) and pipeline == []
+    assert json.loads((out / "certificate.json").read_text()) == {"verdict": "CERTIFIED_ON_SAMPLES"}

@@ -271,30 +271,42 @@ def _mu0_fast(C: Tensor, ME: Tensor) -> Tensor:
     return torch.where(ok, val, torch.full_like(val, float("nan")))
 
 
+def _worst_in_chunk(Ccm0: Tensor, dCcm: Tensor, ME: Tensor, signs: Tensor
+                    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """`(max_eig, argmax_eig, mu0, argmax_mu0)`, each `(b,)`, over the `nv` vertices `signs
+    (nv, m+p)` of `b` states: `Ccm0 (b,q,q)`, `dCcm (b,m+p,q,q)`, `ME = M E_w (b,q,p)`. Every
+    temporary `(b, nv, q, q)` block is freed when it returns."""
+    b, nv = Ccm0.shape[0], signs.shape[0]
+    Cv = Ccm0.unsqueeze(1) + torch.einsum("vk,bkij->bvij", signs, dCcm)
+    Cv = 0.5 * (Cv + Cv.transpose(-1, -2))
+    eig = torch.linalg.eigvalsh(Cv)[..., -1]  # (b, nv)
+    me, ae = eig.max(dim=1)
+    ME = ME.unsqueeze(1).expand(b, nv, *ME.shape[1:]).reshape(-1, *ME.shape[1:])
+    mu = _mu0_fast(Cv.reshape(-1, *Cv.shape[2:]), ME).reshape(b, nv)
+    bad = torch.isnan(mu).any(dim=1)
+    mm, am = torch.nan_to_num(mu, nan=-torch.inf).max(dim=1)
+    mm = torch.where(bad, torch.full_like(mm, float("nan")), mm)
+    return me, ae, mm, am
+
+
 def vertex_worst(Ccm0: Tensor, dCcm: Tensor, M: Tensor, E_w: Tensor, *, chunk: int = 32,
                  progress: bool = False, desc: str = "vertex eigenvalues") -> VertexWorst:
-    """Worst `lambda_max(Ccm)` and `mu0` over all box vertices, for each of V states (`desc`
-    labels the progress bar)."""
+    """Worst `lambda_max(Ccm)` and `mu0` over all box vertices, for each of V states, `chunk`
+    states at a time (`desc` labels the progress bar).
+
+    Each chunk's results are copied into `(V,)` tensors allocated before the loop: kept as
+    one small tensor per chunk, they would lie between the chunks' large freed temporaries
+    (`chunk * 2^(m+p)` blocks, about 100 MB at 2^10 vertices) and split the freed space, and
+    glibc's heap would grow by tens of MB per chunk (GBs for thousands of states)."""
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise InputError(f"chunk must be a positive integer, got {chunk!r}")
     V, n_in = dCcm.shape[0], dCcm.shape[1]
     signs = vertex_signs(n_in, Ccm0.dtype)
-    nv = signs.shape[0]
     ME_all = M @ E_w
-    res: dict[str, list[Tensor]] = {k: [] for k in ("max_eig", "argmax_eig", "mu0", "argmax_mu0")}
+    out = (torch.empty(V, dtype=Ccm0.dtype), torch.empty(V, dtype=torch.long),
+           torch.empty(V, dtype=Ccm0.dtype), torch.empty(V, dtype=torch.long))
     for start in tqdm(range(0, V, chunk), desc=desc, disable=not progress):
         sl = slice(start, min(start + chunk, V))
-        b = sl.stop - sl.start
-        Cv = Ccm0[sl].unsqueeze(1) + torch.einsum("vk,bkij->bvij", signs, dCcm[sl])
-        Cv = 0.5 * (Cv + Cv.transpose(-1, -2))
-        eig = torch.linalg.eigvalsh(Cv)[..., -1]  # (b, nv)
-        me, ae = eig.max(dim=1)
-        ME = ME_all[sl].unsqueeze(1).expand(b, nv, *ME_all.shape[1:]).reshape(-1, *ME_all.shape[1:])
-        mu = _mu0_fast(Cv.reshape(-1, *Cv.shape[2:]), ME).reshape(b, nv)
-        bad = torch.isnan(mu).any(dim=1)
-        mm, am = torch.nan_to_num(mu, nan=-torch.inf).max(dim=1)
-        mm = torch.where(bad, torch.full_like(mm, float("nan")), mm)
-        res["max_eig"].append(me)
-        res["argmax_eig"].append(ae)
-        res["mu0"].append(mm)
-        res["argmax_mu0"].append(am)
-    cat = {k: torch.cat(v) for k, v in res.items()}
-    return VertexWorst(signs=signs, **cat)
+        for dst, part in zip(out, _worst_in_chunk(Ccm0[sl], dCcm[sl], ME_all[sl], signs)):
+            dst[sl] = part
+    return VertexWorst(*out, signs=signs)

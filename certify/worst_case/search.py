@@ -18,8 +18,9 @@ cells from its own inputs, so the result is the same, bit for bit, on every back
 not depend on time unless the cap stopped the run.
 
 With a `frontier` path the tree is written there (`certify.worst_case.frontier`) at least every
-`save_every_s` seconds between rounds and whenever the run stops short of completion (the cap,
-the budget, Ctrl-C, a lost worker); a completed run removes it. `resume=True` loads it and goes
+`save_every_s` seconds between rounds and whenever the run is stopped short (the time cap,
+Ctrl-C, a lost worker); a run that completes or spends its budget removes it (resuming it at
+the same settings would add nothing). `resume=True` loads it and goes
 on from the round it holds, which gives the same result as a run never stopped.
 """
 
@@ -252,10 +253,10 @@ def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
     except BaseException:  # Ctrl-C or a lost worker: keep every finished round for --resume
         saver.save(run, tree, evaluated, rounds, force=True)
         raise
-    if stopped == "complete":
-        saver.done()
-    else:
+    if stopped == "time":
         saver.save(run, tree, evaluated, rounds, force=True)
+    else:  # complete, or the budget spent: a resume at the same settings would add nothing
+        saver.done()
     return evaluated, rounds, stopped
 
 

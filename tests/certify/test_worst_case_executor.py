@@ -93,7 +93,7 @@ def test_a_stopped_run_resumes_to_the_result_of_an_unstopped_one(models, serial_
     resumed = _run(models, frontier=frontier, resume=True)
     assert resumed.resumed_cells > 1
     assert _numbers(resumed) == _numbers(serial_result)
-    assert resumed.stopped_by == "cells" and frontier.is_file()  # short of complete: kept
+    assert resumed.stopped_by == "cells" and not frontier.exists()  # the budget is spent
 
 
 def test_a_complete_run_removes_its_frontier(models, tmp_path):
@@ -107,10 +107,19 @@ def test_a_complete_run_removes_its_frontier(models, tmp_path):
 
 @pytest.fixture
 def stopped(models, tmp_path):
-    """A frontier written by a run its cell budget stopped."""
+    """A frontier written by a run that lost a worker."""
     frontier = tmp_path / "frontier.npz"
-    _run(models, frontier=frontier)
+    with pytest.raises(ExecutorError):
+        _run(models, executor=_LosesAWorker(fail_at=4), frontier=frontier)
     return frontier
+
+
+def test_a_time_stop_keeps_the_frontier_and_a_spent_budget_removes_it(models, tmp_path):
+    frontier = tmp_path / "frontier.npz"
+    res = _run(models, frontier=frontier, time_cap_s=1e-9)
+    assert res.stopped_by == "time" and frontier.is_file()
+    res = _run(models, frontier=frontier, resume=True)
+    assert res.stopped_by == "cells" and not frontier.exists()
 
 
 def _one_line(excinfo) -> str:

@@ -4,6 +4,8 @@ every backend against the serial assembly."""
 
 from __future__ import annotations
 
+import importlib.util
+
 import socket
 import sys
 import time
@@ -22,6 +24,9 @@ from tests.certify.executor_units import die_on, refuse, scaled, square_sum
 from tests.certify.test_every_system import example_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
+NEEDS_DASK = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                reason="the dask backend needs the dask extra "
+                                "(pip install -e '.[dask]')")
 
 
 @pytest.fixture(scope="module")
@@ -32,13 +37,17 @@ def processes():
 
 @pytest.fixture(scope="module")
 def dask_local():
+    pytest.importorskip("distributed", reason="the dask backend needs the dask extra "
+                        "(pip install -e '.[dask]')")
     with DaskExecutor.local(2) as ex:
         yield ex
 
 
 @pytest.fixture(params=["serial", "processes", "dask"])
-def executor(request, processes, dask_local):
-    return {"serial": SerialExecutor(), "processes": processes, "dask": dask_local}[request.param]
+def executor(request, processes):
+    if request.param == "dask":
+        return request.getfixturevalue("dask_local")
+    return {"serial": SerialExecutor(), "processes": processes}[request.param]
 
 
 def _unused_loopback_port() -> int:
@@ -172,6 +181,7 @@ def test_a_dead_worker_is_an_error_not_partial_results():
 
 
 @pytest.mark.slow
+@NEEDS_DASK
 def test_a_dead_dask_worker_is_an_error_not_partial_results():
     with DaskExecutor.local(2) as ex:
         with pytest.raises(ExecutorError, match="dask worker died") as info:
@@ -179,6 +189,7 @@ def test_a_dead_dask_worker_is_an_error_not_partial_results():
         assert "\n" not in str(info.value)
 
 
+@NEEDS_DASK
 def test_executors_shut_down_on_leaving_the_context():
     with make_executor(ExecutorSpec("processes", workers=1)) as ex:
         assert ex.map(square_sum, [(1, 4)]) == [square_sum((1, 4))]

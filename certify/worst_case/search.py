@@ -7,9 +7,9 @@ the plain evaluator at its centre and one seeded probe). Refinement runs in roun
 with an undecided condition are ordered worst first (their largest undecided bound, then
 creation order), the first `round_parents` (default `ROUND_PARENTS`) of them (fewer when the
 budget is short) are halved along their widest read coordinate (width relative to the box),
-and the round's children are
-cut into work units of `batch` cells (rounded up to even) that `executor` maps (serially in this
-process by default, or on local processes or a dask cluster: `certify.executor`). Children
+and the round's children are cut into equal work units of at least `batch` cells (when the
+round has that many) that `executor` maps (serially in this process by default, or on local
+processes or a dask cluster: `certify.executor`). Children
 inherit their parent's certified and counterexample statuses. The run ends when every cell is
 decided ("complete"), when `max_cells` evaluations are spent ("cells"), or, between rounds,
 when the wall-time cap passes ("time": every round evaluated so far is kept). The order, the
@@ -79,11 +79,15 @@ class _Run:
 
     def evaluate(self, lo: Tensor, hi: Tensor, inherited: Tensor,
                  ids: Tensor) -> tuple[Tensor, Tensor]:
-        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, d)`, in units
-        of `chunk` cells mapped by the executor; the points found join `points`."""
-        units = [CellUnit(lo[s:s + self.chunk].clone(), hi[s:s + self.chunk].clone(),
-                          inherited[s:s + self.chunk].clone(), ids[s:s + self.chunk].clone())
-                 for s in range(0, lo.shape[0], self.chunk)]
+        """Statuses `(B, 3) int8` and bounds `(B, 3)` of new cells `[lo, hi] (B, 2 n)`, cut into
+        `max(1, B // chunk)` units of equal size (each at least `chunk` cells when `B` is: a
+        round of 4096 cells is 4 units of 1024, which two workers share evenly) mapped by the
+        executor; the points found join `points`."""
+        n = lo.shape[0]
+        k = max(1, n // self.chunk)  # k units of n / k cells (>= chunk each, when n allows)
+        cuts = [n * i // k for i in range(k + 1)]
+        units = [CellUnit(lo[a:b].clone(), hi[a:b].clone(), inherited[a:b].clone(),
+                          ids[a:b].clone()) for a, b in zip(cuts[:-1], cuts[1:])]
         sizes = iter([u.lo.shape[0] for u in units])
         results = self.executor.map(evaluate_unit, units, shared=self.context,
                                     on_done=lambda: self.bar.update(next(sizes)))
@@ -172,7 +176,7 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
     context = UnitContext(source, domain, model, gain,
                           torch.tensor([True, model.robust, model.robust]), seed)
-    chunk = batch + batch % 2
+    chunk = batch
     settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=chunk,
                             round_parents=round_parents)
     dims = (model.n, model.m, model.p)

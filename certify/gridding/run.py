@@ -58,7 +58,7 @@ from certify.executor.serial import SerialExecutor
 from certify.gridding.cells import _leave_pending, _Queues, _sigint_flag, _split, _Tally
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus, GridResult, StopReason
-from certify.gridding.units import BatchOutcome, CellUnit, GridContext, cells_unit, evaluate_batch
+from certify.gridding.units import BatchOutcome, CellUnit, GridContext, cells_unit
 from rccm_verify.errors import InputError
 from rccm_verify.systems.hooks import NO_CHART_REASON, has_gridding_chart
 
@@ -77,19 +77,6 @@ __all__ = [
 
 _DT = torch.float64
 MIN_UNIT_CELLS = 1000  # smallest work unit handed to an executor (cells)
-
-
-def _batch(cond: Condition, c: Tensor, h: Tensor, known_out: Tensor, tally: _Tally,
-           gen: torch.Generator, outside: OutsideTest | None) -> tuple[Tensor, Tensor, Tensor]:
-    """Evaluate one batch in this process with its probes drawn from `gen`, record it in
-    `tally`, and return the cells to refine further and whether each is proved free of domain
-    states, `(c, h, out)`: the step `certify.gridding.units.evaluate_batch` describes, for
-    driving the refinement by hand (the refinement itself draws counter-based probes,
-    `certify.gridding.probes`)."""
-    ctx = GridContext(cond, outside, tally.active, tally.h_full)
-    batch = evaluate_batch(ctx, c, h, known_out, torch.rand(c.shape, generator=gen, dtype=_DT))
-    tally.record(batch)
-    return batch.refine
 
 
 def _check_settings(time_budget_s: float, **counts: tuple[int, int]) -> float:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from certify.worst_case.bounds import CONDITIONS
 from certify.worst_case.model import CellModel
 from certify.worst_case.result import CounterexamplePoint
 from certify.worst_case.units import FoundPoint
@@ -40,7 +41,6 @@ __all__ = ["FORMAT", "Frontier", "load_frontier", "read_frontier", "run_settings
 FORMAT = "rccm-verify worst-case frontier 1"
 _TREE = ("lo", "hi", "status", "bound", "leaf")
 _POINTS = ("p_cell", "p_cond", "p_value", "p_tol", "p_x", "p_x_star", "p_u_star", "p_w")
-_CONDITIONS = ("ccm", "r1", "r2")
 
 
 def model_digest(model: CellModel) -> str:
@@ -195,7 +195,7 @@ def _frontier(path: Path, a: dict[str, np.ndarray], dims: tuple[int, int, int],
         raise _refuse(path, "its leaves do not tile the box")
     points = tuple(
         (int(a["p_cell"][i]), int(a["p_cond"][i]), CounterexamplePoint(
-            _CONDITIONS[int(a["p_cond"][i])], float(a["p_value"][i]), float(a["p_tol"][i]),
+            CONDITIONS[int(a["p_cond"][i])], float(a["p_value"][i]), float(a["p_tol"][i]),
             tuple(a["p_x"][i].tolist()), tuple(a["p_x_star"][i].tolist()),
             tuple(a["p_u_star"][i].tolist()), tuple(a["p_w"][i].tolist())))
         for i in range(P))

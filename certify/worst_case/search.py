@@ -176,14 +176,13 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
     context = UnitContext(source, domain, model, gain,
                           torch.tensor([True, model.robust, model.robust]), seed)
-    chunk = batch
-    settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=chunk,
+    settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=batch,
                             round_parents=round_parents)
     dims = (model.n, model.m, model.p)
     path = None if frontier is None else Path(frontier)
     with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc,
                                disable=not progress, leave=False) as bar:
-        run = _Run(context, runner, chunk, round_parents, start, time_cap_s, bar)
+        run = _Run(context, runner, batch, round_parents, start, time_cap_s, bar)
         if resume:
             fr = load_frontier(path, settings, dims, chart_dim=len(model.names))
             tree = _Tree(fr.lo, fr.hi, fr.status, fr.bound, fr.leaf)

@@ -15,17 +15,26 @@ import torch
 from certify.gridding.outside import OutsideTest, euler_grid
 from certify.gridding.run import (  # the refinement's private steps, driven by a stand-in
     CellStatus,
-    _batch,
     _refine,
     _Tally,
     box_from_domain,
     error_angle_bound,
 )
+from certify.gridding.units import GridContext, evaluate_batch
 from rccm_verify.systems.quadrotor.domain import Box, QuadrotorDomain
 from rccm_verify.errors import InputError
 from rccm_verify.lie.so3 import from_euler, to_euler
 
 DT = torch.float64
+
+
+def _batch(cond, c, h, known_out, tally, gen, outside):
+    """One batch by hand, its probes drawn from `gen`, recorded in `tally`: `(c, h, out)` of
+    the cells to refine further (`certify.gridding.units.evaluate_batch`)."""
+    ctx = GridContext(cond, outside, tally.active, tally.h_full)
+    batch = evaluate_batch(ctx, c, h, known_out, torch.rand(c.shape, generator=gen, dtype=DT))
+    tally.record(batch)
+    return batch.refine
 
 
 def _sym(*r: float) -> Box:

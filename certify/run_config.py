@@ -55,6 +55,9 @@ class CertifyConfig:
     worst_case_time_s: float = 1800.0  # wall-time cap of the branch and bound (seconds)
     worst_case_batch: int = 1000  # cells per work unit handed to the executor
     worst_case_round: int = 2048  # leaves halved per round: a round's units run in parallel
+    # Stop as "stalled" after this many cells when none is certified for any condition (0: never):
+    # where the enclosures prove nothing on 10 % of the budget, the rest is spent in vain.
+    worst_case_stall_cells: int = 20_000
     tube: bool = True  # geodesic energies and the tube for the benchmark and random starts
     tube_random: int = 10  # random initial errors from the domain's error box
     simulate: bool = False  # run the case study registered for the plant (certify.plugins)
@@ -73,6 +76,7 @@ _POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid
                  "worst_case_cells", "worst_case_batch", "worst_case_round",
                  "falsify_unit_starts")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
+                     "worst_case_stall_cells",
                      "lambda_design_vertex_states", "falsify_random", "falsify_corners",
                      "falsify_worst", "falsify_steps", "falsify_rounds")
 _SECONDS = ("grid_time_s", "metric_grid_time_s", "worst_case_time_s")

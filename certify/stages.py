@@ -57,7 +57,7 @@ def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
                      time_cap_s=config.worst_case_time_s,
                      seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS,
                      batch=config.worst_case_batch, round_parents=config.worst_case_round,
-                     executor=executor, frontier=frontier, resume=resume,
+                     stall_cells=config.worst_case_stall_cells, executor=executor, frontier=frontier, resume=resume,
                      progress=config.progress, desc="[5/5] worst case: cells")
     return res, None, None
 

@@ -52,7 +52,8 @@ _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-sta
           "falsify_steps": "--falsify-steps", "falsify_random": "--falsify-starts",
           "falsify_corners": "--falsify-corners", "falsify_rounds": "--falsify-rounds",
           "worst_case": "--no-worst-case", "worst_case_cells": "--worst-case-cells",
-          "worst_case_margin": "--worst-case-margin", "worst_case_time_s": "--worst-case-time"}
+          "worst_case_margin": "--worst-case-margin", "worst_case_time_s": "--worst-case-time",
+          "worst_case_stall_cells": "--worst-case-stall"}
 _D = CertifyConfig()
 
 
@@ -118,6 +119,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"the branch and bound proves (mu*, alpha*) x (1 + F) (default "
                         f"{_D.worst_case_margin:g}; at F = 0 the tight optimum rarely "
                         "completes)")
+    parser.add_argument("--worst-case-stall", type=int, metavar="N",
+                        help=f"stop the branch and bound as stalled when N cells have certified "
+                        f"none for any condition (default {_D.worst_case_stall_cells}; 0: never)")
     parser.add_argument("--worst-case-time", type=float, metavar="S",
                         help=f"wall-time cap of the branch and bound, seconds (default "
                         f"{_D.worst_case_time_s:g}; recorded as stopped by time)")
@@ -158,7 +162,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                             "falsify_rounds": args.falsify_rounds,
                             "worst_case_cells": args.worst_case_cells,
                             "worst_case_margin": args.worst_case_margin,
-                            "worst_case_time_s": args.worst_case_time}
+                            "worst_case_time_s": args.worst_case_time,
+                            "worst_case_stall_cells": args.worst_case_stall}
     if args.lam is not None:
         if args.lam == "auto":
             over["lambda_mode"] = "auto"

@@ -64,12 +64,12 @@ def _chunks(value: Any) -> list[bytes]:
 
 
 def run_settings(model: CellModel, gain: Any, *, seed: int, max_cells: int, batch: int,
-                 round_parents: int) -> dict[str, Any]:
+                 round_parents: int, stall_cells: int) -> dict[str, Any]:
     """What defines a run (the frontier must match it to resume): floats as exact hex."""
     return {"format": FORMAT, "model_sha256": model_digest(model),
             "lam": float(gain.lam).hex(), "c": float(gain.c).hex(), "mu": float(gain.mu).hex(),
             "alpha": float(gain.alpha).hex(), "seed": seed, "max_cells": max_cells,
-            "batch": batch, "round_parents": round_parents}
+            "batch": batch, "round_parents": round_parents, "stall_cells": stall_cells}
 
 
 @dataclass(frozen=True)

@@ -69,8 +69,9 @@ class WorstCaseResult:
     `certified_everywhere` says whether every leaf certified every condition);
     `conditions`: per condition; `counterexamples`: points found (all conditions);
     `worst_counterexamples`: up to `WORST_KEPT` of them, largest value first;
-    `stopped_by`: "complete" (every cell decided), "cells" (the budget `max_cells` ran out) or
-    "time" (the wall-time cap stopped it early); `cells`: counts (`evaluated`, `leaves`,
+    `stopped_by`: "complete" (every cell decided), "cells" (the budget `max_cells` ran out),
+    "stalled" (`stall_cells` evaluations certified no cell for any condition) or "time" (the
+    wall-time cap stopped it early); `cells`: counts (`evaluated`, `leaves`,
     `certified`, `counterexample`, `undecided`, `budget`, `rounds`); `unread`: chart coordinates
     no block reads (never split); `names`: the chart's coordinate names; `backend`: the
     executor that evaluated the cells (every backend gives the same cells); `resumed_cells`:

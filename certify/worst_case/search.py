@@ -11,16 +11,19 @@ and the round's children are cut into equal work units of at least `batch` cells
 round has that many) that `executor` maps (serially in this process by default, or on local
 processes or a dask cluster: `certify.executor`). Children
 inherit their parent's certified and counterexample statuses. The run ends when every cell is
-decided ("complete"), when `max_cells` evaluations are spent ("cells"), or, between rounds,
-when the wall-time cap passes ("time": every round evaluated so far is kept). The order, the
+decided ("complete"), when `max_cells` evaluations are spent ("cells"), when `stall_cells`
+evaluations have certified no cell for any condition ("stalled": a deterministic rule, read
+between rounds, that spares the rest of a budget the enclosures cannot use; 0 turns it off), or,
+between rounds, when the wall-time cap passes ("time": every round evaluated so far is kept).
+The order, the
 rounds, the units and the probes depend on the settings alone, and every unit computes its
 cells from its own inputs, so the result is the same, bit for bit, on every backend, and does
 not depend on time unless the cap stopped the run.
 
 With a `frontier` path the tree is written there (`certify.worst_case.frontier`) at least every
 `save_every_s` seconds between rounds and whenever the run is stopped short (the time cap,
-Ctrl-C, a lost worker); a run that completes or spends its budget removes it (resuming it at
-the same settings would add nothing). `resume=True` loads it and goes
+Ctrl-C, a lost worker); a run that completes, spends its budget or stalls removes it (resuming
+it at the same settings would add nothing). `resume=True` loads it and goes
 on from the round it holds, which gives the same result as a run never stopped.
 """
 
@@ -64,6 +67,7 @@ class _Run:
     executor: Any
     chunk: int
     round_parents: int
+    stall_cells: int
     start: float
     time_cap_s: float | None
     bar: Any
@@ -142,11 +146,13 @@ def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Ten
 
 
 def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any,
-                    round_parents: Any) -> None:
-    for name, value in (("max_cells", max_cells), ("batch", batch),
-                        ("round_parents", round_parents)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise InputError(f"{name} must be a positive integer, got {value!r}")
+                    round_parents: Any, stall_cells: Any) -> None:
+    for name, value, least in (("max_cells", max_cells, 1), ("batch", batch, 1),
+                               ("round_parents", round_parents, 1),
+                               ("stall_cells", stall_cells, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            kind = "a positive" if least else "a non-negative"
+            raise InputError(f"{name} must be {kind} integer, got {value!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**23:
         raise InputError(f"seed must be an integer in [0, 2^23), got {seed!r}")
     if time_cap_s is not None and (isinstance(time_cap_s, bool)
@@ -158,15 +164,16 @@ def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any,
 def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: float, *,
                max_cells: int, time_cap_s: float | None = None, seed: int = 0,
                batch: int = 1000, round_parents: int = ROUND_PARENTS,
-               executor: Executor | None = None,
+               stall_cells: int = 0, executor: Executor | None = None,
                frontier: str | Path | None = None, resume: bool = False,
                save_every_s: float = 60.0, progress: bool = False,
                desc: str = "worst case: cells") -> WorstCaseResult:
     """Branch and bound of Ccm, R1 and R2 at `(lam, c, mu, alpha)` (metric `c M`) over the
     chart box of `domain` (module docstring); `InputError` ("not applicable: ...") for plants
     other than `linear` and `pvtol` (`certify.worst_case.plants.not_applicable_reason`), bad
-    settings, or a frontier that cannot be resumed."""
-    _check_settings(max_cells, time_cap_s, seed, batch, round_parents)
+    settings, or a frontier that cannot be resumed. `stall_cells`: stop as "stalled" once that
+    many cells are evaluated and none is certified for any condition (0: never)."""
+    _check_settings(max_cells, time_cap_s, seed, batch, round_parents, stall_cells)
     if resume and frontier is None:
         raise InputError("resume needs a frontier file")
     start = time.monotonic()
@@ -177,12 +184,12 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     context = UnitContext(source, domain, model, gain,
                           torch.tensor([True, model.robust, model.robust]), seed)
     settings = run_settings(model, gain, seed=seed, max_cells=max_cells, batch=batch,
-                            round_parents=round_parents)
+                            round_parents=round_parents, stall_cells=stall_cells)
     dims = (model.n, model.m, model.p)
     path = None if frontier is None else Path(frontier)
     with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc,
                                disable=not progress, leave=False) as bar:
-        run = _Run(context, runner, batch, round_parents, start, time_cap_s, bar)
+        run = _Run(context, runner, batch, round_parents, stall_cells, start, time_cap_s, bar)
         if resume:
             fr = load_frontier(path, settings, dims, chart_dim=len(model.names))
             tree = _Tree(fr.lo, fr.hi, fr.status, fr.bound, fr.leaf)
@@ -241,6 +248,8 @@ def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
                 stopped = "complete"
             elif room < 1 or not bool(splittable.any()):
                 stopped = "cells"  # the budget is spent: the time cap did not shorten the run
+            elif _stalled(run, tree, evaluated):
+                stopped = "stalled"
             elif run.out_of_time():
                 stopped = "time"
             if stopped is not None:
@@ -258,9 +267,17 @@ def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
         raise
     if stopped == "time":
         saver.save(run, tree, evaluated, rounds, force=True)
-    else:  # complete, or the budget spent: a resume at the same settings would add nothing
+    else:  # complete, the budget spent or stalled: a resume at these settings would add nothing
         saver.done()
     return evaluated, rounds, stopped
+
+
+def _stalled(run: _Run, tree: _Tree, evaluated: int) -> bool:
+    """Whether `run.stall_cells` (> 0) evaluations have certified no leaf for any active
+    condition (counted in cells, so the rule reads the same on every machine and backend)."""
+    if run.stall_cells <= 0 or evaluated < run.stall_cells:
+        return False
+    return not bool((tree.status[tree.leaf][:, run.context.active] == CERTIFIED).any())
 
 
 def _finite_or_none(value: Tensor) -> float | None:

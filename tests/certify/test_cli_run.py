@@ -102,6 +102,8 @@ def test_default_out_is_a_fresh_folder_outside_the_shipped_reports(tmp_path, cap
     (["--max-scenario-eps", "1.5"], "--max-scenario-eps: expected a number in (0, 1), got 1.5"),
     (["--points", "0"], "--points: expected a positive integer, got 0"),
     (["--vertex-states", "-3"], "--vertex-states: expected a non-negative integer, got -3"),
+    (["--worst-case-stall", "-1"], "--worst-case-stall: expected a non-negative integer, "
+                                   "got -1"),
 ])
 def test_errors_name_the_flag_not_the_config_field(tmp_path, capsys, ckpt_path, pipeline, argv,
                                                    message):

@@ -39,7 +39,7 @@ from certify.gridding.interval.rounding import UNIT_ROUNDOFF
 from certify.worst_case.model import LinearModel, NetLayers
 
 __all__ = ["CellBlocks", "enclose_cells", "cell_interval", "net_and_jacobian", "net_and_tangent",
-           "block"]
+           "block", "metric_enclosure", "metric_reads"]
 
 _DT = torch.float64
 
@@ -128,9 +128,11 @@ class CellBlocks:
     vertex_symbols: int | None = None
 
 
-def _metric(model: LinearModel, x: iv.Interval) -> tuple[iv.Value, iv.Value, iv.Interval]:
-    """`Theta (B, q, q)`, `dTheta (B, r, q, q)` along the metric's inputs, `W (B, q, q)`."""
-    q, r = model.n, len(model.metric_in)
+def _metric(model: LinearModel, x: iv.Interval,
+            tangents: bool = True) -> tuple[iv.Value, iv.Value, iv.Interval]:
+    """`Theta (B, q, q)`, `dTheta (B, r, q, q)` along the metric's inputs (`r = 0` without
+    `tangents`), `W (B, q, q)`."""
+    q, r = model.n, len(model.metric_in) if tangents else 0
     z = iv.stack([x[:, i] for i in model.metric_in], dim=-1)
     out, dout = net_and_jacobian(model.metric, z, r)
     theta = out.reshape(x.shape[0], q, q)
@@ -140,6 +142,23 @@ def _metric(model: LinearModel, x: iv.Interval) -> tuple[iv.Value, iv.Value, iv.
     shift = iv.Interval(eye, iv.round_up(eye * UNIT_ROUNDOFF, 1))  # I/m_up with its rounding
     gram = iv.matmul(iv.transpose(theta), theta)
     return theta, dtheta, iv.add(gram, shift)
+
+
+def metric_enclosure(model: LinearModel, lo: Tensor, hi: Tensor) -> iv.Interval:
+    """`W (B, q, q)` alone over the cells `[lo, hi] (B, 2 n)`, at `x = x_star + err` (the
+    enclosure of `enclose_cells`, without the derivatives)."""
+    n = model.n
+    theta_c = cell_interval(lo.to(_DT), hi.to(_DT))
+    return _metric(model, iv.add(theta_c[:, :n], theta_c[:, n:]), tangents=False)[2]
+
+
+def metric_reads(model: LinearModel) -> tuple[bool, ...]:
+    """`(2 n,)`: the chart coordinates `(x_star, err)` that `W` reads, `x_star_i` and `err_i`
+    for the metric's inputs `x_i = x_star_i + err_i`. `W` is constant along the others, and
+    `metric_enclosure` takes them over the cell's whole range, so a cell need not be split
+    along them: its bound holds along all of it."""
+    read = tuple(i in model.metric_in for i in range(model.n))
+    return read + read
 
 
 def _net_input(x: iv.Interval, x_star: iv.Interval, idx: tuple[int, ...],

@@ -37,14 +37,18 @@ from torch import Tensor
 
 from certify.gridding import interval as iv
 from certify.gridding.interval.rounding import UNIT_ROUNDOFF
-from certify.worst_case.enclosure import CellBlocks, block, cell_interval, net_and_tangent
+from certify.worst_case.enclosure import (
+    CellBlocks, block, cell_interval, net_and_jacobian, net_and_tangent)
 from certify.worst_case.model import NetLayers
 from certify.worst_case.pvtol_model import ANGLE, PvtolModel
 
-__all__ = ["enclose_pvtol", "chart_states"]
+__all__ = ["enclose_pvtol", "chart_states", "metric_enclosure", "metric_reads"]
 
 _DT = torch.float64
 Col = iv.Interval  # one coordinate over the batch, (B,)
+# The chart coordinate (of each half, `ref` and `err`) that each state entry of `chart_states`
+# is formed from: `x = (t_p, t_v, cos, -sin, sin, cos of t_phi, t_rate)`.
+STATE_FROM = (0, 1, 2, 3, ANGLE, ANGLE, ANGLE, ANGLE, 5)
 
 
 def _neg(x: iv.Interval) -> iv.Interval:
@@ -99,6 +103,27 @@ def chart_states(model: PvtolModel, theta: iv.Interval) -> tuple[list[Col], list
         return [c[0], c[1], c[2], c[3], co, _neg(si), si, co, c[5]]
 
     return state(t), state(ref), iv.stack(e, dim=-1)
+
+
+def metric_enclosure(model: PvtolModel, lo: Tensor, hi: Tensor) -> iv.Interval:
+    """`W (B, 6, 6)` alone over the cells `[lo, hi] (B, 12)` (the enclosure of
+    `enclose_pvtol`, without the derivatives: the net along no direction)."""
+    theta_c = cell_interval(lo.to(_DT), hi.to(_DT))
+    x = chart_states(model, theta_c)[0]
+    z = iv.stack([x[i] for i in model.metric_in], dim=-1)
+    out = net_and_jacobian(model.metric, z, 0)[0]
+    return _gram_shift(out.reshape(lo.shape[0], model.q, model.q), model.q, model.m_up)
+
+
+def metric_reads(model: PvtolModel) -> tuple[bool, ...]:
+    """`(12,)`: the chart coordinates that `W` reads: `ref_c` and `err_c` for each coordinate
+    `c = STATE_FROM[i]` of the metric's inputs `x_i` (`t_c = clip(ref_c + err_c)`, one
+    coordinate at a time). `W` is constant along the others, and `metric_enclosure` takes
+    them over the cell's whole range, so a cell need not be split along them: its bound
+    holds along all of it."""
+    used = {STATE_FROM[i] for i in model.metric_in}
+    half = tuple(c in used for c in range(6))
+    return half + half
 
 
 def _tangent_rows(x: list[Col]) -> dict[int, dict[int, Col | float]]:

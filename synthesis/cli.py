@@ -3,8 +3,9 @@
 
 Only parses arguments and calls `synthesis.train.train`. Precedence: command line > config file >
 defaults; with `--resume` the run's own `config.json` is used (or `--config`, which must match
-it except for `--epochs` and `--device`). A `UserError` prints `error: <message>` on one line
-and exits 2; Ctrl-C saves a resumable state and exits 130.
+it except for `--epochs` and `--device`). A `UserError` or an `OSError` prints `error: <message>`
+on one line and exits 2; Ctrl-C saves a resumable state and exits 130; any other exception is a
+defect: one line and exit 4 (`RCCM_VERIFY_TRACEBACK=1` shows the traceback).
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import json
 import sys
 from pathlib import Path
 
-from rccm_verify.cli_help import HelpFormatter, package_version
+from rccm_verify.cli_help import (
+    INTERNAL_ERROR_EXIT, HelpFormatter, internal_error_line, os_error_line, package_version,
+    wants_traceback)
 from rccm_verify.errors import ConfigError, UserError
 
 __all__ = ["build_parser", "main"]
@@ -32,7 +35,9 @@ _TRAIN_DESCRIPTION = (
 )
 _EXITS = """exit codes:
   0    done
-  2    bad input (unreadable config, unknown key, bad value, a run already in --out)
+  2    bad input (unreadable config, unknown key, bad value, a run already in --out, an
+       unwritable --out)
+  4    internal error (a defect of the software: one line; RCCM_VERIFY_TRACEBACK=1 shows it)
   130  interrupted (Ctrl-C; a resumable state is saved)"""
 
 
@@ -84,8 +89,9 @@ def _load_config(args: argparse.Namespace):
 def main(argv: list[str] | None = None) -> int:
     """Train one model (`argv` default: `sys.argv[1:]`) and return the exit code.
 
-    0 when done; a `UserError` prints one `error: ...` line and returns 2; Ctrl-C returns 130
-    (a resumable state is saved by the training loop)."""
+    0 when done; a `UserError` or an `OSError` prints one `error: ...` line and returns 2;
+    Ctrl-C returns 130 (a resumable state is saved by the training loop); any other exception
+    prints one line and returns `INTERNAL_ERROR_EXIT`."""
     args = build_parser().parse_args(argv)
     try:
         cfg = _load_config(args)
@@ -95,12 +101,20 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # an unwritable run folder, a full disk, ...
+        print(os_error_line(exc), file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         hint = ""
         if (args.out / "state.pt").is_file():
             hint = f"; state saved, continue with --out {args.out} --resume"
         print(f"interrupted{hint}", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a defect: one line, its own exit code
+        if wants_traceback():
+            raise
+        print(internal_error_line(exc), file=sys.stderr)
+        return INTERNAL_ERROR_EXIT
     print(f"done: best epoch {result.best_epoch} -> {result.paths.best} "
           f"({result.elapsed_s:.1f} s)")
     return 0

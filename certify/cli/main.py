@@ -11,17 +11,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
-from rccm_verify.cli_help import HelpFormatter, package_version
+from rccm_verify.cli_help import (
+    INTERNAL_ERROR_EXIT, TRACEBACK_ENV, HelpFormatter, internal_error_line, os_error_line,
+    package_version, wants_traceback)
 from certify.plugins import commands as plugin_commands
 from rccm_verify.errors import UserError
 
 __all__ = ["main", "INTERNAL_ERROR_EXIT", "TRACEBACK_ENV"]
-
-INTERNAL_ERROR_EXIT = 4
-TRACEBACK_ENV = "RCCM_VERIFY_TRACEBACK"
 
 _COMMANDS = {
     "run": ("run", "certify a checkpoint: gain, scenario bound, gridding, tube, report"),
@@ -121,21 +119,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # unwritable output folder, full disk, ...
-        target = f" {exc.filename}" if exc.filename else ""
-        print(f"error: cannot write or read{target}: {exc.strerror or exc}", file=sys.stderr)
+        print(os_error_line(exc), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - a defect: one line, its own exit code
-        if os.environ.get(TRACEBACK_ENV) == "1":
+        if wants_traceback():
             raise
-        where = exc.__traceback__
-        while where is not None and where.tb_next is not None:
-            where = where.tb_next
-        at = (f" at {os.path.basename(where.tb_frame.f_code.co_filename)}:{where.tb_lineno}"
-              if where is not None else "")
-        print(f"error: internal error {type(exc).__name__}{at}: {exc} (a defect of "
-              f"rccm-verify, not of the input; {TRACEBACK_ENV}=1 shows the traceback)",
-              file=sys.stderr)
+        print(internal_error_line(exc), file=sys.stderr)
         return INTERNAL_ERROR_EXIT

@@ -39,7 +39,7 @@ from certify.gridding.interval.rounding import UNIT_ROUNDOFF
 from certify.worst_case.model import LinearModel, NetLayers
 
 __all__ = ["CellBlocks", "enclose_cells", "cell_interval", "net_and_jacobian", "net_and_tangent",
-           "block", "metric_enclosure", "metric_reads"]
+           "block", "metric_enclosure", "metric_reads", "MetricCoordinates", "metric_coordinates"]
 
 _DT = torch.float64
 
@@ -159,6 +159,30 @@ def metric_reads(model: LinearModel) -> tuple[bool, ...]:
     along them: its bound holds along all of it."""
     read = tuple(i in model.metric_in for i in range(model.n))
     return read + read
+
+
+@dataclass(frozen=True)
+class MetricCoordinates:
+    """The state coordinates `W` reads, `t_k = clip(theta[ref_k] + theta[err_k], low_k,
+    high_k)` of two chart coordinates each (`k < r`; `low, high = -inf, inf`: no clip), named
+    `names (r,)`. `W` is a function of `t` alone, and over the chart box each `t_k` ranges
+    over exactly `[clip(lo_ref + lo_err), clip(hi_ref + hi_err)]` (a sum of independent
+    coordinates, then a monotone clip), independently of the others: a bound over that box of
+    `t` holds on the whole chart box."""
+
+    ref: tuple[int, ...]
+    err: tuple[int, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    names: tuple[str, ...]
+
+
+def metric_coordinates(model: LinearModel) -> MetricCoordinates:
+    """`t_i = x_i = x_star_i + err_i` for the metric's inputs `i` (no clip)."""
+    idx = tuple(sorted(set(model.metric_in)))
+    inf = (float("inf"),) * len(idx)
+    return MetricCoordinates(idx, tuple(model.n + i for i in idx), tuple(-v for v in inf), inf,
+                             tuple(f"x[{i}]" for i in idx))
 
 
 def _net_input(x: iv.Interval, x_star: iv.Interval, idx: tuple[int, ...],

@@ -38,11 +38,12 @@ from torch import Tensor
 from certify.gridding import interval as iv
 from certify.gridding.interval.rounding import UNIT_ROUNDOFF
 from certify.worst_case.enclosure import (
-    CellBlocks, block, cell_interval, net_and_jacobian, net_and_tangent)
+    CellBlocks, MetricCoordinates, block, cell_interval, net_and_jacobian, net_and_tangent)
 from certify.worst_case.model import NetLayers
 from certify.worst_case.pvtol_model import ANGLE, PvtolModel
 
-__all__ = ["enclose_pvtol", "chart_states", "metric_enclosure", "metric_reads"]
+__all__ = ["enclose_pvtol", "chart_states", "metric_enclosure", "metric_reads",
+           "metric_coordinates"]
 
 _DT = torch.float64
 Col = iv.Interval  # one coordinate over the batch, (B,)
@@ -124,6 +125,17 @@ def metric_reads(model: PvtolModel) -> tuple[bool, ...]:
     used = {STATE_FROM[i] for i in model.metric_in}
     half = tuple(c in used for c in range(6))
     return half + half
+
+
+def metric_coordinates(model: PvtolModel) -> MetricCoordinates:
+    """`t_c = clip(ref_c + err_c)` (the `state` box, when the domain has one) for the chart
+    coordinates `c = STATE_FROM[i]` of the metric's inputs `x_i`, named as the state's."""
+    used = tuple(sorted({STATE_FROM[i] for i in model.metric_in}))
+    inf = float("inf")
+    low = tuple(-inf if model.clip_low is None else float(model.clip_low[c]) for c in used)
+    high = tuple(inf if model.clip_high is None else float(model.clip_high[c]) for c in used)
+    return MetricCoordinates(used, tuple(6 + c for c in used), low, high,
+                             tuple(model.names[c].rstrip("*") for c in used))
 
 
 def _tangent_rows(x: list[Col]) -> dict[int, dict[int, Col | float]]:

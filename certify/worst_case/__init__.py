@@ -7,8 +7,8 @@ checkpoint, the `CellModel` protocol), `pvtol_model`, `plants` (the model by pla
 `enclosure` (interval enclosures of the dual blocks and the congruence argument), `pvtol_enclosure`,
 `bounds` (per-cell bounds and the plain evaluator's check), `search` (the refinement), `result`.
 `metric_worst_case(ckpt, domain, m_low, max_cells=...) -> MetricWorstCase` is a separate, small
-branch and bound of the metric's upper bound `lambda_max(W) <= 1/m_low` (`metric_cells`,
-`metric_result`).
+branch and bound of the metric's upper bound `lambda_max(W) <= 1/m_low` (`metric_cells`, over
+the box of the state coordinates `W` reads: `metric_space`; `metric_result`).
 """
 
 from certify.worst_case.bounds import CONDITIONS, Gain, cell_bounds, plain_values

@@ -1,22 +1,25 @@
 """Branch and bound of the metric's upper bound over the chart box: `metric_worst_case(...)`.
 
 The claim is `lambda_max(W(x)) <= 1/m_low` at every state of the domain (the upper half of a
-certificate's `metric_bounds`; `W >= I/m_up` holds by construction). Cells are boxes of the
-chart coordinates (`certify.worst_case.model.CellModel`). Each new cell gets the float
+certificate's `metric_bounds`; `W >= I/m_up` holds by construction). `W` reads a chart point
+only through a few state coordinates `t` (`certify.worst_case.metric_space`: each the clipped
+sum of two chart coordinates), whose range over the chart box is exactly a box `T`; the cells
+are boxes of `T`, so the chart coordinates `W` does not read (`plants.metric_reads`) are never
+split, and the pairs that form one `t_k` are split as one. Each new cell gets the float
 `bound >= lambda_max(W)` over all of it: `certify.gridding.conditions.lambda_max_upper` of the
-outward-rounded enclosure `plants.enclose_metric` (vertex form over the cell's symbols when
-`W` reads at most `VERTEX_MAX` coordinates, else Weyl at the midpoint; both include the
-eigensolver's error and the rounding). The cell is certified when `bound <= 1/m_low` (the
-float below `fl(1/m_low)`, which is below the exact `1/m_low`). The plain float64 evaluator
-(`ckpt.metric` at the states `model.to_states(theta)`) runs at each new cell's centre and at
-one seeded probe point (`units.probe_uniforms` of the seed and the cell's creation index);
+outward-rounded enclosure `plants.enclose_metric` over the cell's chart cell (vertex form over
+the cell's symbols when `W` reads at most `VERTEX_MAX` chart coordinates, else Weyl at the
+midpoint; both include the eigensolver's error and the rounding). The cell is certified when
+`bound <= 1/m_low` (the float below `fl(1/m_low)`, which is below the exact `1/m_low`). The
+plain float64 evaluator (`ckpt.metric` at the states `model.to_states(theta)`) runs at each
+new cell's centre and at one seeded probe point (`units.probe_uniforms` of the seed and the
+cell's creation index), each mapped to a chart point of the chart box with that `t`;
 `lambda_max(W) > 1/m_low` there, at a point the domain holds, makes an undecided cell a
-counterexample cell. Only the coordinates `W` reads (`plants.metric_reads`) are split: the
-enclosure takes the others over the cell's whole range and `W` does not depend on them.
+counterexample cell. Volumes are fractions of the chart box (`MetricSpace.volume`).
 
 Refinement runs in rounds as in `certify.worst_case.search`: the undecided leaves, worst bound
 first (NaN first, then creation order), the first `round_parents` of them (fewer when the
-budget is short) halved along their widest read coordinate (relative to the box); the round's
+budget is short) halved along their widest coordinate (relative to `T`); the round's
 children are cut into equal units of at least `batch` cells that `executor` maps with the pure
 `metric_unit`. The result depends on the settings alone (never on the backend, nor on time
 unless `time_cap_s` stopped the run), bit for bit.
@@ -38,6 +41,7 @@ from certify.executor.payload import CheckpointPayload, checkpoint_payload
 from certify.executor.serial import SerialExecutor
 from certify.gridding.conditions import lambda_max_upper
 from certify.worst_case.metric_result import MetricCounterexample, MetricWorstCase
+from certify.worst_case.metric_space import MetricSpace
 from certify.worst_case.model import CellModel
 from certify.worst_case.plants import enclose_metric, metric_reads, model_for
 from certify.worst_case.units import probe_uniforms
@@ -55,11 +59,13 @@ _DT = torch.float64
 @dataclass(frozen=True)
 class MetricContext:
     """What every unit shares: `source` (the checkpoint, or its payload in other processes),
-    `domain`, `model`, `m_low`, the probes' `seed` and the vertex form's `vertex_symbols`."""
+    `domain`, `model`, its metric's `space`, `m_low`, the probes' `seed` and the vertex form's
+    `vertex_symbols`."""
 
     source: Any
     domain: Any
     model: CellModel
+    space: MetricSpace
     m_low: float
     seed: int
     vertex_symbols: int
@@ -72,7 +78,7 @@ class MetricContext:
 
 @dataclass(frozen=True)
 class MetricUnit:
-    """New cells `[lo, hi] (B, d)` and their creation indices `ids (B,) int64`."""
+    """New cells `[lo, hi] (B, r)` of `T` and their creation indices `ids (B,) int64`."""
 
     lo: Tensor
     hi: Tensor
@@ -108,12 +114,12 @@ def metric_unit(context: MetricContext, unit: MetricUnit) -> MetricUnitResult:
     with torch.no_grad():
         limit = 1.0 / context.m_low
         below = math.nextafter(limit, 0.0)  # <= the exact 1/m_low
-        bound = lambda_max_upper(enclose_metric(context.model, unit.lo, unit.hi),
+        space, lo, hi, k = context.space, unit.lo, unit.hi, unit.lo.shape[0]
+        bound = lambda_max_upper(enclose_metric(context.model, *space.chart_cells(lo, hi)),
                                  context.vertex_symbols)
         status = torch.where(bound <= below, CERTIFIED, UNDECIDED).to(torch.int8)
-        lo, hi, k = unit.lo, unit.hi, unit.lo.shape[0]
-        pts = torch.cat([0.5 * (lo + hi),
-                         lo + (hi - lo) * probe_uniforms(context.seed, unit.ids, lo.shape[1])])
+        pts = space.chart_points(torch.cat([
+            0.5 * (lo + hi), lo + (hi - lo) * probe_uniforms(context.seed, unit.ids, lo.shape[1])]))
         lam, x, inside = plain_lambda_max(context.checkpoint(), context.domain, context.model,
                                           pts)
         score = torch.where(inside & (lam > limit), lam, torch.full_like(lam, -math.inf))
@@ -153,7 +159,7 @@ def _check(m_low: Any, max_cells: Any, seed: Any, batch: Any, round_parents: Any
 
 @dataclass
 class _Tree:
-    """Every cell so far (creation order): `lo, hi (N, d)`, `status (N,) int8`, `bound (N,)`,
+    """Every cell so far (creation order): `lo, hi (N, r)`, `status (N,) int8`, `bound (N,)`,
     `leaf (N,) bool`; the counterexamples found and the largest probed value."""
 
     lo: Tensor
@@ -165,7 +171,7 @@ class _Tree:
     probed_max: float = -math.inf
 
     def add(self, lo: Tensor, hi: Tensor, results: list[MetricUnitResult]) -> None:
-        """Append the evaluated cells `[lo, hi] (B, d)` (new leaves)."""
+        """Append the evaluated cells `[lo, hi] (B, r)` (new leaves)."""
         self.lo, self.hi = torch.cat([self.lo, lo]), torch.cat([self.hi, hi])
         self.status = torch.cat([self.status] + [r.status for r in results])
         self.bound = torch.cat([self.bound] + [r.bound for r in results])
@@ -182,7 +188,7 @@ class _Tree:
 
 
 def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Tensor, Tensor]:
-    """Children `(2 B, d)`, halved along the widest splittable coordinate relative to the box
+    """Children `(2 B, r)`, halved along the widest splittable coordinate relative to `T`
     (`rel = 1 / width`); child `2 i` the lower half of parent `i`."""
     size = torch.where(splittable, (hi - lo) * rel, torch.full_like(lo, -1.0))
     dim, rows = size.argmax(dim=1), torch.arange(lo.shape[0])
@@ -218,20 +224,21 @@ def metric_worst_case(ckpt: Any, domain: Any, m_low: float, *, max_cells: int = 
     start = time.monotonic()
     model = model_for(ckpt, domain)
     reads = torch.tensor(metric_reads(model))
+    space = MetricSpace.of(model)
     runner = executor if executor is not None else SerialExecutor()
     source = ckpt if isinstance(runner, SerialExecutor) else checkpoint_payload(ckpt)
     vertex = len(model.names) if int(reads.sum()) <= VERTEX_MAX else 0
-    context = MetricContext(source, domain, model, m_low, seed, vertex)
-    width = model.upper - model.lower
-    splittable = reads & (width > 0)
+    context = MetricContext(source, domain, model, space, m_low, seed, vertex)
+    width = space.upper - space.lower
+    splittable = width > 0
     rel = torch.where(width > 0, 1.0 / width.clamp_min(1e-300), torch.zeros_like(width))
-    d = len(model.names)
+    d = len(space.names)
     tree = _Tree(torch.empty(0, d, dtype=_DT), torch.empty(0, d, dtype=_DT),
                  torch.empty(0, dtype=torch.int8), torch.empty(0, dtype=_DT),
                  torch.empty(0, dtype=torch.bool), [])
     with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc, disable=not progress,
                                leave=False) as bar:
-        _evaluate(runner, context, tree, model.lower[None].clone(), model.upper[None].clone(),
+        _evaluate(runner, context, tree, space.lower[None].clone(), space.upper[None].clone(),
                   batch, bar)
         evaluated, rounds, stopped = 1, 0, None
         while stopped is None:
@@ -249,22 +256,19 @@ def metric_worst_case(ckpt: Any, domain: Any, m_low: float, *, max_cells: int = 
                 tree.leaf[parents] = False
                 _evaluate(runner, context, tree, c_lo, c_hi, batch, bar)
                 evaluated, rounds = evaluated + c_lo.shape[0], rounds + 1
-    return _result(model, reads, tree, m_low, stopped, evaluated, rounds, max_cells, seed,
-                   time.monotonic() - start, getattr(runner, "name", "serial"))
+    return _result(model, space, reads, tree, m_low, stopped, evaluated, rounds, max_cells,
+                   seed, time.monotonic() - start, getattr(runner, "name", "serial"))
 
 
 def _largest(values: Tensor) -> float | None:
     return float(torch.nan_to_num(values, nan=math.inf).max()) if values.numel() else None
 
 
-def _result(model: CellModel, reads: Tensor, tree: _Tree, m_low: float, stopped: str,
-            evaluated: int, rounds: int, max_cells: int, seed: int, seconds: float,
-            backend: str) -> MetricWorstCase:
-    width = model.upper - model.lower
-    frac = torch.where(width > 0, (tree.hi - tree.lo) / width.clamp_min(1e-300),
-                       torch.ones_like(tree.lo))
+def _result(model: CellModel, space: MetricSpace, reads: Tensor, tree: _Tree, m_low: float,
+            stopped: str, evaluated: int, rounds: int, max_cells: int, seed: int,
+            seconds: float, backend: str) -> MetricWorstCase:
     leaf = tree.leaf
-    vol, st, bd = frac[leaf].prod(dim=1), tree.status[leaf], tree.bound[leaf]
+    vol, st, bd = space.volume(tree.lo[leaf], tree.hi[leaf]), tree.status[leaf], tree.bound[leaf]
     cert, cex = st == CERTIFIED, st == COUNTEREXAMPLE
     und = ~cert & ~cex
     # The largest value first, then the cell's creation index: no backend order.
@@ -280,6 +284,6 @@ def _result(model: CellModel, reads: Tensor, tree: _Tree, m_low: float, stopped:
         certified_bound=_largest(bd[cert]), undecided_bound=_largest(bd[und]),
         probed_max=tree.probed_max if math.isfinite(tree.probed_max) else None,
         certified_everywhere=bool(cert.all()), stopped_by=stopped, cells=cells,
-        names=tuple(model.names),
+        names=space.names,
         unread=tuple(nm for nm, r in zip(model.names, reads.tolist()) if not r),
         seed=seed, seconds=seconds, backend=backend)

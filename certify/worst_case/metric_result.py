@@ -16,8 +16,8 @@ __all__ = ["MetricCounterexample", "MetricWorstCase"]
 
 @dataclass(frozen=True)
 class MetricCounterexample:
-    """A chart point `theta (d,)`, its state `x (n,)`, the plain evaluator's `lambda_max` of
-    `W(x)` there and `value = lambda_max - 1/m_low > 0`."""
+    """A chart point `theta (d,)` of the chart box, its state `x (n,)`, the plain evaluator's
+    `lambda_max` of `W(x)` there and `value = lambda_max - 1/m_low > 0`."""
 
     theta: tuple[float, ...]
     x: tuple[float, ...]
@@ -41,7 +41,8 @@ class MetricWorstCase:
     - `certified_everywhere`: every cell certified (the claim holds on the whole domain);
     - `stopped_by`: "complete" (every cell decided), "cells" (the budget is spent), "time";
     - `cells`: counts (evaluated, leaves, certified, counterexample, undecided, budget,
-      rounds); `names` the chart coordinates, `unread` those `W` does not read (never split);
+      rounds); `names` the state coordinates `t` the cells are boxes of
+      (`certify.worst_case.metric_space`), `unread` the chart coordinates `W` does not read;
     - `seed`, `seconds`, `backend` (the executor's name).
     """
 

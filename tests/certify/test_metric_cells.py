@@ -1,4 +1,5 @@
-"""Tests of the metric's worst case over cells (`certify.worst_case.metric_cells`).
+"""Tests of the metric's worst case over cells (`certify.worst_case.metric_cells`) and of the
+enclosure of `W` alone over chart cells (`plants.enclose_metric`, `plants.metric_reads`).
 
 Independent computations: the plain evaluator (`ckpt.metric`, `torch.linalg.eigvalsh`, no
 intervals) at random points and corners of random cells, mapped by the domain's own chart;
@@ -155,14 +156,27 @@ def test_the_read_coordinates_are_those_that_move_w(linear, pvtol):
     assert metric_reads(model) == _reads_by_perturbation(other, model, gen)
 
 
-def test_the_shipped_pvtol_metric_is_certified_on_the_whole_domain(pvtol):
-    ckpt, _ = pvtol
+@pytest.mark.parametrize("name", ["pvtol_rccm", "pvtol_ccm"])
+def test_the_shipped_pvtol_metrics_are_certified_on_the_whole_domain(name):
+    """At the checkpoints' own `m_low` (the CCM's `W` comes within 0.7 % of `1/m_low`)."""
+    ckpt = load_checkpoint(SHIPPED.with_name(f"{name}.pt"), DT)
     res = metric_worst_case(ckpt, ckpt.domain, ckpt.m_low, max_cells=8000)
     assert res.stopped_by == "complete" and res.certified_everywhere
-    assert res.volume_certified == 1.0 and res.counterexamples == 0
+    assert res.volume_certified == pytest.approx(1.0, abs=1e-12) and res.counterexamples == 0
     assert res.probed_max <= res.certified_bound <= 1.0 / ckpt.m_low
+    assert res.names == ("v_x", "phi")
     assert res.unread == ("p_x*", "p_z*", "v_z*", "phi_dot*", "e_p_x", "e_p_z", "e_v_z",
                           "e_phi_dot")
+
+
+def test_the_shipped_pvtol_metric_is_bounded_within_one_percent_of_its_samples(pvtol):
+    ckpt, model = pvtol
+    theta = model.lower + (model.upper - model.lower) * torch.rand(
+        20000, 12, generator=torch.Generator().manual_seed(3), dtype=DT)
+    sampled = float(plain_lambda_max(ckpt, ckpt.domain, model, theta)[0].max())
+    res = metric_worst_case(ckpt, ckpt.domain, 1.0 / (1.01 * sampled), max_cells=8000)
+    assert res.stopped_by == "complete" and res.certified_everywhere
+    assert sampled <= res.certified_bound <= 1.01 * sampled
 
 
 def test_just_above_the_true_maximum_the_search_certifies(constant):
@@ -199,7 +213,7 @@ def test_on_a_random_metric_the_search_certifies_above_and_refutes_below(linear)
     assert above.stopped_by == "complete" and above.certified_everywhere
     assert sampled <= above.certified_bound <= 1.02 * sampled
     below = metric_worst_case(ckpt, ckpt.domain, 1.0 / (0.98 * sampled), max_cells=2000)
-    assert not below.certified_everywhere and below.stopped_by != "complete"
+    assert not below.certified_everywhere and below.counterexamples > 0
     cex = below.worst_counterexample
     x, x_star = model.to_states(torch.tensor([cex.theta], dtype=DT))
     zero = torch.zeros(1, 1, dtype=DT)

@@ -149,18 +149,19 @@ def solve_common_floor(S0: np.ndarray, E: np.ndarray, E_w: np.ndarray, CS: np.nd
     `E (k, q, m)`, `E_w (k, q, p)`, `CS (k, l, q)`, `D (k, l, m)` at `lam > 0` (rows as in the
     module docstring). `max_condition`: if set, also `s I <= W <= max_condition s I` for some
     `s >= 0` (a metric of bounded condition number; without it the optimum may be approached
-    only as `W` turns singular, which Clarabel solves less reliably). An infeasible or failed
+    only as `W` turns singular, which Clarabel solves less reliably; with a bound of 1e4 its
+    alpha repeats to ~1e-5 relative between solves of one optimum). An infeasible or failed
     solve is a status other than "optimal"; "optimal_inaccurate" keeps its values (alpha, W, Y
     and the residual, which the caller judges)."""
     data = _stacks(S0, E, E_w, CS, D)
     lam = _check_rate(lam)
+    if max_condition is not None and not (np.isfinite(max_condition) and max_condition >= 1):
+        raise InputError(f"max_condition must be a finite number >= 1, got {max_condition!r}")
     q, m = data[1].shape[1:]
     W = cp.Variable((q, q), symmetric=True)
     Y = cp.Variable((m, q))
     mu, alpha = cp.Variable(), cp.Variable()
     constraints, seen = [alpha >= mu, W >> 0], set()
-    if max_condition is not None and not (np.isfinite(max_condition) and max_condition >= 1):
-        raise InputError(f"max_condition must be a finite number >= 1, got {max_condition!r}")
     if max_condition is not None:  # s I <= W <= kappa s I: homogeneous, so the scale stays free
         s = cp.Variable(nonneg=True)
         constraints += [W >> s * np.eye(q), W << max_condition * s * np.eye(q)]
@@ -186,8 +187,8 @@ def solve_common_floor(S0: np.ndarray, E: np.ndarray, E_w: np.ndarray, CS: np.nd
 def solve_floor(S0: np.ndarray, E: np.ndarray, E_w: np.ndarray, CS: np.ndarray, D: np.ndarray,
                 lam: float) -> FloorSolution:
     """Solve the floor SDP for `S0 (q, q)`, `E (q, m)`, `E_w (q, p)`, `CS (l, q)`, `D (l, m)` at
-    `lam > 0`. A solver failure is returned as a status other than "optimal" (alpha NaN but
-    for "optimal_inaccurate")."""
+    `lam > 0`. A status other than "optimal" reports a failure (alpha NaN, except for
+    "optimal_inaccurate", which keeps the solver's values)."""
     return solve_common_floor(*(np.asarray(a)[None] for a in (S0, E, E_w, CS, D)), lam)
 
 

@@ -54,6 +54,11 @@ def _num(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
+def _bound(value: float | None) -> float | str | None:
+    """A gain bound: None when not computed, "inf" when the certificate has no defect."""
+    return "inf" if value is not None and math.isinf(value) else _num(value)
+
+
 def _scale_json(res: ScaleResult, floor: float) -> dict[str, Any]:
     sol, cert = res.solution, res.certificate
     out: dict[str, Any] = {
@@ -72,8 +77,7 @@ def _scale_json(res: ScaleResult, floor: float) -> dict[str, Any]:
     else:
         out["certificate"] = None if cert is None else {
             "status": cert.status, "margin": _num(cert.margin), "defects": cert.defects,
-            "alpha_excluded_below": (None if res.alpha_excluded_below is None else
-                                     _num(res.alpha_excluded_below) or "inf")}
+            "alpha_excluded_below": _bound(res.alpha_excluded_below)}
     return out
 
 

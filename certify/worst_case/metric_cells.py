@@ -232,8 +232,8 @@ def metric_worst_case(ckpt: Any, domain: Any, m_low: float, *, max_cells: int = 
     width = space.upper - space.lower
     splittable = width > 0
     rel = torch.where(width > 0, 1.0 / width.clamp_min(1e-300), torch.zeros_like(width))
-    d = len(space.names)
-    tree = _Tree(torch.empty(0, d, dtype=_DT), torch.empty(0, d, dtype=_DT),
+    r = len(space.names)
+    tree = _Tree(torch.empty(0, r, dtype=_DT), torch.empty(0, r, dtype=_DT),
                  torch.empty(0, dtype=torch.int8), torch.empty(0, dtype=_DT),
                  torch.empty(0, dtype=torch.bool), [])
     with torch.no_grad(), tqdm(total=max_cells, unit="cell", desc=desc, disable=not progress,

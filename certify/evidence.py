@@ -74,7 +74,8 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
                    metric_grid: Any = None, metric_grid_needed: bool = False,
                    domain: Any = None, scenario_eps: float = 0.0,
                    metric_grid_applicable: bool = True, falsification: Any = None,
-                   falsifier_applicable: bool = True, worst_case: Any = None) -> VerdictReport:
+                   falsifier_applicable: bool = True, worst_case: Any = None,
+                   metric_cells: Any = None) -> VerdictReport:
     """The verdict ladder (`certify.verdict.decide`) over one run's stage results.
 
     For a plain CCM (`robust=False`) there is no disturbance channel and no gain: only the
@@ -87,7 +88,10 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
     `falsification`: the falsifier's `FalsificationResult` (None: it did not run), whose
     confirmed counterexamples refute Ccm, R1 or R2. `worst_case`: the branch and bound's
     `certify.worst_case.WorstCaseResult` (None: it did not run): its counterexamples refute a
-    claim, and every cell certified lifts a clean run to CERTIFIED.
+    claim, and every cell certified lifts a clean run to CERTIFIED (with the metric bound
+    proved too). `metric_cells`: the metric bound's `certify.worst_case.MetricWorstCase` (None:
+    it did not run): its counterexamples refute the metric bounds, and every cell certified
+    proves them on the whole domain.
     """
     ev = stage_evidence(gain, checks, robust, floor, metric_grid)
     found = None if falsification is None else tuple(
@@ -99,7 +103,12 @@ def decide_verdict(gain: GainStageResult, checks: PointChecks, robust: bool = Tr
         bb = (bool(worst_case.certified_everywhere),
               {c.name: int(c.counterexamples) for c in worst_case.conditions},
               float(worst[0].value) if worst else None, worst_case.stopped_by)
+    mc = None
+    if metric_cells is not None:
+        cex = metric_cells.worst_counterexample
+        mc = (bool(metric_cells.certified_everywhere), int(metric_cells.counterexamples),
+              None if cex is None else float(cex.value), float(metric_cells.volume_certified))
     ev = dataclasses.replace(ev, falsifier=found, falsifier_applicable=falsifier_applicable,
-                             worst_case=bb)
+                             worst_case=bb, metric_cells=mc)
     return decide(ev, config if config is not None else CertifyConfig(), scenario_eps,
                   metric_grid_needed, domain, metric_grid_applicable=metric_grid_applicable)

@@ -24,7 +24,8 @@ from certify.falsification.refine import refine_gain, refine_rate
 from certify.gain.floor import floor_summary
 from certify.gain.stage import GainStageResult, choose_lambda, run_gain_stage
 from certify.run_config import CertifyConfig
-from certify.stages import run_gridding, run_tube_and_simulation, run_worst_case
+from certify.stages import (
+    run_gridding, run_metric_worst_case, run_tube_and_simulation, run_worst_case)
 from certify.gain.scenario import eps as scenario_eps
 from certify.status import Verdict
 from certify.verdict import VerdictReport
@@ -67,6 +68,7 @@ class CertifyResult:
     falsification: Any = None  # certify.falsification.FalsificationResult (None: not run)
     refinement: Any = None  # certify.falsification.refine.Refinement (None: no search ran)
     rate_refinement: Any = None  # certify.falsification.refine.RateRefinement (None: none ran)
+    metric_worst_case: Any = None  # certify.worst_case.MetricWorstCase (None: it did not run)
     worst_case: Any = None  # certify.worst_case.WorstCaseResult (None: it did not run)
     worst_case_skipped: str | None = None  # why an applicable branch and bound did not run
     backend: str = "serial"  # the executor that evaluated the points (same result for any)
@@ -233,6 +235,9 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     else:
         c1_grid = metric_grid = global_bound = None
         not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
+    metric_cells, reason = run_metric_worst_case(ckpt, config, domain, timings, executor)
+    if reason is not None:
+        not_applicable["metric_worst_case"] = reason
     falsification = refinement = None
     if config.falsify:
         t0 = time.perf_counter()
@@ -260,7 +265,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                               domain=domain, scenario_eps=scenario["eps"],
                               metric_grid_applicable=chart, falsification=falsification,
                               falsifier_applicable=callable(getattr(domain, "chart", None)),
-                              worst_case=worst)
+                              worst_case=worst, metric_cells=metric_cells)
 
     report = verdict()
     worst = skipped = None
@@ -280,6 +285,7 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                            gain_floor=floor, git_commit=commit, not_applicable=not_applicable,
                            falsification=falsification, refinement=refinement,
                            rate_refinement=rate_refinement, worst_case=worst,
+                           metric_worst_case=metric_cells,
                            worst_case_skipped=skipped,
                            backend=getattr(executor, "name", "serial"))
     run_tube_and_simulation(result, ccm_path)

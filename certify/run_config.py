@@ -49,6 +49,10 @@ class CertifyConfig:
     falsify_steps: int = 30  # ascent steps per start (one step: every start, every vertex)
     falsify_rounds: int = 4  # re-searches after adding R1/R2 counterexamples to the gain's pool
     falsify_unit_starts: int = 64  # starts per work unit handed to the executor (a setting)
+    # The metric's upper bound lambda_max(W) <= 1/m_low over cells, for plants with cell
+    # enclosures (linear, pvtol; the quadrotor's is gridded): about a second for the shipped ones.
+    metric_worst_case: bool = True
+    metric_worst_case_cells: int = 20_000  # its cell budget (units of work)
     worst_case: bool = True  # branch and bound over the domain (plants with cell enclosures)
     worst_case_cells: int = 200_000  # its cell budget (units of work; ~35 s for the linear plant)
     worst_case_margin: float = 0.01  # it proves (mu, alpha) x (1 + margin): tight ones never end
@@ -74,6 +78,7 @@ class CertifyConfig:
 
 _POSITIVE_INT = ("points", "chunk", "sdp_max_active", "grid_cells", "metric_grid_cells",
                  "worst_case_cells", "worst_case_batch", "worst_case_round",
+                 "metric_worst_case_cells",
                  "falsify_unit_starts")
 _NON_NEGATIVE_INT = ("vertex_states", "tube_random", "seed", "lambda_design_points",
                      "worst_case_stall_cells",

@@ -1,5 +1,6 @@
 """The optional stages of `certify run` (`certify.pipeline.certify_checkpoint`): C1 and
-metric-bound gridding, the branch and bound, the tube and the case study. Each is a function of
+metric-bound gridding, the metric bound over cells, the branch and bound, the tube and the case
+study. Each is a function of
 the run's settings and earlier results; none writes files."""
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ from certify.verdict import VerdictReport
 from rccm_verify.io.checkpoint import Checkpoint
 from rccm_verify.systems.domain import Domain
 
-__all__ = ["WORST_CASE_SEED_OFFSET", "WORST_CASE_SEEDS", "run_gridding", "run_worst_case",
-           "run_tube_and_simulation", "run_simulation"]
+__all__ = ["METRIC_SEED_OFFSET", "WORST_CASE_SEED_OFFSET", "WORST_CASE_SEEDS", "run_gridding",
+           "run_metric_worst_case", "run_worst_case", "run_tube_and_simulation",
+           "run_simulation"]
 
 WORST_CASE_SEED_OFFSET = 5  # the branch and bound's probes: seed + 5 modulo WORST_CASE_SEEDS
 WORST_CASE_SEEDS = 2**23  # the seeds `certify.worst_case` accepts
+METRIC_SEED_OFFSET = 6  # the metric bound's cell probes: seed + 6 modulo WORST_CASE_SEEDS
 
 
 def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
@@ -60,6 +63,28 @@ def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
                      stall_cells=config.worst_case_stall_cells, executor=executor, frontier=frontier, resume=resume,
                      progress=config.progress, desc="[5/5] worst case: cells")
     return res, None, None
+
+
+def run_metric_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
+                          timings: dict[str, float], executor: Any = None
+                          ) -> tuple[Any, str | None]:
+    """The metric's upper bound `lambda_max(W) <= 1/m_low` over cells
+    (`certify.worst_case.metric_worst_case`, seed `config.seed + METRIC_SEED_OFFSET` modulo
+    2^23): `(result, not_applicable)`, one of them None; both None when the stage is off."""
+    if not config.metric_worst_case:
+        return None, None
+    from certify.worst_case import metric_worst_case, not_applicable_reason
+
+    reason = not_applicable_reason(ckpt, domain)
+    if reason is not None:
+        return None, reason
+    t0 = time.perf_counter()
+    res = metric_worst_case(ckpt, domain, ckpt.m_low, max_cells=config.metric_worst_case_cells,
+                            seed=(config.seed + METRIC_SEED_OFFSET) % WORST_CASE_SEEDS,
+                            executor=executor, progress=config.progress,
+                            desc="[4/5] metric bound: cells")
+    timings["metric_worst_case"] = time.perf_counter() - t0
+    return res, None
 
 
 def run_simulation(result: Any, study: Any, ccm_path: str | None) -> None:

@@ -4,7 +4,8 @@ which checks ran below the default strength, and the verdict ladder (docs/certif
 Ladder: `VIOLATED` (any stage found a counterexample to a claim) > `INCOMPLETE` (no
 counterexample, but a check a claim rests on was skipped or weaker than the default, or the
 scenario eps exceeds `max_scenario_eps`) > `CERTIFIED` (the branch and bound proved Ccm, R1
-and R2 on every cell) > `CERTIFIED_ON_SAMPLES`. Pure functions of the
+and R2 on every cell, and the metric's upper bound is proved on the whole domain: by its own
+cells or by the weights alone) > `CERTIFIED_ON_SAMPLES`. Pure functions of the
 stage results; nothing here computes a block or writes a file.
 """
 
@@ -20,12 +21,16 @@ from certify.verdict_strength import domain_warnings, strength_shortfalls
 
 __all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence",
            "decide", "strength_shortfalls", "domain_warnings", "SCOPE_GAIN", "SCOPE_CCM",
-           "NOT_CLAIMED", "NO_CHART_WARNING", "NO_FALSIFIER_WARNING"]
+           "NOT_CLAIMED", "NO_CHART_WARNING", "NO_FALSIFIER_WARNING", "METRIC_UNPROVED_WARNING"]
 
 SCOPE_GAIN = "contraction and L-infinity gain"
 SCOPE_CCM = "contraction only, no gain"
 NO_CHART_WARNING = ("the metric bound is sampled only (checked at the points): the plant has no "
                     "gridding chart, so the metric-bound gridding does not apply to it")
+
+METRIC_UNPROVED_WARNING = ("the branch and bound proved Ccm, R1 and R2 on every cell, but the "
+                           "metric's upper bound is not proved on the whole domain, so the "
+                           "verdict stays CERTIFIED_ON_SAMPLES")
 
 NO_FALSIFIER_WARNING = ("no search for counterexamples: the domain has no chart, so the "
                         "falsifier does not apply and the claims rest on the samples")
@@ -124,6 +129,9 @@ class StageEvidence:
     # the branch and bound (`certify.worst_case`): None when it did not run; else
     # (certified_everywhere, {condition: counterexamples}, worst value, stopped_by)
     worst_case: tuple[bool, dict[str, int], float | None, str] | None = None
+    # the metric bound over cells (`certify.worst_case.metric_worst_case`): None when it did
+    # not run; else (certified_everywhere, counterexample cells, worst value, volume certified)
+    metric_cells: tuple[bool, int, float | None, float] | None = None
     # the falsifier per searched condition: (condition, counterexamples, worst value, where);
     # None when it did not run; `falsifier_applicable` False when the domain has no chart
     falsifier: tuple[tuple[str, int, float, str], ...] | None = None
@@ -172,6 +180,13 @@ def _violations(ev: StageEvidence) -> list[Violation]:
         out.append(Violation("metric_bounds", "metric_grid",
                              f"lambda_max(W) <= 1/m_low fails at {ev.metric_grid_in_domain} "
                              f"in-domain counterexamples of the metric gridding{worst}"))
+    if ev.metric_cells is not None and ev.metric_cells[1]:
+        worst = "" if ev.metric_cells[2] is None else \
+            f" (worst lambda_max(W) - 1/m_low = {ev.metric_cells[2]:+.6g})"
+        out.append(Violation("metric_bounds", "metric_worst_case",
+                             f"lambda_max(W) <= 1/m_low fails at in-domain points of "
+                             f"{ev.metric_cells[1]} cells of the metric's branch and "
+                             f"bound{worst}"))
     if ev.ccm_search_states:
         out.append(Violation("Ccm", "falsification",
                              f"Ccm < 0 fails at a box vertex for {ev.ccm_search_states} of "
@@ -255,6 +270,8 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
         checks["Ccm"].append("worst_case")
     if ev.metric_grid_ran:
         checks["metric_bounds"].append("metric_grid")
+    if ev.metric_cells is not None:
+        checks["metric_bounds"].append("metric_worst_case")
     if ev.robust:
         gain_checks = ["gain_check"] + (["vertices"] if ev.n_vertex_states else [])
         checks["R1"] = gain_checks + (["falsification"] if "r1" in searched else [])
@@ -279,6 +296,18 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
     return out
 
 
+def _metric_warnings(ev: StageEvidence, metric_grid_applicable: bool) -> list[str]:
+    """What the metric bound rests on when the plant has no gridding chart."""
+    if metric_grid_applicable:
+        return []
+    if ev.metric_cells is None:
+        return [NO_CHART_WARNING]
+    if ev.metric_cells[0]:
+        return []
+    return [f"the metric's upper bound is proved on {ev.metric_cells[3]:.4%} of the domain's "
+            f"volume by cells; the rest rests on the points"]
+
+
 def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
            metric_grid_needed: bool, domain: Any, *,
            metric_grid_applicable: bool = True) -> VerdictReport:
@@ -286,24 +315,32 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
 
     `metric_grid_applicable=False` (the plant has no gridding chart): the metric gridding is
     not applicable, which is not a skipped check; the metric bound then rests on the points
-    alone (its claim's checks say so) and `NO_CHART_WARNING` is added to the warnings.
+    and, where it ran, on the metric's own cells (`ev.metric_cells`; its claim's checks say
+    which), and a warning says what is left unproved. CERTIFIED needs the metric bound proved
+    on the whole domain: every metric cell certified, or the weights alone
+    (`metric_grid_needed` False).
     """
     violations = _violations(ev)
     needed = metric_grid_needed and metric_grid_applicable
     incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed,
                                      metric_grid_stopped_by=ev.metric_grid_stopped_by,
                                      falsifier_applicable=ev.falsifier_applicable)
-    warnings = domain_warnings(domain) + ([] if metric_grid_applicable else [NO_CHART_WARNING])
+    warnings = domain_warnings(domain) + _metric_warnings(ev, metric_grid_applicable)
     if not ev.falsifier_applicable:
         warnings.append(NO_FALSIFIER_WARNING)
+    metric_proved = not metric_grid_needed or (ev.metric_cells is not None
+                                               and ev.metric_cells[0])
+    cells_proved = ev.worst_case is not None and ev.worst_case[0]
     if violations:
         verdict = Verdict.VIOLATED
     elif incomplete:
         verdict = Verdict.INCOMPLETE
-    elif ev.worst_case is not None and ev.worst_case[0]:
+    elif cells_proved and metric_proved:
         verdict = Verdict.CERTIFIED
     else:
         verdict = Verdict.CERTIFIED_ON_SAMPLES
+        if cells_proved:
+            warnings.append(METRIC_UNPROVED_WARNING)
     return VerdictReport(verdict, SCOPE_GAIN if ev.robust else SCOPE_CCM,
                          tuple(_claims(ev, violations, config)), tuple(violations),
                          tuple(incomplete), tuple(warnings))

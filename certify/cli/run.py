@@ -53,7 +53,8 @@ _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-sta
           "falsify_corners": "--falsify-corners", "falsify_rounds": "--falsify-rounds",
           "worst_case": "--no-worst-case", "worst_case_cells": "--worst-case-cells",
           "worst_case_margin": "--worst-case-margin", "worst_case_time_s": "--worst-case-time",
-          "worst_case_stall_cells": "--worst-case-stall"}
+          "worst_case_stall_cells": "--worst-case-stall",
+          "metric_worst_case": "--no-metric-worst-case"}
 _D = CertifyConfig()
 
 
@@ -109,6 +110,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"chosen again with the search's counterexample states added to their "
                         f"points and searched again (default {_D.falsify_rounds}; 0: the "
                         f"samples alone)")
+    parser.add_argument("--no-metric-worst-case", action="store_true",
+                        help="skip the metric's upper bound over cells (plants with cell "
+                        "enclosures): the bound then rests on the points, and CERTIFIED is "
+                        "out of reach")
     parser.add_argument("--no-worst-case", action="store_true",
                         help="skip the branch and bound over the domain (the verdict then "
                         "stops at CERTIFIED_ON_SAMPLES)")
@@ -177,7 +182,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                 raise ConfigError(f"--lambda: a fixed rate must be positive, got {args.lam}")
     for flag, key in (("no_vertices", "vertices"), ("no_sdp", "sdp"), ("no_grid", "grid"),
                       ("no_tube", "tube"), ("no_progress", "progress"),
-                      ("no_falsify", "falsify"), ("no_worst_case", "worst_case")):
+                      ("no_falsify", "falsify"), ("no_worst_case", "worst_case"),
+                      ("no_metric_worst_case", "metric_worst_case")):
         if getattr(args, flag):
             over[key] = False
     if args.simulate:

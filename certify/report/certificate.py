@@ -22,7 +22,8 @@ from certify.report.digest import DIGEST_KEY, content_digest, file_digest
 from certify.pipeline import CertifyResult
 from certify.report.schema import SCHEMA_VERSION
 from certify.report.search_blocks import (falsifier_block, rate_refinement_block,
-                                           search_states_block, worst_case_block)
+                                           metric_worst_case_block, search_states_block,
+                                           worst_case_block)
 from certify.tube.bound import disturbance_bound
 from rccm_verify.io.atomic import atomic_path, write_text_atomic
 from rccm_verify.io.provenance import git_commit, package_versions
@@ -276,6 +277,8 @@ def build_certificate(res: CertifyResult, command: str) -> dict[str, Any]:
         "tube": _not_applicable(res, "tube") or res.tube,
         "simulation": _not_applicable(res, "simulation") or res.simulation,
         "falsifier": _not_applicable(res, "falsification") or falsifier_block(res),
+        "metric_worst_case": (_not_applicable(res, "metric_worst_case")
+                              or metric_worst_case_block(res)),
         "worst_case": _not_applicable(res, "worst_case") or worst_case_block(res),
         "output": _output(res),
         "worst_points": _worst_points(res), "domain": res.domain.to_dict(),

@@ -179,6 +179,28 @@ def _grid_row(name: str, grid: Mapping[str, Any] | None) -> dict:
                 join=" + ")
 
 
+def _metric_cells_rows(block: Mapping[str, Any] | None) -> list[dict]:
+    """The metric bound's cells as a row; none when the stage is off or does not apply."""
+    name = "λmax(W) ≤ 1/m_low over the domain (cells)"
+    if not isinstance(block, Mapping) or block.get("applicable") is False:
+        return []
+    if not block.get("ran"):
+        return [_row(name, CheckKind.WORST_CASE_OVER_CELLS, [],
+                     note=f"did not run: {block.get('reason')}")]
+    cells = block.get("cells") or {}
+    return [_row(name, CheckKind.WORST_CASE_OVER_CELLS,
+                 [(cells.get("certified"), "certified"), (cells.get("undecided"), "undecided"),
+                  (cells.get("counterexample"), "counterexample cells")],
+                 block.get("volume_certified"),
+                 [("proved bound", block.get("certified_bound"), "eig"),
+                  ("counterexamples", block.get("counterexamples"), "count")],
+                 note=f"satisfied = proved share of the domain's volume; limit 1/m_low = "
+                      f"{fmt(block.get('limit'), 'eig')}, largest λmax(W) found at a point "
+                      f"{fmt(block.get('probed_max'), 'eig')}; cells over "
+                      f"{', '.join(block.get('names') or [])}; "
+                      f"{_STOPPED_BY.get(block.get('stopped_by'), block.get('stopped_by'))}")]
+
+
 def _condition_rows(data: Mapping[str, Any]) -> list[dict]:
     """Every checked condition as a row, in the report's order; values stay numbers."""
     pts, n = data.get("points") or {}, _get(data, "points", "n")
@@ -206,6 +228,7 @@ def _condition_rows(data: Mapping[str, Any]) -> list[dict]:
              _get(pts, "c1", "fraction_ok"), [("λmax", _get(pts, "c1", "worst_eig"), "eig")]),
         _grid_row("C1 < 0 over the state box", data.get("c1_grid")),
         _grid_row("λmax(W) ≤ 1/m_low over the state box", data.get("metric_grid")),
+        *_metric_cells_rows(data.get("metric_worst_case")),
         _row("scenario bound on the gain", CheckKind.SCENARIO, [(_get(scn, "N"), "points")],
              worst=[("eps", _get(scn, "eps"), "sci"), ("confidence", _get(scn, "confidence"),
                                                         "prob")],

@@ -8,7 +8,7 @@ import dataclasses
 from typing import Any
 
 __all__ = ["rate_refinement_block", "search_states_block", "worst_case_block",
-           "falsifier_block"]
+           "metric_worst_case_block", "falsifier_block"]
 
 
 def rate_refinement_block(res: Any) -> dict[str, Any] | None:
@@ -54,6 +54,17 @@ def worst_case_block(res: Any) -> dict[str, Any] | None:
                 "reason": skipped or "it did not run"}
     return {"applicable": True, "ran": True, "margin": res.config.worst_case_margin,
             **wc.to_dict()}
+
+
+def metric_worst_case_block(res: Any) -> dict[str, Any] | None:
+    """The `metric_worst_case` block: the metric bound's cells with its limit `1/m_low`; None
+    when the stage was switched off (a plant it does not apply to has `applicable: false`)."""
+    if not res.config.metric_worst_case:
+        return None
+    mc = getattr(res, "metric_worst_case", None)
+    if mc is None:
+        return {"applicable": True, "ran": False, "reason": "it did not run"}
+    return {"applicable": True, "ran": True, "limit": 1.0 / mc.m_low, **mc.to_dict()}
 
 
 def falsifier_block(res: Any) -> dict[str, Any] | None:

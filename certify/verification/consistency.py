@@ -31,6 +31,8 @@ from certify.gain.scenario import eps as scenario_eps
 from certify.verdict import strength_shortfalls
 from certify.verification.falsifier_check import falsifier_problems
 from certify.verification.search_states_check import search_states_problems
+from certify.verification.cells_check import (
+    metric_proved, metric_worst_case_problems, worst_case_problems)
 from rccm_verify.errors import ConfigError
 
 __all__ = ["EPS_RTOL", "schema_problems", "verdict_problems", "claim_problems",
@@ -47,7 +49,8 @@ def verdict_problems(cert: dict[str, Any]) -> list[str]:
     out = []
     viol, inc, verdict = cert["violations"], cert["incomplete"], cert["verdict"]
     wc = cert.get("worst_case")
-    proved = isinstance(wc, dict) and wc.get("ran") is True and wc.get("certified_everywhere")
+    proved = (isinstance(wc, dict) and wc.get("ran") is True
+              and bool(wc.get("certified_everywhere")) and metric_proved(cert))
     expected = ("VIOLATED" if viol else "INCOMPLETE" if inc else
                 "CERTIFIED" if proved else "CERTIFIED_ON_SAMPLES")
     if verdict != expected:
@@ -206,41 +209,10 @@ def strength_problems(cert: dict[str, Any]) -> list[str]:
     return out + [f"{cert['verdict']} with settings below default strength: {w}" for w in weak]
 
 
-def worst_case_problems(cert: dict[str, Any]) -> list[str]:
-    """The `worst_case` block against the verdict, the violations and the certified gain: a
-    CERTIFIED verdict needs a complete run with every cell certified and no counterexample,
-    and its certified gain is the block's (the closed form raised by the recorded margin)."""
-    wc = cert.get("worst_case")
-    if not isinstance(wc, dict) or wc.get("applicable") is False or not wc.get("ran"):
-        return (["verdict CERTIFIED without a branch and bound that ran"]
-                if cert["verdict"] == "CERTIFIED" else [])
-    out = []
-    found = wc.get("counterexamples")
-    recorded = any(v.get("stage") == "worst_case" for v in cert["violations"])
-    if (found not in (0, None)) != recorded:
-        out.append(f"worst_case.counterexamples = {found!r} but the violations "
-                   f"{'lack' if found else 'hold'} one from stage worst_case")
-    if wc.get("certified_everywhere") and (wc.get("stopped_by") != "complete" or found):
-        out.append("worst_case.certified_everywhere with a run that did not complete or found "
-                   "counterexamples")
-    g, cg = cert["gain"], cert.get("certified_gain")
-    margin = wc.get("margin")
-    if cert["checkpoint"]["robust"] and finite_number(g.get("alpha_star")) \
-            and finite_number(margin) and finite_number(wc.get("alpha")):
-        want = g["alpha_star"] * (1 + margin)
-        if not math.isclose(wc["alpha"], want, rel_tol=REL_TOL):
-            out.append(f"worst_case.alpha = {wc['alpha']!r} is not alpha* (1 + margin) = "
-                       f"{want!r}")
-    if cert["verdict"] == "CERTIFIED" and cg is not None and cert["checkpoint"]["robust"] \
-            and cg.get("alpha") != wc.get("alpha"):
-        out.append(f"certified_gain.alpha = {cg.get('alpha')!r} under CERTIFIED is not the "
-                   f"branch and bound's {wc.get('alpha')!r}")
-    return out
-
-
 _CHECKS: tuple[Callable[[dict[str, Any]], list[str]], ...] = (
     verdict_problems, claim_problems, gain_problems, fraction_problems, scenario_problems,
-    strength_problems, falsifier_problems, search_states_problems, worst_case_problems)
+    strength_problems, falsifier_problems, search_states_problems, worst_case_problems,
+    metric_worst_case_problems)
 
 
 def consistency_problems(cert: Any) -> list[str]:

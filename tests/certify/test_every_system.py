@@ -164,6 +164,20 @@ def test_system_certifies_verifies_and_renders(name: str, tmp_path: Path) -> Non
             assert block["applicable"] is False, (name, stage, block)
             assert isinstance(block["reason"], str) and block["reason"], (name, stage)
 
+    # The metric's upper bound over cells: for every plant with cell enclosures (not the
+    # quadrotor, which grids it), and its proof is what the claim's checks list.
+    from certify.worst_case import not_applicable_reason as cells_reason
+
+    mc = cert["metric_worst_case"]
+    claim = next(c for c in cert["claims"] if c["name"] == "metric_bounds")
+    if cells_reason(ckpt, ckpt.domain) is None:
+        assert mc["applicable"] is True and mc["ran"] is True, (name, mc)
+        assert 0.0 <= mc["volume_certified"] <= 1.0 and mc["limit"] == 1.0 / ckpt.m_low
+        assert "metric_worst_case" in claim["checks"], (name, claim)
+    else:
+        assert mc["applicable"] is False and mc["reason"], (name, mc)
+        assert "metric_worst_case" not in claim["checks"], (name, claim)
+
     result = verify_certificate(folder, path, sample=100, fresh=0, progress=False)
     assert result.ok, (name, result.step, result.problem)
     paths = render_report(folder)

@@ -17,7 +17,9 @@ from typing import Any
 
 from certify.run_config import CertifyConfig
 from certify.status import Verdict
-from certify.verdict_strength import domain_warnings, strength_shortfalls
+from certify.verdict_strength import (
+    METRIC_UNPROVED_WARNING, NO_CHART_WARNING, NO_FALSIFIER_WARNING, domain_warnings,
+    metric_warnings, strength_shortfalls)
 
 __all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence",
            "decide", "strength_shortfalls", "domain_warnings", "SCOPE_GAIN", "SCOPE_CCM",
@@ -25,16 +27,6 @@ __all__ = ["ClaimStatus", "Claim", "Violation", "VerdictReport", "StageEvidence"
 
 SCOPE_GAIN = "contraction and L-infinity gain"
 SCOPE_CCM = "contraction only, no gain"
-NO_CHART_WARNING = ("the metric bound is sampled only (checked at the points): the plant has no "
-                    "gridding chart, so the metric-bound gridding does not apply to it")
-
-METRIC_UNPROVED_WARNING = ("the branch and bound proved Ccm, R1 and R2 on every cell, but the "
-                           "metric's upper bound is not proved on the whole domain, so the "
-                           "verdict stays CERTIFIED_ON_SAMPLES")
-
-NO_FALSIFIER_WARNING = ("no search for counterexamples: the domain has no chart, so the "
-                        "falsifier does not apply and the claims rest on the samples")
-
 NOT_CLAIMED = (
     ("C1", "a training guide (Killing-type condition on W along the input directions); "
            "no gain reads it. It is reported and gridded, never part of the verdict"),
@@ -296,18 +288,6 @@ def _claims(ev: StageEvidence, violations: list[Violation], config: CertifyConfi
     return out
 
 
-def _metric_warnings(ev: StageEvidence, metric_grid_applicable: bool) -> list[str]:
-    """What the metric bound rests on when the plant has no gridding chart."""
-    if metric_grid_applicable:
-        return []
-    if ev.metric_cells is None:
-        return [NO_CHART_WARNING]
-    if ev.metric_cells[0]:
-        return []
-    return [f"the metric's upper bound is proved on {ev.metric_cells[3]:.4%} of the domain's "
-            f"volume by cells; the rest rests on the points"]
-
-
 def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
            metric_grid_needed: bool, domain: Any, *,
            metric_grid_applicable: bool = True) -> VerdictReport:
@@ -325,7 +305,7 @@ def decide(ev: StageEvidence, config: CertifyConfig, scenario_eps: float,
     incomplete = strength_shortfalls(config, ev.robust, scenario_eps, needed,
                                      metric_grid_stopped_by=ev.metric_grid_stopped_by,
                                      falsifier_applicable=ev.falsifier_applicable)
-    warnings = domain_warnings(domain) + _metric_warnings(ev, metric_grid_applicable)
+    warnings = domain_warnings(domain) + metric_warnings(ev.metric_cells, metric_grid_applicable)
     if not ev.falsifier_applicable:
         warnings.append(NO_FALSIFIER_WARNING)
     metric_proved = not metric_grid_needed or (ev.metric_cells is not None

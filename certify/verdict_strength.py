@@ -1,6 +1,6 @@
 """What the verdict ladder reads besides counterexamples: each check that ran below the default
 strength (`strength_shortfalls`, which makes a run INCOMPLETE) and the domain's warnings
-(`domain_warnings`). Pure functions of the settings and the domain."""
+(`domain_warnings`, `metric_warnings`). Pure functions of the settings and the domain."""
 
 from __future__ import annotations
 
@@ -11,7 +11,18 @@ import numpy as np
 
 from certify.run_config import CertifyConfig
 
-__all__ = ["strength_shortfalls", "domain_warnings"]
+__all__ = ["strength_shortfalls", "domain_warnings", "metric_warnings", "NO_CHART_WARNING",
+           "NO_FALSIFIER_WARNING", "METRIC_UNPROVED_WARNING"]
+
+NO_CHART_WARNING = ("the metric bound is sampled only (checked at the points): the plant has no "
+                    "gridding chart, so the metric-bound gridding does not apply to it")
+
+METRIC_UNPROVED_WARNING = ("the branch and bound proved Ccm, R1 and R2 on every cell, but the "
+                           "metric's upper bound is not proved on the whole domain, so the "
+                           "verdict stays CERTIFIED_ON_SAMPLES")
+
+NO_FALSIFIER_WARNING = ("no search for counterexamples: the domain has no chart, so the "
+                        "falsifier does not apply and the claims rest on the samples")
 
 
 def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float,
@@ -65,6 +76,20 @@ def strength_shortfalls(config: CertifyConfig, robust: bool, scenario_eps: float
         out.append(f"the scenario eps {scenario_eps:.3g} exceeds the threshold {limit:g} "
                    "(--max-scenario-eps)")
     return out
+
+
+def metric_warnings(metric_cells: tuple[bool, int, float | None, float] | None,
+                    metric_grid_applicable: bool) -> list[str]:
+    """What the metric bound rests on when the plant has no gridding chart; `metric_cells` as
+    `certify.verdict.StageEvidence.metric_cells` (None: the cells did not run)."""
+    if metric_grid_applicable:
+        return []
+    if metric_cells is None:
+        return [NO_CHART_WARNING]
+    if metric_cells[0]:
+        return []
+    return [f"the metric's upper bound is proved on {metric_cells[3]:.4%} of the domain's "
+            f"volume by cells; the rest rests on the points"]
 
 
 def domain_warnings(domain: Any) -> list[str]:

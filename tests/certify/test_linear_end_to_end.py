@@ -57,9 +57,14 @@ def test_linear_system_is_certified_in_the_worst_case(certified) -> None:
     assert cert["checkpoint"]["system"] == "linear"
     assert {c["name"]: c["status"] for c in cert["claims"]} == {
         "Ccm": "held", "metric_bounds": "held", "R1": "held", "R2": "held", "gain_floor": "held"}
+    # No chart to grid, but the metric's own cells prove its upper bound on the whole domain,
+    # which CERTIFIED needs: no warning that it rests on the points.
     metric_claim = next(c for c in cert["claims"] if c["name"] == "metric_bounds")
-    assert metric_claim["checks"] == ["points"]  # sampled only: no chart to grid
-    assert any("metric bound is sampled only" in w for w in cert["warnings"])
+    assert metric_claim["checks"] == ["points", "metric_worst_case"]
+    mc = cert["metric_worst_case"]
+    assert mc["ran"] and mc["certified_everywhere"] and mc["stopped_by"] == "complete"
+    assert mc["counterexamples"] == 0 and mc["certified_bound"] <= mc["limit"]
+    assert not any("metric" in w for w in cert["warnings"]), cert["warnings"]
     for key in ("c1_grid", "metric_grid"):
         assert cert[key]["applicable"] is False and cert[key]["reason"], key
     assert cert["tube"]["wbar"] > 0  # R^2 and its benchmark start: the tube applies

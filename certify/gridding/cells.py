@@ -75,6 +75,19 @@ class _Queues:
         self.pending_out: deque = deque()
         self._left, self._out = 0, False  # cells left in the round; its queue
 
+    @classmethod
+    def resumed(cls, pending: deque, pending_out: deque, left: int, out: bool) -> _Queues:
+        """The queues as a stopped run left them: its two deques and its `round`."""
+        queues = cls.__new__(cls)
+        queues.pending, queues.pending_out = pending, pending_out
+        queues._left, queues._out = left, out
+        return queues
+
+    @property
+    def round(self) -> tuple[int, bool]:
+        """The current round: how many of its cells are left, and whether it is `pending_out`'s."""
+        return self._left, self._out
+
     def __bool__(self) -> bool:
         return bool(self.pending or self.pending_out)
 

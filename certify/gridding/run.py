@@ -20,7 +20,8 @@ mapped and recorded in unit order, with the same bits on every backend. (The ord
 probes do not depend on `batch_cells` either, but the eigensolver's last bits do, through a
 matrix's place in its batch, so `batch_cells` is one of the settings.) A wall-time cap
 (`time_budget_s`) or Ctrl-C only stops a run early, between waves (`GridResult.stopped_by`
-says "time" or "interrupted").
+says "time" or "interrupted"); with a frontier file (`certify.gridding.frontier`) such a run
+resumes where it stopped, and ends with the result of the same run never stopped.
 
 Outside cells. When the box is a domain's cover, `certify.gridding.outside` asks of each cell
 that does not certify whether it is free of the domain's states, where the conditions are not
@@ -37,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -56,6 +58,7 @@ from certify.gridding.conditions import C1Condition, Condition, MetricCondition
 from certify.executor.base import Executor
 from certify.executor.serial import SerialExecutor
 from certify.gridding.cells import _leave_pending, _Queues, _sigint_flag, _split, _Tally
+from certify.gridding.frontier import Saver, run_settings
 from certify.gridding.outside import OutsideTest
 from certify.gridding.result import CellStatus, GridResult, StopReason
 from certify.gridding.units import BatchOutcome, CellUnit, GridContext, cells_unit
@@ -104,20 +107,34 @@ def _wave(ctx: GridContext, units: list[CellUnit], executor: Executor | None,
 def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int, seed: int,
             batch_cells: int, progress: bool, domain: Any = None,
             outside_test: bool = True, desc: str | None = None, *,
-            executor: Executor | None = None, wave_units: int = 8) -> GridResult:
+            executor: Executor | None = None, wave_units: int = 8,
+            frontier: str | Path | None = None, resume: bool = False,
+            save_every_s: float = 60.0, params: dict[str, float] | None = None) -> GridResult:
     """Breadth-first adaptive refinement of the box within the budget (see module docstring):
-    one batch at a time without `executor`, else `wave_units` units per wave."""
+    one batch at a time without `executor`, else `wave_units` units per wave. With `frontier`
+    the state is kept there (`certify.gridding.frontier`), `resume` goes on from it; `params`
+    (the condition's parameters, e.g. `{"lam": ...}`) join the settings it must match."""
     time_budget_s = _check_settings(time_budget_s, max_cells=(max_cells, 1), seed=(seed, 0),
                                     batch_cells=(batch_cells, 1), wave_units=(wave_units, 1))
     if seed >= 2**64:
         raise InputError(f"seed must be below 2^64, got {seed}")
+    if not finite_number(save_every_s, "save_every_s") >= 0:
+        raise InputError(f"save_every_s must be >= 0, got {save_every_s}")
+    if resume and frontier is None:
+        raise InputError("resume needs a frontier file")
     lo, hi = box.tensors()
     active = torch.tensor(cond.active, dtype=torch.bool)
     h0 = (hi - lo) / 2
-    # Cells that may hold domain states first; cells proved free of them only after those.
-    queues = _Queues(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])
-    tally = _Tally(h0, active)
     outside = OutsideTest.from_domain(domain) if domain is not None and outside_test else None
+    settings = {} if frontier is None else run_settings(
+        cond, box, outside, params=params or {}, seed=seed, max_cells=max_cells,
+        batch_cells=batch_cells)
+    saver = Saver(frontier, settings, save_every_s)
+    if resume:
+        queues, tally = saver.load(h0, active)
+    else:  # cells that may hold domain states first; cells proved free of them after those
+        queues = _Queues(((lo + hi) / 2)[None], torch.where(active, h0, 0.0)[None])
+        tally = _Tally(h0, active)
     ctx = GridContext(cond, outside, active, h0)
     per_unit = batch_cells * -(-MIN_UNIT_CELLS // batch_cells)  # whole batches, >= 1000 cells
     wave = batch_cells if executor is None else per_unit * wave_units
@@ -144,10 +161,16 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
                 queues.put_back(c, h)
                 stopped = StopReason.INTERRUPTED
                 break
+            except BaseException:  # a lost worker: keep every finished wave to resume from
+                queues.put_back(c, h)
+                saver.save(queues, tally, force=True)
+                raise
             for batch in outcomes:
                 tally.record(batch)
                 queues.add(*_split(*batch.refine))
             bar.set_postfix(certified=f"{tally.certified_volume:.4f}")
+            saver.save(queues, tally)
+    saver.finish(stopped, queues, tally)
     _leave_pending(tally, queues, outside)
     result = _result(cond, box, tally, time.perf_counter() - start, stopped,
                      None if outside is None else outside.slack, max_cells)
@@ -201,7 +224,9 @@ def _as_box(box: Any) -> tuple[StateBox, Any]:
 def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: float = 600.0,
             max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
             progress: bool = True, outside_test: bool = True, desc: str = "grid: C1",
-            executor: Executor | None = None, wave_units: int = 8) -> GridResult:
+            executor: Executor | None = None, wave_units: int = 8,
+            frontier: str | Path | None = None, resume: bool = False,
+            save_every_s: float = 60.0) -> GridResult:
     """Certify `C1 < 0` on the whole `box` (`StateBox` or `QuadrotorDomain`) for the quadrotor.
 
     `metric`: a `DualMetric` of v and R; `lam`: contraction rate. Stops when every cell is
@@ -214,7 +239,12 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
     leaf. `desc` labels the progress bar. Cells are evaluated `batch_cells` at a time; with an
     `executor` (`certify.executor`) each wave maps `wave_units` units of whole batches (at
     least 1000 cells each), without one a wave is one batch in this process. The result is the
-    same, bit for bit, for every executor and `wave_units` (module docstring).
+    same, bit for bit, for every executor and `wave_units` (module docstring). With a
+    `frontier` path the run's state is written there (`certify.gridding.frontier`) at least
+    every `save_every_s` seconds between waves and when the time cap, Ctrl-C or a lost worker
+    (an exception from the executor) stops it; a run that completes or spends its budget
+    removes it. `resume=True` goes on from it (refused, one line, unless it was written by a
+    run of the same settings), with the result of the same run never stopped.
     """
     if not has_gridding_chart(system):
         raise InputError(f"C1 gridding is not applicable to system "
@@ -223,18 +253,23 @@ def grid_c1(metric: Any, system: Any, lam: float, box: Any, *, time_budget_s: fl
         state_box, domain = _as_box(box)
         cond = C1Condition(metric, system, lam, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test, desc, executor=executor, wave_units=wave_units)
+                       domain, outside_test, desc, executor=executor, wave_units=wave_units,
+                       frontier=frontier, resume=resume, save_every_s=save_every_s,
+                       params={"lam": lam})
 
 
 def grid_metric_upper(metric: Any, m_low: float, box: Any, *, time_budget_s: float = 600.0,
                       max_cells: int = 2_000_000, seed: int = 0, batch_cells: int = 4096,
                       progress: bool = True, outside_test: bool = True,
                       desc: str = "grid: metric bound", executor: Executor | None = None,
-                      wave_units: int = 8) -> GridResult:
+                      wave_units: int = 8, frontier: str | Path | None = None,
+                      resume: bool = False, save_every_s: float = 60.0) -> GridResult:
     """Certify `lambda_max(W) <= 1/m_low` on the whole `box` (the lower bound `W >= I/m_up`
     holds by construction). Options as in `grid_c1`."""
     with torch.no_grad():
         state_box, domain = _as_box(box)
         cond = MetricCondition(metric, m_low, state_box)
         return _refine(cond, state_box, time_budget_s, max_cells, seed, batch_cells, progress,
-                       domain, outside_test, desc, executor=executor, wave_units=wave_units)
+                       domain, outside_test, desc, executor=executor, wave_units=wave_units,
+                       frontier=frontier, resume=resume, save_every_s=save_every_s,
+                       params={"m_low": m_low})

@@ -32,9 +32,10 @@ import torch
 from torch import Tensor
 
 from certify.frontier_file import check_settings, read_arrays, refuse, write_arrays
-from certify.gridding.box import StateBox
+from certify.gridding.box import StateBox, finite_number
 from certify.gridding.cells import _Queues, _Tally
 from certify.gridding.result import CellStatus, StopReason
+from rccm_verify.errors import InputError
 
 __all__ = ["FORMAT", "Saver", "fingerprint", "run_settings"]
 
@@ -190,8 +191,10 @@ class Saver:
 
     def __init__(self, path: str | Path | None, settings: dict[str, Any],
                  every_s: float) -> None:
+        if not finite_number(every_s, "save_every_s") >= 0:
+            raise InputError(f"save_every_s must be >= 0, got {every_s}")
         self.path = None if path is None else Path(path)
-        self.settings, self.every_s = settings, every_s
+        self.settings, self.every_s = settings, float(every_s)
         self.last = time.monotonic()
 
     def save(self, queues: _Queues, tally: _Tally, *, force: bool = False) -> None:
@@ -212,7 +215,8 @@ class Saver:
     def load(self, h0: Tensor, active: Tensor) -> tuple[_Queues, _Tally]:
         """The queues and tally of the frontier at `path`, after checking that it is sound and
         was written by a run of these settings; `InputError` (one line) otherwise."""
-        assert self.path is not None, "resume needs a frontier file"
+        if self.path is None:
+            raise InputError("resume needs a frontier file")
         stored, arrays = read_arrays(self.path, FORMAT, required=_names())
         check_settings(self.path, stored, self.settings)
         return _restore(self.path, arrays, h0, active, int(self.settings["max_cells"]))

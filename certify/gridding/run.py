@@ -118,10 +118,6 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
                                     batch_cells=(batch_cells, 1), wave_units=(wave_units, 1))
     if seed >= 2**64:
         raise InputError(f"seed must be below 2^64, got {seed}")
-    if not finite_number(save_every_s, "save_every_s") >= 0:
-        raise InputError(f"save_every_s must be >= 0, got {save_every_s}")
-    if resume and frontier is None:
-        raise InputError("resume needs a frontier file")
     lo, hi = box.tensors()
     active = torch.tensor(cond.active, dtype=torch.bool)
     h0 = (hi - lo) / 2
@@ -140,7 +136,8 @@ def _refine(cond: Condition, box: StateBox, time_budget_s: float, max_cells: int
     wave = batch_cells if executor is None else per_unit * wave_units
     start, stopped = time.perf_counter(), StopReason.COMPLETE
     with _sigint_flag() as interrupted, tqdm(unit="cell", desc=desc or f"grid: {cond.name}",
-                                             disable=not progress, leave=False) as bar:
+                                             initial=tally.evaluated, disable=not progress,
+                                             leave=False) as bar:
         while queues:
             # The cell budget defines the run; the wall-time cap and Ctrl-C only stop it early.
             if tally.evaluated >= max_cells:

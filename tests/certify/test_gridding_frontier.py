@@ -194,6 +194,8 @@ def test_a_missing_truncated_or_corrupt_frontier_is_refused(stopped, tmp_path):
     _refused(tampered, r"do not match its SHA-256 \(corrupt\)")
     with pytest.raises(InputError, match="resume needs a frontier file"):
         _c1_run(resume=True)
+    with pytest.raises(InputError, match="save_every_s must be >= 0"):
+        _c1_run(frontier=tmp_path / "f.npz", save_every_s=-1.0)
 
 
 def _rewritten(stopped, tmp_path, change) -> object:

@@ -25,7 +25,12 @@ import numpy as np
 from rccm_verify.errors import InputError
 from rccm_verify.io.atomic import atomic_path
 
-__all__ = ["arrays_digest", "check_settings", "read_arrays", "refuse", "write_arrays"]
+__all__ = ["FRONTIER_FILES", "arrays_digest", "check_settings", "read_arrays", "refuse",
+           "write_arrays"]
+
+# The file each resumable stage of `certify run` keeps in the run's folder when it stops short.
+FRONTIER_FILES = {"c1_grid": "grid_c1.frontier.npz", "metric_grid": "grid_metric.frontier.npz",
+                  "worst_case": "worst_case.frontier.npz"}
 
 _RESERVED = ("settings", "digest")
 

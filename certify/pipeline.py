@@ -167,15 +167,17 @@ def _scenario(config: CertifyConfig, gain: GainStageResult) -> dict[str, Any]:
 def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
                        domain: Domain | None = None,
                        ccm_path: str | None = None, executor: Any = None,
-                       frontier: str | Path | None = None,
+                       frontier_dir: str | Path | None = None,
                        resume: bool = False) -> CertifyResult:
     """Run every stage of the certification of `ckpt` (float64) and return the result.
 
     `ccm_path`: CCM checkpoint for the simulation's CCM case (only with `config.simulate`).
     `executor` (`certify.executor`; default: this process) evaluates the points, the design
     sample, the falsifier's starts, the gridding's and the branch and bound's cells; every
-    backend gives the same result. `frontier`:
-    where the branch and bound keeps its tree when it stops short (`resume`: go on from it).
+    backend gives the same result. `frontier_dir`: the folder where the gridding and the
+    branch and bound keep their frontier files when they stop short
+    (`certify.stages.FRONTIER_FILES`); with `resume` each stage whose file is there goes on
+    from it.
     """
     commit = git_commit()
     if not ckpt.robust:  # plain CCM: no disturbance channel, no gain; Ccm < 0 at its own rate
@@ -231,7 +233,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     chart = has_gridding_chart(ckpt.system)
     if chart:
         c1_grid, metric_grid, global_bound = run_gridding(ckpt, config, domain, gain.lam,
-                                                           timings, executor)
+                                                           timings, executor, frontier_dir,
+                                                           resume)
     else:
         c1_grid = metric_grid = global_bound = None
         not_applicable.update(c1_grid=NO_CHART_REASON, metric_grid=NO_CHART_REASON)
@@ -272,8 +275,8 @@ def certify_checkpoint(ckpt: Checkpoint, config: CertifyConfig,
     if config.worst_case:
         t0 = time.perf_counter()
         worst, skipped, reason = run_worst_case(ckpt, config, domain, gain, report,
-                                                executor=executor, frontier=frontier,
-                                                resume=resume)
+                                                executor=executor,
+                                                frontier_dir=frontier_dir, resume=resume)
         if reason is not None:
             not_applicable["worst_case"] = reason
         if worst is not None:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from certify.frontier_file import FRONTIER_FILES
 from certify.gain.stage import GainStageResult
 from certify.gridding.metric_bound import metric_saturation_bound
 from certify.run_config import CertifyConfig
@@ -19,7 +20,8 @@ from certify.verdict import VerdictReport
 from rccm_verify.io.checkpoint import Checkpoint
 from rccm_verify.systems.domain import Domain
 
-__all__ = ["METRIC_SEED_OFFSET", "WORST_CASE_SEED_OFFSET", "WORST_CASE_SEEDS", "run_gridding",
+__all__ = ["METRIC_SEED_OFFSET", "WORST_CASE_SEED_OFFSET", "WORST_CASE_SEEDS",
+           "frontier_path", "run_gridding",
            "run_metric_worst_case", "run_worst_case", "run_tube_and_simulation",
            "run_simulation"]
 
@@ -28,17 +30,28 @@ WORST_CASE_SEEDS = 2**23  # the seeds `certify.worst_case` accepts
 METRIC_SEED_OFFSET = 6  # the metric bound's cell probes: seed + 6 modulo WORST_CASE_SEEDS
 
 
+def frontier_path(folder: str | Path | None, stage: str,
+                  resume: bool) -> tuple[Path | None, bool]:
+    """`(path, resume)` for `stage`'s frontier in `folder` (None: no frontier): a stage resumes
+    only when its file is there; the others run from the start (they are deterministic, so
+    the result is that of a run never stopped either way)."""
+    if folder is None:
+        return None, False
+    path = Path(folder) / FRONTIER_FILES[stage]
+    return path, resume and path.is_file()
+
+
 def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
                    gain: GainStageResult, report: VerdictReport, *, executor: Any = None,
-                   frontier: str | Path | None = None, resume: bool = False
+                   frontier_dir: str | Path | None = None, resume: bool = False
                    ) -> tuple[Any, str | None, str | None]:
     """The branch and bound (`certify.worst_case`) at the rate and the closed-form gain with
     mu and alpha raised by `config.worst_case_margin` (at the exact optimum R1 and R2 are tight
     at the worst point, so no cell around it can be proved): `(result, skipped, not_applicable)`,
     two of them None. It runs only where it can lift the verdict: on a run that is
     CERTIFIED_ON_SAMPLES without it (not VIOLATED, not INCOMPLETE) with a finite gain.
-    `executor` maps its cells; `frontier` keeps its tree when it stops short, and `resume`
-    goes on from it (`certify.worst_case.search`)."""
+    `executor` maps its cells; its frontier file in `frontier_dir` keeps its tree when it
+    stops short, and `resume` goes on from it (`certify.worst_case.search`)."""
     from certify.worst_case import not_applicable_reason, worst_case
 
     reason = not_applicable_reason(ckpt, domain)
@@ -56,12 +69,14 @@ def run_worst_case(ckpt: Checkpoint, config: CertifyConfig, domain: Domain,
             float(closed.alpha_star) * up
     else:
         c = mu = alpha = 1.0  # a plain CCM: Ccm alone, which reads only the rate
+    frontier, again = frontier_path(frontier_dir, "worst_case", resume)
     res = worst_case(ckpt, domain, gain.lam, c, mu, alpha, max_cells=config.worst_case_cells,
                      time_cap_s=config.worst_case_time_s,
                      seed=(config.seed + WORST_CASE_SEED_OFFSET) % WORST_CASE_SEEDS,
                      batch=config.worst_case_batch, round_parents=config.worst_case_round,
-                     stall_cells=config.worst_case_stall_cells, executor=executor, frontier=frontier, resume=resume,
-                     progress=config.progress, desc="[5/5] worst case: cells")
+                     stall_cells=config.worst_case_stall_cells, executor=executor,
+                     frontier=frontier, resume=again, progress=config.progress,
+                     desc="[5/5] worst case: cells")
     return res, None, None
 
 
@@ -93,29 +108,35 @@ def run_simulation(result: Any, study: Any, ccm_path: str | None) -> None:
 
 
 def run_gridding(ckpt: Checkpoint, config: CertifyConfig, domain: Domain, lam: float,
-                 timings: dict[str, float], executor: Any = None
+                 timings: dict[str, float], executor: Any = None,
+                 frontier_dir: str | Path | None = None, resume: bool = False
                  ) -> tuple[Any, Any, float | None]:
     """C1 and metric-bound gridding over the domain's state box: `(c1, metric, global_bound)`;
     the metric grid runs only when the weight-only bound does not already prove the bound.
-    `executor` evaluates the cells (`certify.gridding.run`)."""
+    `executor` evaluates the cells (`certify.gridding.run`); with `frontier_dir` each keeps its
+    frontier file there (`FRONTIER_FILES`) and, with `resume`, goes on from it."""
     if not config.grid:
         return None, None, None
     from certify.gridding.run import grid_c1, grid_metric_upper
 
     t0 = time.perf_counter()
+    path, again = frontier_path(frontier_dir, "c1_grid", resume)
     c1 = grid_c1(ckpt.metric, ckpt.system, lam, domain, max_cells=config.grid_cells,
                  time_budget_s=config.grid_time_s, seed=config.seed,
-                 progress=config.progress, desc="[4/5] grid: C1", executor=executor)
+                 progress=config.progress, desc="[4/5] grid: C1", executor=executor,
+                 frontier=path, resume=again)
     timings["c1_grid"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bound = metric_saturation_bound(ckpt.metric)
     metric = None
     if not bound <= 1.0 / ckpt.m_low:
+        path, again = frontier_path(frontier_dir, "metric_grid", resume)
         metric = grid_metric_upper(ckpt.metric, ckpt.m_low, domain,
                                    max_cells=config.metric_grid_cells,
                                    time_budget_s=config.metric_grid_time_s, seed=config.seed,
                                    progress=config.progress,
-                                   desc="[5/5] grid: metric bound", executor=executor)
+                                   desc="[5/5] grid: metric bound", executor=executor,
+                                   frontier=path, resume=again)
     timings["metric_grid"] = time.perf_counter() - t0
     return c1, metric, bound
 

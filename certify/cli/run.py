@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from certify.frontier_file import FRONTIER_FILES
 from certify.run_config import CertifyConfig, field_problem
 from certify.executor import ExecutorSpec, make_executor
 from rccm_verify.io.checkpoint import load_checkpoint
@@ -40,7 +41,7 @@ DESCRIPTION = (
 )
 DEFAULT_OUT_ROOT = Path("certify-out")
 _CERTIFICATE = "certificate.json"
-FRONTIER_NAME = "worst_case.frontier.npz"  # the branch and bound's tree of a stopped run
+FRONTIER_NAME = FRONTIER_FILES["worst_case"]  # the branch and bound's tree of a stopped run
 # CertifyConfig field -> the flag that sets it (errors name the flag the user typed).
 _FLAGS = {"points": "--points", "seed": "--seed", "vertex_states": "--vertex-states",
           "grid_time_s": "--grid-time", "metric_grid_time_s": "--metric-grid-time",
@@ -131,10 +132,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"wall-time cap of the branch and bound, seconds (default "
                         f"{_D.worst_case_time_s:g}; recorded as stopped by time)")
     parser.add_argument("--resume", action="store_true",
-                        help=f"go on with the branch and bound from the frontier file "
-                        f"{FRONTIER_NAME} that a run stopped short (time cap, Ctrl-C, a lost "
-                        "worker) left in --out (needs --out; the same settings give the result "
-                        "of a run never stopped; the certificate there is replaced)")
+                        help=f"go on from the frontier files ({', '.join(FRONTIER_FILES.values())}) "
+                        "that a gridding or branch and bound stopped short (time cap, Ctrl-C, a "
+                        "lost worker) left in --out (needs --out; the same settings give the "
+                        "result of a run never stopped; the certificate there is replaced)")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")
     parser.add_argument("--simulate", action="store_true",
                         help="add the case study registered for the plant (the quadrotor: the "
@@ -282,6 +283,28 @@ def executor_spec(args: argparse.Namespace) -> ExecutorSpec:
     return ExecutorSpec()
 
 
+def _check_frontiers(out: Path, config: CertifyConfig) -> None:
+    """`--resume`: the frontier files in `out` of the stages this run has on, each read and
+    checked (its digest and kind) before any work; `UserError` when there is none."""
+    from certify.frontier_file import read_arrays
+    from certify.gridding.frontier import FORMAT as GRID_FORMAT
+    from certify.worst_case.frontier import read_frontier
+
+    stages = (["c1_grid", "metric_grid"] if config.grid else []) + \
+        (["worst_case"] if config.worst_case else [])
+    present = [s for s in stages if (out / FRONTIER_FILES[s]).is_file()]
+    if not present:
+        names = ", ".join(FRONTIER_FILES[s] for s in stages) or "none: no resumable stage is on"
+        raise UserError(f"--resume: {out} holds no frontier file of this run's stages ({names}) "
+                        "(nothing to resume)")
+    for stage in present:
+        path = out / FRONTIER_FILES[stage]
+        if stage == "worst_case":
+            read_frontier(path)
+        else:
+            read_arrays(path, GRID_FORMAT)
+
+
 def main(args: argparse.Namespace) -> int:
     """Certify `args.checkpoint`, write the certificate and its report, print the summary.
 
@@ -292,17 +315,11 @@ def main(args: argparse.Namespace) -> int:
     config = _config(args)
     if args.resume and not args.out:
         raise UserError("--resume needs --out: the folder of the run to go on with")
-    if args.resume and not config.worst_case:
-        raise UserError("--resume goes on with the branch and bound: drop --no-worst-case")
     ckpt = load_checkpoint(args.checkpoint, dtype=torch.float64)
     domain = _domain(args.domain, ckpt.system) if args.domain else None
     out = Path(args.out) if args.out else default_out(args.checkpoint)
     if args.resume:
-        if not (out / FRONTIER_NAME).is_file():
-            raise UserError(f"--resume: {out} holds no {FRONTIER_NAME} (nothing to resume)")
-        from certify.worst_case.frontier import read_frontier
-
-        read_frontier(out / FRONTIER_NAME)  # a damaged file is refused before any work
+        _check_frontiers(out, config)  # a missing or damaged file is refused before any work
     created = _prepare_out(out, args.force or args.resume)
     command = " ".join(shlex.quote(a) for a in ["python", "-m", "certify", *sys.argv[1:]])
     spec = executor_spec(args)
@@ -310,7 +327,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         with make_executor(spec) as executor:
             result = certify_checkpoint(ckpt, config, domain, ccm_path=args.ccm,
-                                        executor=executor, frontier=out / FRONTIER_NAME,
+                                        executor=executor, frontier_dir=out,
                                         resume=args.resume)
     except BaseException:
         if created and not any(out.iterdir()):

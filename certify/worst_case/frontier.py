@@ -1,25 +1,22 @@
 """The branch and bound's frontier file: the whole tree after a finished round, so a stopped
 run (wall-time cap, Ctrl-C, a lost worker) can resume exactly where it stopped.
 
-Format: a NumPy `.npz` archive read with `allow_pickle=False` (plain arrays only, never a
-pickle). It holds every cell evaluated so far in creation order (`lo`, `hi (N, d)`,
-`status (N, 3) int8`, `bound (N, 3)`, `leaf (N,) bool`), the counterexample points found
-(`p_cell`, `p_cond`, `p_value`, `p_tol`, `p_x`, `p_x_star`, `p_u_star`, `p_w`), the counts
-`evaluated` and `rounds`, the run's `settings` (JSON: everything that defines the run except
-the wall-time cap, with a SHA-256 of the plant data and the networks) and `digest`, the SHA-256
-of all the arrays. Loading checks the digest, the settings against the resuming run, the shapes,
-the statuses and that the leaves tile the box (their volume fractions sum to 1): a corrupt or
-foreign file is refused with one line. The digest detects corruption, not a deliberate forgery
-by someone who recomputes it: a frontier is a file this toolkit wrote for itself, and the
-certificate records that the run was resumed and from how many cells.
+Format: a frontier file (`certify.frontier_file`: a NumPy `.npz` archive read with
+`allow_pickle=False`, the run's settings as JSON and a SHA-256 digest of everything). It holds
+every cell evaluated so far in creation order (`lo`, `hi (N, d)`, `status (N, 3) int8`,
+`bound (N, 3)`, `leaf (N,) bool`), the counterexample points found (`p_cell`, `p_cond`,
+`p_value`, `p_tol`, `p_x`, `p_x_star`, `p_u_star`, `p_w`), the counts `evaluated` and `rounds`,
+and the settings: everything that defines the run except the wall-time cap, with a SHA-256 of
+the plant data and the networks. Loading checks the digest, the settings against the resuming
+run, the shapes, the statuses and that the leaves tile the box (their volume fractions sum to
+1): a corrupt or foreign file is refused with one line. The certificate records that the run
+was resumed and from how many cells.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,8 +29,7 @@ from certify.worst_case.bounds import CONDITIONS
 from certify.worst_case.model import CellModel
 from certify.worst_case.result import CounterexamplePoint
 from certify.worst_case.units import FoundPoint
-from rccm_verify.errors import InputError
-from rccm_verify.io.atomic import atomic_path
+from certify.frontier_file import check_settings, read_arrays, refuse, write_arrays
 
 __all__ = ["FORMAT", "Frontier", "load_frontier", "read_frontier", "run_settings",
            "save_frontier"]
@@ -103,54 +99,17 @@ def _arrays(tree: Any, points: list[FoundPoint], evaluated: int, rounds: int,
             "rounds": np.array(rounds, dtype=np.int64)}
 
 
-def _digest(arrays: dict[str, np.ndarray], settings: str) -> str:
-    h = hashlib.sha256(settings.encode())
-    for key in sorted(arrays):
-        a = np.ascontiguousarray(arrays[key])
-        h.update(key.encode() + str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
-    return h.hexdigest()
-
-
 def save_frontier(path: Path, settings: dict[str, Any], tree: Any, points: list[FoundPoint],
                   evaluated: int, rounds: int, dims: tuple[int, int, int]) -> None:
     """Write the frontier atomically (a crash never leaves half a file at `path`)."""
-    arrays = _arrays(tree, points, evaluated, rounds, dims)
-    text = json.dumps(settings, sort_keys=True)
-    digest = _digest(arrays, text)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, settings=np.array(text), digest=np.array(digest), **arrays)
-
-
-def _refuse(path: Path, why: str) -> InputError:
-    return InputError(f"frontier file {path}: {why}; delete it or run without --resume")
+    write_arrays(path, settings, _arrays(tree, points, evaluated, rounds, dims))
 
 
 def read_frontier(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """`(settings, arrays)` of the frontier at `path`, its SHA-256 checked; `InputError` (one
     line) when it is missing, unreadable, incomplete or corrupt. `certify run --resume` calls it
     before any computation, so a damaged file is refused at once."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError(f"--resume: no frontier file {path} (nothing to resume)") from None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise _refuse(path, f"unreadable ({type(exc).__name__})") from None
-    missing = [k for k in ("settings", "digest", *_TREE, *_POINTS, "evaluated", "rounds")
-               if k not in arrays]
-    if missing:
-        raise _refuse(path, f"missing {', '.join(missing)}")
-    text, digest = str(arrays.pop("settings")), str(arrays.pop("digest"))
-    if _digest(arrays, text) != digest:
-        raise _refuse(path, "its contents do not match its SHA-256 (corrupt)")
-    try:
-        stored = json.loads(text)
-    except ValueError:
-        raise _refuse(path, "its settings are not JSON") from None
-    if not isinstance(stored, dict) or stored.get("format") != FORMAT:
-        raise _refuse(path, "it is not a frontier of this format")
-    return stored, arrays
+    return read_arrays(path, FORMAT, required=(*_TREE, *_POINTS, "evaluated", "rounds"))
 
 
 def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, int], *,
@@ -158,10 +117,7 @@ def load_frontier(path: Path, settings: dict[str, Any], dims: tuple[int, int, in
     """The frontier at `path`, checked (module docstring); `InputError` (one line) otherwise.
     `dims = (n, m, p)`; the cells have `chart_dim` coordinates (None: `2 n`)."""
     stored, arrays = read_frontier(path)
-    wanted = json.dumps(settings, sort_keys=True)
-    if json.dumps(stored, sort_keys=True) != wanted:
-        diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))
-        raise _refuse(path, f"it was written by a run with other settings ({', '.join(diff)})")
+    check_settings(path, stored, settings)
     return _frontier(path, arrays, dims, 2 * dims[0] if chart_dim is None else chart_dim)
 
 
@@ -179,7 +135,7 @@ def _frontier(path: Path, a: dict[str, np.ndarray], dims: tuple[int, int, int],
               "evaluated": ((), np.int64), "rounds": ((), np.int64)}
     for key, (shape, dtype) in shapes.items():
         if N < 1 or P < 0 or a[key].shape != shape or a[key].dtype != dtype:
-            raise _refuse(path, f"array {key} has shape {a[key].shape} and type {a[key].dtype}")
+            raise refuse(path, f"array {key} has shape {a[key].shape} and type {a[key].dtype}")
     lo, hi = torch.from_numpy(a["lo"].copy()), torch.from_numpy(a["hi"].copy())
     status, leaf = torch.from_numpy(a["status"].copy()), torch.from_numpy(a["leaf"].copy())
     if not (bool(torch.isfinite(lo).all()) and bool(torch.isfinite(hi).all())
@@ -187,12 +143,12 @@ def _frontier(path: Path, a: dict[str, np.ndarray], dims: tuple[int, int, int],
             and int(a["evaluated"]) == N and int(a["rounds"]) >= 0
             and bool(((a["p_cell"] >= 0) & (a["p_cell"] < N)).all())
             and bool(((a["p_cond"] >= 0) & (a["p_cond"] < 3)).all())):
-        raise _refuse(path, "inconsistent cells or counts")
+        raise refuse(path, "inconsistent cells or counts")
     box_lo, box_hi = lo[0], hi[0]
     width = box_hi - box_lo
     frac = torch.where(width > 0, (hi - lo) / width.clamp_min(1e-300), torch.ones_like(lo))
     if not math.isclose(float(frac[leaf].prod(dim=1).sum()), 1.0, rel_tol=1e-9):
-        raise _refuse(path, "its leaves do not tile the box")
+        raise refuse(path, "its leaves do not tile the box")
     points = tuple(
         (int(a["p_cell"][i]), int(a["p_cond"][i]), CounterexamplePoint(
             CONDITIONS[int(a["p_cond"][i])], float(a["p_value"][i]), float(a["p_tol"][i]),

@@ -34,7 +34,7 @@ def pipeline(monkeypatch):
     """Replace the computation by a recorder that stops the command with exit 2."""
     calls: list[CertifyConfig] = []
 
-    def stand_in(ckpt, config, domain=None, ccm_path=None, executor=None, frontier=None,
+    def stand_in(ckpt, config, domain=None, ccm_path=None, executor=None, frontier_dir=None,
                  resume=False):
         calls.append(config)
         raise _Stop("stand-in pipeline reached")
@@ -176,10 +176,12 @@ def test_version_flag_prints_the_package_version(capsys):
 
 @pytest.mark.parametrize("case, message", [
     ("no_out", "--resume needs --out"),
-    ("no_worst_case", "--resume goes on with the branch and bound"),
+    ("no_worst_case", "nothing to resume"),  # the branch and bound's file, its stage off
     ("no_frontier", "nothing to resume"),
     ("truncated", "unreadable"),
     ("not_a_frontier", "missing"),
+    ("grid_truncated", "unreadable"),
+    ("grid_foreign", "not a frontier of this kind"),
 ])
 def test_resume_refuses_before_any_computation(tmp_path, capsys, ckpt_path, pipeline, case,
                                                message):
@@ -188,19 +190,27 @@ def test_resume_refuses_before_any_computation(tmp_path, capsys, ckpt_path, pipe
     import numpy as np
 
     from certify.cli.run import FRONTIER_NAME
+    from certify.frontier_file import FRONTIER_FILES, write_arrays
 
     out = tmp_path / "stopped"
     out.mkdir()
     (out / "certificate.json").write_text('{"verdict": "CERTIFIED_ON_SAMPLES"}')
     frontier = out / FRONTIER_NAME
-    if case == "truncated":
-        frontier.write_bytes(b"PK\x03\x04 not a whole archive")
+    grid = out / FRONTIER_FILES["c1_grid"]
+    if case in ("truncated", "grid_truncated"):
+        (grid if case.startswith("grid") else frontier).write_bytes(
+            b"PK\x03\x04 not a whole archive")
     elif case == "not_a_frontier":
         with open(frontier, "wb") as fh:
             np.savez(fh, lo=np.zeros((1, 2)))
+    elif case == "no_worst_case":
+        frontier.write_bytes(b"a branch and bound file that this run does not read")
+    elif case == "grid_foreign":  # a valid branch-and-bound frontier under the gridding's name
+        write_arrays(grid, {"format": "rccm-verify worst-case frontier 1"},
+                     {"lo": np.zeros((1, 2))})
     argv = ["run", str(ckpt_path), "--resume"]
     argv += [] if case == "no_out" else ["--out", str(out)]
-    argv += ["--no-worst-case"] if case == "no_worst_case" else []
+    argv += ["--no-worst-case", "--no-grid"] if case == "no_worst_case" else []
     assert main(argv) == 2
     assert message in _error(capsys) and pipeline == []
     assert json.loads((out / "certificate.json").read_text()) == {"verdict": "CERTIFIED_ON_SAMPLES"}

@@ -166,21 +166,16 @@ def test_the_frontier_holds_no_pickle(stopped):
 
 def test_load_checks_that_the_leaves_tile_the_box(models, stopped, tmp_path):
     """A frontier whose digest was recomputed after dropping a leaf is still refused."""
-    import json
+    from certify.frontier_file import write_arrays
+    from certify.worst_case.frontier import FORMAT, read_frontier
 
-    from certify.worst_case.frontier import _digest
-
-    with np.load(stopped, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    settings = str(arrays.pop("settings"))
-    arrays.pop("digest")
+    settings, arrays = read_frontier(stopped)
+    assert settings["format"] == FORMAT
     arrays["leaf"][np.nonzero(arrays["leaf"])[0][0]] = False
-    with open(stopped, "wb") as fh:
-        np.savez(fh, settings=np.array(settings), digest=np.array(_digest(arrays, settings)),
-                 **arrays)
+    write_arrays(stopped, settings, arrays)  # a fresh, valid digest over the edited tree
     model_dims = (2, 1, 1)
     with pytest.raises(InputError, match="do not tile the box"):
-        load_frontier(stopped, json.loads(settings), model_dims)
+        load_frontier(stopped, settings, model_dims)
 
 
 

@@ -119,6 +119,10 @@ def test_shipped_gains_respect_the_hover_floor(name):
 
     cert = _certificate(name)
     gain = cert["gain"]
+    if gain["alpha_star"] is None:  # no rate certifies: nothing to hold against the floor
+        assert cert["verdict"] == "VIOLATED" and cert["certified_gain"] is None
+        assert any(v["stage"] == "lambda_search" for v in cert["violations"])
+        return
     floor = floor_summary(Quadrotor(), QuadrotorDomain.from_dict(cert["domain"]), gain["lambda"],
                           gain["alpha_star"])
     assert floor["applicable"] and floor["consistent"] is True

@@ -8,7 +8,8 @@ pickle), holding the caller's arrays, `settings` (the run's settings as JSON, so
 every array's name, dtype, shape and bytes in name order. Reading refuses with one line
 (`InputError`) a missing, unreadable, incomplete, corrupt or foreign file, or one written by a
 run with other settings. The digest detects corruption, not a deliberate forgery by someone who
-recomputes it: a frontier is a file this toolkit writes for itself.
+recomputes it: a frontier is a file this toolkit writes for itself. `fingerprint(obj)` is the
+SHA-256 the frontiers' settings use to name the plant data and networks a run read.
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+from torch import Tensor
 
 from rccm_verify.errors import InputError
 from rccm_verify.io.atomic import atomic_path
 
-__all__ = ["FRONTIER_FILES", "arrays_digest", "check_settings", "read_arrays", "refuse",
-           "write_arrays"]
+__all__ = ["FRONTIER_FILES", "arrays_digest", "check_settings", "fingerprint", "read_arrays",
+           "refuse", "write_arrays"]
 
 # The file each resumable stage of `certify run` keeps in the run's folder when it stops short.
 FRONTIER_FILES = {"c1_grid": "grid_c1.frontier.npz", "metric_grid": "grid_metric.frontier.npz",
@@ -100,3 +102,38 @@ def check_settings(path: str | os.PathLike[str], stored: dict[str, Any],
     if json.dumps(stored, sort_keys=True) != json.dumps(wanted, sort_keys=True):
         diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
         raise refuse(path, f"it was written by a run with other settings ({', '.join(diff)})")
+
+
+def _feed(h: Any, value: Any, seen: set[int]) -> None:
+    """Add the bytes that identify `value` (tensors, numbers, text, containers, objects by
+    their attributes) to the hash `h`, tagged by type so no two values share them."""
+    if isinstance(value, Tensor):
+        t = value.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}:".encode() + t.numpy().tobytes())
+    elif isinstance(value, float):
+        h.update(f"F{value.hex()};".encode())
+    elif value is None or isinstance(value, (bool, int, str)):
+        h.update(f"{type(value).__name__}{value!r};".encode())
+    elif isinstance(value, (tuple, list, dict)) or hasattr(value, "__dict__"):
+        if id(value) in seen:
+            raise TypeError(f"cannot fingerprint a cycle through {type(value).__name__}")
+        seen.add(id(value))
+        if isinstance(value, (tuple, list)):
+            items: list[Any] = [("", v) for v in value]
+        else:
+            items = sorted((value if isinstance(value, dict) else vars(value)).items())
+        h.update(f"{type(value).__qualname__}[{len(items)}".encode())
+        for key, item in items:
+            h.update(f"|{key}=".encode())
+            _feed(h, item, seen)
+        h.update(b"]")
+        seen.discard(id(value))
+    else:
+        raise TypeError(f"cannot fingerprint a {type(value).__name__}")
+
+
+def fingerprint(obj: Any) -> str:
+    """SHA-256 (hex) of every tensor and number `obj` holds, attribute by attribute."""
+    h = hashlib.sha256()
+    _feed(h, obj, set())
+    return h.hexdigest()

@@ -132,8 +132,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"wall-time cap of the branch and bound, seconds (default "
                         f"{_D.worst_case_time_s:g}; recorded as stopped by time)")
     parser.add_argument("--resume", action="store_true",
-                        help=f"go on from the frontier files ({', '.join(FRONTIER_FILES.values())}) "
-                        "that a gridding or branch and bound stopped short (time cap, Ctrl-C, a "
+                        help="go on from the frontier files "
+                        f"({', '.join(FRONTIER_FILES.values())}) that a gridding or branch and bound stopped short (time cap, Ctrl-C, a "
                         "lost worker) left in --out (needs --out; the same settings give the "
                         "result of a run never stopped; the certificate there is replaced)")
     parser.add_argument("--no-tube", action="store_true", help="skip the geodesic tube")

@@ -20,7 +20,6 @@ leaves and queued cells tile the box; otherwise the file is refused with one lin
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import time
 from collections import deque
@@ -31,13 +30,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from certify.frontier_file import check_settings, read_arrays, refuse, write_arrays
+from certify.frontier_file import check_settings, fingerprint, read_arrays, refuse, write_arrays
 from certify.gridding.box import StateBox, finite_number
 from certify.gridding.cells import _Queues, _Tally
 from certify.gridding.result import CellStatus, StopReason
 from rccm_verify.errors import InputError
 
-__all__ = ["FORMAT", "Saver", "fingerprint", "run_settings"]
+__all__ = ["FORMAT", "Saver", "run_settings"]
 
 FORMAT = "rccm-verify gridding frontier 1"
 _DT = torch.float64
@@ -46,41 +45,6 @@ _QUEUES = ("q", "qo")  # the queue of cells that may hold domain states, of thos
 _LEAF = ("c", "h", "status", "value", "bound")
 _SCALARS = {"round_left": _I, "round_out": _B, "won": _I, "evaluated": _I,
             "outside_violated": _I, "certified_volume": _F, "max_upper": _F, "max_value": _F}
-
-
-def _feed(h: Any, value: Any, seen: set[int]) -> None:
-    """Add the bytes that identify `value` (tensors, numbers, text, containers, objects by
-    their attributes) to the hash `h`, tagged by type so no two values share them."""
-    if isinstance(value, Tensor):
-        t = value.detach().cpu().contiguous()
-        h.update(f"T{t.dtype}{tuple(t.shape)}:".encode() + t.numpy().tobytes())
-    elif isinstance(value, float):
-        h.update(f"F{value.hex()};".encode())
-    elif value is None or isinstance(value, (bool, int, str)):
-        h.update(f"{type(value).__name__}{value!r};".encode())
-    elif isinstance(value, (tuple, list, dict)) or hasattr(value, "__dict__"):
-        if id(value) in seen:
-            raise TypeError(f"cannot fingerprint a cycle through {type(value).__name__}")
-        seen.add(id(value))
-        if isinstance(value, (tuple, list)):
-            items: list[Any] = [("", v) for v in value]
-        else:
-            items = sorted((value if isinstance(value, dict) else vars(value)).items())
-        h.update(f"{type(value).__qualname__}[{len(items)}".encode())
-        for key, item in items:
-            h.update(f"|{key}=".encode())
-            _feed(h, item, seen)
-        h.update(b"]")
-        seen.discard(id(value))
-    else:
-        raise TypeError(f"cannot fingerprint a {type(value).__name__}")
-
-
-def fingerprint(obj: Any) -> str:
-    """SHA-256 (hex) of every tensor and number `obj` holds, attribute by attribute."""
-    h = hashlib.sha256()
-    _feed(h, obj, set())
-    return h.hexdigest()
 
 
 def run_settings(cond: Any, box: StateBox, outside: Any, *, params: dict[str, float],

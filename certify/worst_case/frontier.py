@@ -15,7 +15,6 @@ was resumed and from how many cells.
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from certify.worst_case.bounds import CONDITIONS
 from certify.worst_case.model import CellModel
 from certify.worst_case.result import CounterexamplePoint
 from certify.worst_case.units import FoundPoint
-from certify.frontier_file import check_settings, read_arrays, refuse, write_arrays
+from certify.frontier_file import check_settings, fingerprint, read_arrays, refuse, write_arrays
 
 __all__ = ["FORMAT", "Frontier", "load_frontier", "read_frontier", "run_settings",
            "save_frontier"]
@@ -39,30 +38,10 @@ _TREE = ("lo", "hi", "status", "bound", "leaf")
 _POINTS = ("p_cell", "p_cond", "p_value", "p_tol", "p_x", "p_x_star", "p_u_star", "p_w")
 
 
-def model_digest(model: CellModel) -> str:
-    """SHA-256 of every tensor and number of `model` (plant, networks, boxes), in field order."""
-    h = hashlib.sha256()
-    for name, value in vars(model).items():
-        h.update(name.encode())
-        for chunk in _chunks(value):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _chunks(value: Any) -> list[bytes]:
-    """Bytes that identify `value`: a tensor's shape and data, a tuple's items, else repr."""
-    if isinstance(value, Tensor):
-        t = value.detach().cpu().contiguous()
-        return [str(tuple(t.shape)).encode(), t.numpy().tobytes()]
-    if isinstance(value, tuple):
-        return [b"(", *(c for v in value for c in _chunks(v)), b")"]
-    return [repr(value).encode()]
-
-
 def run_settings(model: CellModel, gain: Any, *, seed: int, max_cells: int, batch: int,
                  round_parents: int, stall_cells: int) -> dict[str, Any]:
     """What defines a run (the frontier must match it to resume): floats as exact hex."""
-    return {"format": FORMAT, "model_sha256": model_digest(model),
+    return {"format": FORMAT, "model_sha256": fingerprint(model),
             "lam": float(gain.lam).hex(), "c": float(gain.c).hex(), "mu": float(gain.mu).hex(),
             "alpha": float(gain.alpha).hex(), "seed": seed, "max_cells": max_cells,
             "batch": batch, "round_parents": round_parents, "stall_cells": stall_cells}

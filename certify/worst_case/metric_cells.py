@@ -44,6 +44,7 @@ from certify.worst_case.metric_result import MetricCounterexample, MetricWorstCa
 from certify.worst_case.metric_space import MetricSpace
 from certify.worst_case.model import CellModel
 from certify.worst_case.plants import enclose_metric, metric_reads, model_for
+from certify.worst_case.rounds import check_search_settings, equal_cuts, halve_widest
 from certify.worst_case.units import probe_uniforms
 from rccm_verify.errors import InputError
 
@@ -144,16 +145,7 @@ def _check(m_low: Any, max_cells: Any, seed: Any, batch: Any, round_parents: Any
     if isinstance(m_low, bool) or not isinstance(m_low, (int, float)) \
             or not math.isfinite(m_low) or m_low <= 0:
         raise InputError(f"m_low must be a positive finite number, got {m_low!r}")
-    for name, value in (("max_cells", max_cells), ("batch", batch),
-                        ("round_parents", round_parents)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise InputError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**23:
-        raise InputError(f"seed must be an integer in [0, 2^23), got {seed!r}")
-    if time_cap_s is not None and (isinstance(time_cap_s, bool)
-                                   or not isinstance(time_cap_s, (int, float))
-                                   or not math.isfinite(time_cap_s) or time_cap_s <= 0):
-        raise InputError(f"time_cap_s must be a positive number or None, got {time_cap_s!r}")
+    check_search_settings(max_cells, time_cap_s, seed, batch, round_parents)
     return float(m_low)
 
 
@@ -187,27 +179,13 @@ class _Tree:
         return pending[torch.sort(-prio, stable=True).indices]
 
 
-def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Tensor, Tensor]:
-    """Children `(2 B, r)`, halved along the widest splittable coordinate relative to `T`
-    (`rel = 1 / width`); child `2 i` the lower half of parent `i`."""
-    size = torch.where(splittable, (hi - lo) * rel, torch.full_like(lo, -1.0))
-    dim, rows = size.argmax(dim=1), torch.arange(lo.shape[0])
-    mid = 0.5 * (lo[rows, dim] + hi[rows, dim])
-    hi_a, lo_b = hi.clone(), lo.clone()
-    hi_a[rows, dim], lo_b[rows, dim] = mid, mid
-    return (torch.stack([lo, lo_b], 1).reshape(-1, lo.shape[1]),
-            torch.stack([hi_a, hi], 1).reshape(-1, lo.shape[1]))
-
-
 def _evaluate(runner: Any, context: MetricContext, tree: _Tree, lo: Tensor, hi: Tensor,
               batch: int, bar: Any) -> None:
     """Evaluate new cells in `max(1, B // batch)` equal units and add them to `tree`."""
-    n, first = lo.shape[0], tree.lo.shape[0]
-    k = max(1, n // batch)
-    cuts = [n * i // k for i in range(k + 1)]
+    first, cuts = tree.lo.shape[0], equal_cuts(lo.shape[0], batch)
     units = [MetricUnit(lo[a:b].clone(), hi[a:b].clone(), torch.arange(first + a, first + b))
-             for a, b in zip(cuts[:-1], cuts[1:])]
-    sizes = iter([b - a for a, b in zip(cuts[:-1], cuts[1:])])
+             for a, b in cuts]
+    sizes = iter([b - a for a, b in cuts])
     results = runner.map(metric_unit, units, shared=context,
                          on_done=lambda: bar.update(next(sizes)))
     tree.add(lo, hi, results)
@@ -252,7 +230,7 @@ def metric_worst_case(ckpt: Any, domain: Any, m_low: float, *, max_cells: int = 
                 stopped = "time"
             else:
                 parents = pending[:room]
-                c_lo, c_hi = _split(tree.lo[parents], tree.hi[parents], rel, splittable)
+                c_lo, c_hi = halve_widest(tree.lo[parents], tree.hi[parents], rel, splittable)
                 tree.leaf[parents] = False
                 _evaluate(runner, context, tree, c_lo, c_hi, batch, bar)
                 evaluated, rounds = evaluated + c_lo.shape[0], rounds + 1

@@ -48,6 +48,7 @@ from certify.worst_case.frontier import load_frontier, run_settings, save_fronti
 from certify.worst_case.model import CellModel
 from certify.worst_case.plants import model_for
 from certify.worst_case.result import ConditionVolume, WorstCaseResult
+from certify.worst_case.rounds import check_search_settings, equal_cuts, halve_widest
 from certify.worst_case.units import (
     CERTIFIED, COUNTEREXAMPLE, UNDECIDED, CellUnit, FoundPoint, UnitContext, evaluate_unit)
 from rccm_verify.errors import InputError
@@ -87,11 +88,8 @@ class _Run:
         `max(1, B // chunk)` units of equal size (each at least `chunk` cells when `B` is: a
         round of 4096 cells is 4 units of 1024, which two workers share evenly) mapped by the
         executor; the points found join `points`."""
-        n = lo.shape[0]
-        k = max(1, n // self.chunk)  # k units of n / k cells (>= chunk each, when n allows)
-        cuts = [n * i // k for i in range(k + 1)]
         units = [CellUnit(lo[a:b].clone(), hi[a:b].clone(), inherited[a:b].clone(),
-                          ids[a:b].clone()) for a, b in zip(cuts[:-1], cuts[1:])]
+                          ids[a:b].clone()) for a, b in equal_cuts(lo.shape[0], self.chunk)]
         sizes = iter([u.lo.shape[0] for u in units])
         results = self.executor.map(evaluate_unit, units, shared=self.context,
                                     on_done=lambda: self.bar.update(next(sizes)))
@@ -131,36 +129,6 @@ class _Tree:
         self.leaf = torch.cat([self.leaf, torch.ones(lo.shape[0], dtype=torch.bool)])
 
 
-def _split(lo: Tensor, hi: Tensor, rel: Tensor, splittable: Tensor) -> tuple[Tensor, Tensor]:
-    """Children `(2 B, d)` of cells `(B, d)`, halved along the widest splittable coordinate
-    relative to the box (`rel = 1 / box width`); child `2 i` the lower half of parent `i`."""
-    size = torch.where(splittable, (hi - lo) * rel, torch.full_like(lo, -1.0))
-    dim = size.argmax(dim=1)  # the first of equal widths
-    rows = torch.arange(lo.shape[0])
-    mid = 0.5 * (lo[rows, dim] + hi[rows, dim])
-    lo_a, hi_a, lo_b, hi_b = lo.clone(), hi.clone(), lo.clone(), hi.clone()
-    hi_a[rows, dim] = mid
-    lo_b[rows, dim] = mid
-    return (torch.stack([lo_a, lo_b], 1).reshape(-1, lo.shape[1]),
-            torch.stack([hi_a, hi_b], 1).reshape(-1, lo.shape[1]))
-
-
-def _check_settings(max_cells: Any, time_cap_s: Any, seed: Any, batch: Any,
-                    round_parents: Any, stall_cells: Any) -> None:
-    for name, value, least in (("max_cells", max_cells, 1), ("batch", batch, 1),
-                               ("round_parents", round_parents, 1),
-                               ("stall_cells", stall_cells, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            kind = "a positive" if least else "a non-negative"
-            raise InputError(f"{name} must be {kind} integer, got {value!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**23:
-        raise InputError(f"seed must be an integer in [0, 2^23), got {seed!r}")
-    if time_cap_s is not None and (isinstance(time_cap_s, bool)
-                                   or not isinstance(time_cap_s, (int, float))
-                                   or not time_cap_s > 0 or not math.isfinite(time_cap_s)):
-        raise InputError(f"time_cap_s must be a positive number or None, got {time_cap_s!r}")
-
-
 def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: float, *,
                max_cells: int, time_cap_s: float | None = None, seed: int = 0,
                batch: int = 1000, round_parents: int = ROUND_PARENTS,
@@ -173,7 +141,7 @@ def worst_case(ckpt: Any, domain: Any, lam: float, c: float, mu: float, alpha: f
     other than `linear` and `pvtol` (`certify.worst_case.plants.not_applicable_reason`), bad
     settings, or a frontier that cannot be resumed. `stall_cells`: stop as "stalled" once that
     many cells are evaluated and none is certified for any condition (0: never)."""
-    _check_settings(max_cells, time_cap_s, seed, batch, round_parents, stall_cells)
+    check_search_settings(max_cells, time_cap_s, seed, batch, round_parents, stall_cells)
     if resume and frontier is None:
         raise InputError("resume needs a frontier file")
     start = time.monotonic()
@@ -255,7 +223,7 @@ def _refine(run: _Run, tree: _Tree, max_cells: int, counts: tuple[int, int],
             if stopped is not None:
                 break
             parents = tree.worst_first(pending)[:room]
-            c_lo, c_hi = _split(tree.lo[parents], tree.hi[parents], rel, splittable)
+            c_lo, c_hi = halve_widest(tree.lo[parents], tree.hi[parents], rel, splittable)
             c_inh = tree.status[parents].repeat_interleave(2, dim=0)  # decided statuses carry
             c_ids = torch.arange(tree.lo.shape[0], tree.lo.shape[0] + c_lo.shape[0])
             status, bound = run.evaluate(c_lo, c_hi, c_inh, c_ids)

@@ -8,6 +8,8 @@ import argparse
 import json
 import sys
 
+from rccm_verify.cli_help import (
+    INTERNAL_ERROR_EXIT, internal_error_line, os_error_line, wants_traceback)
 from rccm_verify.errors import UserError
 from rccm_verify.io.atomic import write_text_atomic
 from studies.pvtol_constant_metric.run import run_study, study_json
@@ -47,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse, run, write; 0 on success, 2 on bad input."""
+    """Parse, run, write; 0 on success, 2 on bad input or an unwritable file, 4 on a defect
+    (one line; `RCCM_VERIFY_TRACEBACK=1` shows the traceback)."""
     try:
         args = _parser().parse_args(argv)
         config = StudyConfig(args.lam, args.scales, args.phi_points, args.check_factor,
@@ -58,8 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        print(os_error_line(exc), file=sys.stderr)
         return 2
+    except Exception as exc:  # noqa: BLE001 - a defect: one line, its own exit code
+        if wants_traceback():
+            raise
+        print(internal_error_line(exc), file=sys.stderr)
+        return INTERNAL_ERROR_EXIT
     for res in result.scales:
         alpha = f"{res.solution.alpha:.4g}" if res.outcome == "feasible" else "-"
         print(f"r = {res.scale:g}: {res.outcome}, alpha {alpha}")

@@ -222,3 +222,17 @@ def test_cli_writes_the_study(tmp_path, capsys) -> None:
     assert doc["settings"]["phi_points"] == 3 and doc["settings"]["check_phi_points"] == 12
     assert doc["threshold"]["proved_scale"] <= 1.0 and "cvxpy" in doc["versions"]
     assert "r = 1: infeasible" in capsys.readouterr().out
+
+
+def test_cli_defect_is_one_line_and_exit_4(tmp_path, capsys, monkeypatch) -> None:
+    import studies.pvtol_constant_metric.__main__ as cli
+
+    def broken(config):
+        raise RuntimeError("broken invariant")
+
+    monkeypatch.delenv("RCCM_VERIFY_TRACEBACK", raising=False)
+    monkeypatch.setattr(cli, "run_study", broken)
+    assert main(["--out", str(tmp_path / "s.json")]) == 4
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: internal error RuntimeError at ")
+    assert not (tmp_path / "s.json").exists()
